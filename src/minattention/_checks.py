@@ -1,0 +1,92 @@
+"""Structural input checks shared by every public entry point (raise at once, never under jit)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .errors import InputValueError, ShapeError
+
+
+def _is_tracer(value: Any) -> bool:
+    import jax
+
+    return isinstance(value, jax.core.Tracer)
+
+
+def as_float_array(value: Any, name: str, shape: tuple | None = None, *, finite: bool = True) -> Any:
+    """Return ``value`` as a float64 array, checking shape (``None`` entries match any size).
+
+    Tracers pass through with only a shape check, so the check is safe inside ``jit``.
+    """
+    import jax.numpy as jnp
+
+    if _is_tracer(value):
+        arr = value
+    else:
+        try:
+            arr_np = np.asarray(value)
+        except Exception as exc:  # pragma: no cover - exotic objects
+            raise ShapeError(f"{name} must be an array of floats, got {type(value).__name__}") from exc
+        if arr_np.dtype == object or not (
+            np.issubdtype(arr_np.dtype, np.floating) or np.issubdtype(arr_np.dtype, np.integer)
+        ):
+            raise ShapeError(
+                f"{name} must be an array of real numbers, got dtype {arr_np.dtype}; "
+                "pass a float array"
+            )
+        if finite and not np.all(np.isfinite(arr_np)):
+            bad = int(np.size(arr_np) - np.count_nonzero(np.isfinite(arr_np)))
+            raise InputValueError(f"{name} contains {bad} NaN/inf value(s); every entry must be finite")
+        arr = jnp.asarray(arr_np, dtype=jnp.float64)
+    if shape is not None:
+        check_shape(arr, name, shape)
+    return arr
+
+
+def check_shape(arr: Any, name: str, shape: tuple) -> None:
+    """Raise :class:`ShapeError` unless ``arr.shape`` matches ``shape`` (``None`` = any)."""
+    actual = tuple(np.shape(arr))
+    ok = len(actual) == len(shape) and all(s is None or s == a for s, a in zip(shape, actual))
+    if not ok:
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ShapeError(f"{name} must have shape {want}, got shape {actual}")
+
+
+def check_spd(matrix: Any, name: str, *, semi: bool = False) -> np.ndarray:
+    """Check that ``matrix`` is a symmetric (semi-)positive-definite square matrix."""
+    arr = np.asarray(as_float_array(matrix, name))
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        raise ShapeError(f"{name} must be a square matrix, got shape {arr.shape}")
+    scale = max(1.0, float(np.max(np.abs(arr))))
+    if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * scale):
+        raise InputValueError(f"{name} must be symmetric; max |{name} - {name}^T| = {np.max(np.abs(arr - arr.T)):.3g}")
+    eig_min = float(np.min(np.linalg.eigvalsh(arr)))
+    if (semi and eig_min < -1e-12 * scale) or (not semi and eig_min <= 0.0):
+        kind = "positive semi-definite" if semi else "positive-definite"
+        raise InputValueError(f"{name} must be {kind}; its smallest eigenvalue is {eig_min:.6g}")
+    return arr
+
+
+def check_positive(value: Any, name: str, *, integer: bool = False, minimum: float | None = None) -> Any:
+    """Check a positive scalar (or integer >= ``minimum``)."""
+    if integer:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise InputValueError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+        lo = 1 if minimum is None else minimum
+        if value < lo:
+            raise InputValueError(f"{name} must be >= {lo}, got {value}")
+        return int(value)
+    try:
+        val = float(value)
+    except (TypeError, ValueError):
+        raise InputValueError(f"{name} must be a real number, got {value!r}") from None
+    if not np.isfinite(val):
+        raise InputValueError(f"{name} must be finite, got {val}")
+    if minimum is None:
+        if val <= 0.0:
+            raise InputValueError(f"{name} must be > 0, got {val}")
+    elif val < minimum:
+        raise InputValueError(f"{name} must be >= {minimum}, got {val}")
+    return val

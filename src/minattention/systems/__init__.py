@@ -1,0 +1,22 @@
+"""Controlled systems: the protocol, linear systems and the two-link arm."""
+
+from ._arm import ArmParams, TwoLinkArm
+from ._protocol import (
+    Linearization,
+    LinearSystem,
+    System,
+    closed_loop_divergence,
+    linearize,
+    validate_system,
+)
+
+__all__ = [
+    "System",
+    "LinearSystem",
+    "Linearization",
+    "linearize",
+    "closed_loop_divergence",
+    "validate_system",
+    "ArmParams",
+    "TwoLinkArm",
+]

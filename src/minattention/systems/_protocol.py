@@ -1,0 +1,155 @@
+"""The system protocol and generic autodiff helpers.
+
+A *system* is any object with
+
+* ``state_dim: int`` (n) and ``control_dim: int`` (m),
+* ``dynamics(x, u, t) -> xdot``: a pure function, jit- and vmap-able, with ``x`` of shape
+  ``[n]``, ``u`` of shape ``[m]``, ``t`` a scalar (seconds) and ``xdot`` of shape ``[n]``.
+
+Systems used by the library are JAX pytrees (their parameters are leaves), so they can be
+passed straight into jitted functions. Jacobians and the divergence come from autodiff:
+
+* ``A = ∂f/∂x`` ``[n, n]``, ``B = ∂f/∂u`` ``[n, m]`` (:func:`linearize`),
+* the divergence of the closed-loop field ``x ↦ f(x, Kx + v, t)``, which is
+  ``tr(A + B K)`` (:func:`closed_loop_divergence`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._checks import as_float_array
+from ..errors import ShapeError
+
+__all__ = [
+    "System",
+    "LinearSystem",
+    "Linearization",
+    "linearize",
+    "closed_loop_divergence",
+    "validate_system",
+]
+
+
+@runtime_checkable
+class System(Protocol):
+    """Structural type of a controlled system ``ẋ = f(x, u, t)``."""
+
+    state_dim: int
+    control_dim: int
+
+    def dynamics(self, x: jax.Array, u: jax.Array, t: jax.Array) -> jax.Array:  # pragma: no cover
+        ...
+
+
+class Linearization(NamedTuple):
+    """Jacobians of the dynamics at one point: ``A = ∂f/∂x`` [n, n], ``B = ∂f/∂u`` [n, m]."""
+
+    A: jax.Array
+    B: jax.Array
+
+
+def linearize(system: System, x: jax.Array, u: jax.Array, t: jax.Array | float = 0.0) -> Linearization:
+    """Autodiff Jacobians ``(A, B)`` of ``system.dynamics`` at ``(x, u, t)``."""
+    A, B = jax.jacfwd(system.dynamics, argnums=(0, 1))(x, u, t)
+    return Linearization(A, B)
+
+
+def closed_loop_divergence(
+    system: System, x: jax.Array, gain: jax.Array, feedforward: jax.Array, t: jax.Array | float = 0.0
+) -> jax.Array:
+    """Divergence ``∇ₓ·f(x, Kx + v, t) = tr(A + B K)`` of the closed-loop vector field.
+
+    Args:
+        x: state [n]; gain: K [m, n]; feedforward: v [m]; t: time (s).
+    Returns:
+        scalar divergence (1/s).
+    """
+    field_fn = lambda y: system.dynamics(y, gain @ y + feedforward, t)
+    return jnp.trace(jax.jacfwd(field_fn)(x))
+
+
+def validate_system(system: Any) -> None:
+    """Check the protocol on ``system`` and that ``dynamics`` returns a float vector of shape [n].
+
+    Raises :class:`ShapeError` (a ``ValueError``) or ``TypeError`` naming what is wrong.
+    """
+    for attr in ("state_dim", "control_dim", "dynamics"):
+        if not hasattr(system, attr):
+            raise TypeError(
+                f"system {type(system).__name__} lacks '{attr}'; a system needs state_dim, "
+                "control_dim and dynamics(x, u, t)"
+            )
+    n, m = system.state_dim, system.control_dim
+    for name, val in (("state_dim", n), ("control_dim", m)):
+        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+            raise ShapeError(f"system.{name} must be a positive integer, got {val!r}")
+    out = jax.eval_shape(
+        system.dynamics,
+        jax.ShapeDtypeStruct((n,), jnp.float64),
+        jax.ShapeDtypeStruct((m,), jnp.float64),
+        jax.ShapeDtypeStruct((), jnp.float64),
+    )
+    if not hasattr(out, "shape") or tuple(out.shape) != (n,):
+        raise ShapeError(
+            f"{type(system).__name__}.dynamics(x, u, t) must return shape ({n},) for x of shape "
+            f"({n},) and u of shape ({m},), got {getattr(out, 'shape', type(out).__name__)}"
+        )
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise ShapeError(
+            f"{type(system).__name__}.dynamics must return floats, got dtype {out.dtype}"
+        )
+
+
+@jax.tree_util.register_pytree_node_class
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    """Linear time-invariant system ``ẋ = A x + B u``.
+
+    Args:
+        A: state matrix [n, n] (1/s).
+        B: input matrix [n, m].
+    """
+
+    A: jax.Array
+    B: jax.Array
+    state_dim: int = field(init=False)
+    control_dim: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        A = as_float_array(self.A, "A")
+        B = as_float_array(self.B, "B")
+        if A.ndim != 2 or A.shape[0] != A.shape[1]:
+            raise ShapeError(f"A must be a square matrix [n, n], got shape {tuple(A.shape)}")
+        if B.ndim != 2 or B.shape[0] != A.shape[0]:
+            raise ShapeError(
+                f"B must have shape [n, m] = ({A.shape[0]}, m) to match A, got shape {tuple(B.shape)}"
+            )
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "state_dim", int(A.shape[0]))
+        object.__setattr__(self, "control_dim", int(B.shape[1]))
+
+    def dynamics(self, x: jax.Array, u: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
+        """``ẋ = A x + B u`` for x [n], u [m]."""
+        return self.A @ x + self.B @ u
+
+    def tree_flatten(self):
+        return (self.A, self.B), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        obj = object.__new__(cls)
+        A, B = children
+        object.__setattr__(obj, "A", A)
+        object.__setattr__(obj, "B", B)
+        shape_a = getattr(A, "shape", None)
+        shape_b = getattr(B, "shape", None)
+        object.__setattr__(obj, "state_dim", int(shape_a[0]) if shape_a else 0)
+        object.__setattr__(obj, "control_dim", int(shape_b[1]) if shape_b and len(shape_b) > 1 else 0)
+        return obj
