@@ -1,0 +1,178 @@
+"""Attention and terminal costs of an affine law (the discretised η of the paper).
+
+Shapes: N particles, T intervals (T+1 grid points), n states, m controls, p outputs.
+
+Given particle trajectories ``x_i(t_k)`` [N, T+1, n] of the sampled-data law and the held
+controls extended to the last grid point, ``u_{i,k} = K_k x_{i,k} + v_k`` [N, T+1, m]:
+
+* **terminal** ``γ · mean_i ‖W^{1/2}(φ(x_{i,T}) − φ_f)‖²`` — the particle estimate of
+  ``γ ∫ ‖φ(x) − φ_f‖² ρ(x, T) dx`` (Section IV).
+* **state attention** ``∫ ‖∂u/∂x‖² = Σ_k ω_k ‖K_k‖_F²`` (trapezoid weights ω_k over time). With
+  ``attention_domain="density"`` the integrand is weighted by ρ(x, t), whose mass is one, so the
+  term is independent of x; with ``"box"`` it is multiplied by the box volume |X|.
+* **time attention** ``∫∫ w ‖∂u/∂t‖²``:
+
+  - ``time_derivative="total"``: du/dt = K̇x + K f + v̇ along each trajectory. With
+    ``time_stencil="difference"`` (default) it is integrated exactly for a control that is
+    linear between grid points, ``Σ_k ‖u_{k+1} − u_k‖² / Δt_k``, averaged over particles.
+    The centred stencil of the paper cannot see grid-to-grid zig-zag (NOTES.md); it is
+    available as ``time_stencil="centred"`` (trapezoid of the squared centred derivative).
+  - ``time_derivative="partial"``: ∂u/∂t = K̇x + v̇ at fixed x, ``Σ_k ½(‖ΔK_k x_k + Δv_k‖² +
+    ‖ΔK_k x_{k+1} + Δv_k‖²)/Δt_k`` over particles (difference stencil), or the centred variant.
+  - ``attention_domain="box"`` (as printed): ∫_X ‖K̇x + v̇‖² dx in closed form from the box's
+    moments, ``|X| (tr(K̇ S K̇ᵀ) + 2 v̇ᵀ K̇ μ + ‖v̇‖²)`` with μ, S the mean and second moment of
+    the uniform distribution on X (only the partial derivative is defined there).
+
+Everything here is a pure JAX function, differentiable with respect to K and v.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .law import AffineLaw, time_derivative
+from .simulate import _rollout
+
+__all__ = ["AttentionTerms", "attention_terms", "trapezoid_weights", "box_moments", "grid_oscillation"]
+
+
+class AttentionTerms(NamedTuple):
+    """The terms of η (each a scalar). ``total = terminal + state_attention + time_attention``."""
+
+    total: jax.Array
+    terminal: jax.Array
+    state_attention: jax.Array
+    time_attention: jax.Array
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self._asdict().items()}
+
+
+def trapezoid_weights(ts: jax.Array) -> jax.Array:
+    """Weights ω [T+1] with Σ ω_k g(t_k) the trapezoid rule on the grid ``ts`` (s)."""
+    dts = jnp.diff(ts)
+    return jnp.concatenate([dts[:1] / 2, (dts[:-1] + dts[1:]) / 2, dts[-1:] / 2])
+
+
+def box_moments(lower: jax.Array, upper: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Volume |X|, mean μ [n] and second moment S = E[x xᵀ] [n, n] of the uniform box."""
+    volume = jnp.prod(upper - lower)
+    mean = (lower + upper) / 2
+    var = (upper - lower) ** 2 / 12
+    second = jnp.outer(mean, mean) + jnp.diag(var)
+    return volume, mean, second
+
+
+def _closed_loop_controls(K: jax.Array, v: jax.Array, states: jax.Array) -> jax.Array:
+    """u_{i,k} = K_k x_{i,k} + v_k [N, T+1, m] for states [N, T+1, n]."""
+    return jnp.einsum("kmn,ikn->ikm", K, states) + v[None]
+
+
+def _time_attention(problem_static: dict, ts, K, v, states, lower, upper) -> jax.Array:
+    domain = problem_static["attention_domain"]
+    deriv = problem_static["time_derivative"]
+    stencil = problem_static["time_stencil"]
+    dts = jnp.diff(ts)
+    if domain == "box":
+        volume, mean, second = box_moments(lower, upper)
+        if stencil == "difference":
+            K_rate = jnp.diff(K, axis=0) / dts[:, None, None]
+            v_rate = jnp.diff(v, axis=0) / dts[:, None]
+            weights = dts
+        else:
+            K_rate = time_derivative(K, ts)
+            v_rate = time_derivative(v, ts)
+            weights = trapezoid_weights(ts)
+        per_time = (
+            jnp.einsum("kmi,ij,kmj->k", K_rate, second, K_rate)
+            + 2 * jnp.einsum("km,kmi,i->k", v_rate, K_rate, mean)
+            + jnp.sum(v_rate**2, axis=-1)
+        )
+        return volume * jnp.sum(weights * per_time)
+    if deriv == "total":
+        u = _closed_loop_controls(K, v, states)  # [N, T+1, m]
+        if stencil == "difference":
+            du = jnp.diff(u, axis=1)  # [N, T, m]
+            return jnp.mean(jnp.sum(jnp.sum(du**2, axis=-1) / dts[None], axis=1))
+        rate = jax.vmap(lambda ui: time_derivative(ui, ts))(u)
+        return jnp.mean(jnp.sum(jnp.sum(rate**2, axis=-1) * trapezoid_weights(ts)[None], axis=1))
+    # partial derivative at fixed x
+    if stencil == "difference":
+        dK = jnp.diff(K, axis=0)  # [T, m, n]
+        dv = jnp.diff(v, axis=0)  # [T, m]
+        at_start = jnp.einsum("kmn,ikn->ikm", dK, states[:, :-1]) + dv[None]
+        at_end = jnp.einsum("kmn,ikn->ikm", dK, states[:, 1:]) + dv[None]
+        sq = 0.5 * (jnp.sum(at_start**2, -1) + jnp.sum(at_end**2, -1))
+        return jnp.mean(jnp.sum(sq / dts[None], axis=1))
+    K_rate = time_derivative(K, ts)
+    v_rate = time_derivative(v, ts)
+    rate = jnp.einsum("kmn,ikn->ikm", K_rate, states) + v_rate[None]
+    return jnp.mean(jnp.sum(jnp.sum(rate**2, -1) * trapezoid_weights(ts)[None], axis=1))
+
+
+def _terms_from_states(static: dict, arrays: dict, K, v, states) -> AttentionTerms:
+    ts = arrays["ts"]
+    output = static["output"]
+    outputs = jax.vmap(output)(states[:, -1])  # [N, p]
+    err = outputs - arrays["goal"][None]
+    terminal = arrays["gamma"] * jnp.mean(jnp.einsum("ip,pq,iq->i", err, arrays["W"], err))
+    state_att = jnp.sum(trapezoid_weights(ts) * jnp.sum(K**2, axis=(1, 2)))
+    if static["attention_domain"] == "box":
+        volume, _, _ = box_moments(arrays["lower"], arrays["upper"])
+        state_att = volume * state_att
+    time_att = _time_attention(static, ts, K, v, states, arrays["lower"], arrays["upper"])
+    state_att = arrays["a_x"] * state_att
+    time_att = arrays["a_t"] * time_att
+    return AttentionTerms(terminal + state_att + time_att, terminal, state_att, time_att)
+
+
+def problem_parts(problem: Any) -> tuple[dict, dict]:
+    """Split a problem into static configuration (hashable choices, functions) and arrays."""
+    static = {
+        "system": problem.system,
+        "output": problem.output,
+        "attention_domain": problem.attention_domain,
+        "time_derivative": problem.time_derivative,
+        "time_stencil": problem.time_stencil,
+        "substeps": problem.substeps,
+    }
+    arrays = {
+        "ts": problem.ts,
+        "goal": problem.goal,
+        "gamma": jnp.asarray(problem.terminal_weight),
+        "W": problem.terminal_matrix,
+        "lower": problem.state_lower,
+        "upper": problem.state_upper,
+        "a_x": jnp.asarray(problem.attention_weight * problem.state_attention_weight),
+        "a_t": jnp.asarray(problem.attention_weight * problem.time_attention_weight),
+    }
+    return static, arrays
+
+
+def evaluate(static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array) -> tuple[AttentionTerms, jax.Array]:
+    """Roll out ``x0s`` under (K, v) and return (terms of η, states [N, T+1, n]). Pure; jit it."""
+    law = AffineLaw.tree_unflatten(None, (arrays["ts"], K, v))
+    result = _rollout(static["system"], law, x0s, static["substeps"], False)
+    return _terms_from_states(static, arrays, K, v, result.states), result.states
+
+
+def attention_terms(problem: Any, law: AffineLaw, x0s: jax.Array | None = None) -> AttentionTerms:
+    """The terms of η for ``law`` on ``problem`` (particles: ``problem.particles`` by default)."""
+    static, arrays = problem_parts(problem)
+    x0s = problem.particles if x0s is None else x0s
+    terms, _ = evaluate(static, arrays, law.K, law.v, x0s)
+    return terms
+
+
+def grid_oscillation(values: jax.Array) -> jax.Array:
+    """Grid-to-grid zig-zag of a sequence ``values`` [T+1, ...]: the ratio of the energy of the
+    second difference to that of the first difference, ``Σ‖Δ²z‖² / (4 Σ‖Δz‖²)``.
+
+    A smooth sequence gives ≈ 0; the alternating sequence (−1)^k gives 1 (its maximum).
+    """
+    d1 = jnp.diff(values, axis=0)
+    d2 = jnp.diff(values, n=2, axis=0)
+    return jnp.sum(d2**2) / (4 * jnp.sum(d1**2) + 1e-300)
