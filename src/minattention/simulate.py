@@ -80,7 +80,9 @@ def step(
     return jax.lax.fori_loop(0, substeps, body, x)
 
 
-@partial(jax.jit, static_argnames=("substeps", "with_log_density"))
+# The system is a static argument: any hashable object with the protocol works (a user's plain
+# class included, hashed by identity); its parameters are compiled in as constants.
+@partial(jax.jit, static_argnames=("system", "substeps", "with_log_density"))
 def _rollout(system, law, x0s, substeps, with_log_density):
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)

@@ -6,8 +6,9 @@ A *system* is any object with
 * ``dynamics(x, u, t) -> xdot``: a pure function, jit- and vmap-able, with ``x`` of shape
   ``[n]``, ``u`` of shape ``[m]``, ``t`` a scalar (seconds) and ``xdot`` of shape ``[n]``.
 
-Systems used by the library are JAX pytrees (their parameters are leaves), so they can be
-passed straight into jitted functions. Jacobians and the divergence come from autodiff:
+Systems must be hashable: they are static arguments of the compiled rollouts (a plain class
+hashed by identity is fine; :class:`TwoLinkArm` hashes by its parameters, so equal arms share
+compiled code). The library's systems are also JAX pytrees. Jacobians and the divergence come from autodiff:
 
 * ``A = ∂f/∂x`` ``[n, n]``, ``B = ∂f/∂u`` ``[n, m]`` (:func:`linearize`),
 * the divergence of the closed-loop field ``x ↦ f(x, Kx + v, t)``, which is

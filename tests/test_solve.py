@@ -1,0 +1,200 @@
+"""The solver: exact gradient vs finite differences, descent, optimality, determinism, safety."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import minattention as ma
+from minattention.cost import attention_terms, grid_oscillation
+from minattention.problem import AttentionProblem
+from minattention.solve import exact_gradient, paper_direction, solve
+
+from test_cost import _Gaussian
+
+
+def _linear_problem(**kw):
+    system = ma.LinearSystem([[0.0, 1.0], [-1.0, -0.2]], [[0.0], [1.0]])
+    ts = jnp.linspace(0.0, 1.0, 9)
+    base = dict(
+        goal=[0.5, 0.0], output=lambda x: x, terminal_weight=50.0,
+        state_lower=[-10.0, -10.0], state_upper=[10.0, 10.0], num_particles=16, seed=1,
+    )
+    base.update(kw)
+    system = base.pop("system", system)
+    problem = AttentionProblem(system, ts, _Gaussian([0.0, 0.0], [0.05, 0.05]), **base)
+    law = ma.AffineLaw.constant(ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    return problem, law
+
+
+@pytest.mark.parametrize("domain, deriv", [("density", "total"), ("density", "partial"), ("box", "partial")])
+def test_exact_gradient_matches_central_differences(domain, deriv):
+    problem, law = _linear_problem(attention_domain=domain, time_derivative=deriv)
+    rng = np.random.default_rng(0)
+    law = law.replace(K=law.K + 0.1 * rng.normal(size=law.K.shape), v=law.v + 0.1 * rng.normal(size=law.v.shape))
+    _, gK, gv = exact_gradient(problem, law)
+    eval_total = jax.jit(lambda K, v: attention_terms(problem, ma.AffineLaw.tree_unflatten(None, (law.ts, K, v))).total)
+    h = 1e-6
+    for _ in range(6):
+        k, i, j = rng.integers(law.K.shape[0]), 0, rng.integers(2)
+        e = jnp.zeros_like(law.K).at[k, i, j].set(h)
+        fd = (eval_total(law.K + e, law.v) - eval_total(law.K - e, law.v)) / (2 * h)
+        assert float(gK[k, i, j]) == pytest.approx(float(fd), rel=1e-6, abs=1e-9 * float(jnp.max(jnp.abs(gK))))
+        e = jnp.zeros_like(law.v).at[k, 0].set(h)
+        fd = (eval_total(law.K, law.v + e) - eval_total(law.K, law.v - e)) / (2 * h)
+        assert float(gv[k, 0]) == pytest.approx(float(fd), rel=1e-6, abs=1e-9 * float(jnp.max(jnp.abs(gv))))
+
+
+def test_lbfgs_reaches_first_order_conditions_and_agrees_with_descent():
+    problem, law = _linear_problem()
+    _, gK0, gv0 = exact_gradient(problem, law)
+    g0 = float(jnp.sqrt(jnp.sum(gK0**2) + jnp.sum(gv0**2)))
+    lbfgs = solve(problem, law, tolerance=1e-13, max_iterations=400, rescale=False)
+    _, gK, gv = exact_gradient(problem, lbfgs.law)
+    g = float(jnp.sqrt(jnp.sum(gK**2) + jnp.sum(gv**2)))
+    assert g < 1e-5 * g0
+    descent = solve(problem, lbfgs.law.replace(K=lbfgs.law.K + 1e-3, v=lbfgs.law.v - 1e-3),
+                    optimizer="descent", step_size=1e-2, tolerance=1e-14, max_iterations=3000)
+    assert descent.eta == pytest.approx(lbfgs.eta, rel=1e-6)
+    np.testing.assert_allclose(descent.law.v, lbfgs.law.v, atol=2e-3)
+
+
+def test_eta_decreases_monotonically_and_history_is_consistent():
+    problem, law = _linear_problem()
+    sol = solve(problem, law, max_iterations=30, tolerance=1e-12)
+    assert np.all(np.diff(sol.eta_history) < 0)
+    assert len(sol.eta_history) == sol.iterations + 1
+    assert sol.eta_history[0] == pytest.approx(float(attention_terms(problem, law).total))
+    assert sol.eta == pytest.approx(float(attention_terms(problem, sol.law).total), rel=1e-12)
+    np.testing.assert_allclose(
+        sol.terms_history["total"],
+        sol.terms_history["terminal"] + sol.terms_history["state_attention"] + sol.terms_history["time_attention"],
+        rtol=1e-12,
+    )
+    assert sol.wall_time > 0 and sol.evaluations >= sol.iterations + 1
+
+
+def test_same_seed_gives_bitwise_identical_result():
+    problem, law = _linear_problem()
+    a = solve(problem, law, max_iterations=15)
+    problem2, law2 = _linear_problem()
+    b = solve(problem2, law2, max_iterations=15)
+    assert np.array_equal(np.asarray(a.law.K), np.asarray(b.law.K))
+    assert np.array_equal(np.asarray(a.law.v), np.asarray(b.law.v))
+    assert np.array_equal(a.eta_history, b.eta_history)
+
+
+def test_zero_attention_drives_terminal_cost_to_floor():
+    # With no attention penalty, the terminal cost alone is minimised: the spread of a stable
+    # linear system can be collapsed and the mean steered to the goal.
+    problem, law = _linear_problem(attention_weight=0.0)
+    sol = solve(problem, law, max_iterations=300, tolerance=1e-12)
+    assert sol.final_terms["terminal"] < 1e-3 * sol.initial_terms["terminal"]
+
+
+def test_solution_has_no_grid_to_grid_oscillation():
+    problem, law = _linear_problem()
+    sol = solve(problem, law, max_iterations=200, tolerance=1e-10)
+    states = ma.rollout(problem.system, sol.law, problem.particles).states
+    u = np.einsum("kmn,ikn->ikm", np.asarray(sol.law.K), np.asarray(states)) + np.asarray(sol.law.v)[None]
+    assert float(grid_oscillation(jnp.asarray(u.mean(axis=0)))) < 0.1
+
+
+def test_checkpoint_resume_equals_uninterrupted(tmp_path):
+    problem, law = _linear_problem()
+    full = solve(problem, law, max_iterations=20, tolerance=1e-14)
+    ckpt = tmp_path / "ckpt.npz"
+    part = solve(problem, law, max_iterations=8, tolerance=1e-14, checkpoint=ckpt, checkpoint_every=4)
+    assert part.iterations == 8 and ckpt.exists()
+    resumed = solve(problem, law, max_iterations=20, tolerance=1e-14, resume=ckpt)
+    assert resumed.iterations == 20
+    assert np.array_equal(np.asarray(resumed.law.K), np.asarray(full.law.K))
+    assert np.array_equal(resumed.eta_history, full.eta_history)
+
+
+class _NaNBeyond:
+    """ẋ = Ax + Bu, but NaN wherever x1 > 1.5: a dynamics function that fails in part of the space."""
+
+    state_dim, control_dim = 2, 1
+
+    def __init__(self):
+        self.A = jnp.array([[0.0, 1.0], [-1.0, -0.2]])
+        self.B = jnp.array([[0.0], [1.0]])
+
+    def dynamics(self, x, u, t):
+        return jnp.where(x[0] > 1.5, jnp.nan, self.A @ x + self.B @ u)
+
+
+@pytest.mark.parametrize("method", ["gradient", "paper"])
+def test_nan_dynamics_give_rejected_steps_not_a_crash(method):
+    problem, law = _linear_problem()
+    problem = problem.replace(system=_NaNBeyond())
+    sol = solve(problem, law, method=method, optimizer="descent", step_size=1e3, max_iterations=4,
+                paper_update="corrected")
+    assert np.all(np.isfinite(sol.eta_history))
+    assert sol.nonfinite_trials > 0
+    assert np.all(np.diff(sol.eta_history) < 0)
+    assert sol.iterations >= 1
+
+
+def test_unstable_gains_stop_with_a_reason():
+    # Strongly destabilising gains with no room to halve: the solve stops, converged=False, a reason.
+    problem, law = _linear_problem(system=_NaNBeyond())
+    sol = solve(problem, law, optimizer="descent", step_size=1e6, max_halvings=2, max_iterations=3)
+    assert not sol.converged
+    assert "line search failed" in sol.status and "non-finite" in sol.status
+    assert sol.nonfinite_trials == 3
+
+
+def test_nonfinite_initial_law_is_reported():
+    problem, law = _linear_problem(system=_NaNBeyond())
+    law = law.replace(v=law.v + 100.0)  # drives every particle into the NaN region
+    with pytest.raises(ma.InputValueError, match="initial law gives a non-finite cost"):
+        solve(problem, law)
+
+
+def test_throw_raises_solve_error_when_not_converged():
+    problem, law = _linear_problem()
+    with pytest.raises(ma.SolveError, match="did not converge: reached max_iterations = 2"):
+        solve(problem, law, max_iterations=2, throw=True)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(method="newton"), "method must be one of 'gradient', 'paper'; got 'newton'"),
+        (dict(optimizer="adam"), "optimizer must be one of 'lbfgs', 'descent'"),
+        (dict(paper_update="flipped"), "paper_update must be one of"),
+        (dict(step_size=0.0), "step_size must be > 0"),
+        (dict(max_iterations=-1), "max_iterations must be >= 0"),
+        (dict(tolerance=float("nan")), "tolerance must be finite"),
+    ],
+)
+def test_solve_argument_validation(kwargs, match):
+    problem, law = _linear_problem()
+    with pytest.raises(ValueError, match=match):
+        solve(problem, law, **kwargs)
+
+
+def test_law_on_other_grid_is_rejected():
+    problem, law = _linear_problem()
+    other = ma.AffineLaw.constant(jnp.linspace(0, 2, 9), law.K[0], law.v[0])
+    with pytest.raises(ma.ShapeError, match="differs from the problem's"):
+        solve(problem, other)
+
+
+def test_paper_direction_matches_its_formula_on_a_linear_system():
+    # For ẋ = Ax + Bu and constant K, v: K̇ = K̈ = v̇ = v̈ = 0, so Δv = −ρBᵀλ_x + K(A + BK)f, ΔK = 0.
+    problem, law = _linear_problem()
+    dK, dv, q = paper_direction(problem, law)
+    assert float(jnp.max(jnp.abs(dK))) == 0.0
+    A, B = problem.system.A, problem.system.B
+    K = law.K[0]
+    f = q["f"]
+    expected = -q["rho"][:, None] * (q["costates"] @ B) + jnp.einsum("mn,kn->km", K, f @ (A + B @ K).T)
+    np.testing.assert_allclose(dv, expected, rtol=1e-12, atol=1e-12)
+    # Costate at t = T is ∇ of γ‖x_T − goal‖²; at earlier times the flow's sensitivity carries it.
+    np.testing.assert_allclose(q["costates"][-1], 2 * 50.0 * (q["states"][-1] - problem.goal), rtol=1e-12)
+    # ρ along the nominal path from the centre: ρ0(centre)·|det Φ|⁻¹, the closed-loop flow is linear.
+    rho0 = float(jnp.exp(problem.initial_density.log_pdf(problem.initial_density.mean)))
+    assert float(q["rho"][0]) == pytest.approx(rho0)
