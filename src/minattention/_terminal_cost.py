@@ -1,0 +1,212 @@
+"""Terminal costs of the attention functional, from densities or particles.
+
+Shapes: N particles, n states, p features; ``final_states [N, n]`` are the particles at ``T``.
+
+* :func:`density_matching_cost` — the paper's eq. (attn_cost) terminal term
+  ``∫ (ρ(x, T) − ψ(x))² dx`` for a Monte Carlo density on a grid (sparse, host side);
+* :func:`density_matching_cost_particles` — the same integral estimated from particles with
+  their characteristic densities (jax, differentiable);
+* :func:`expected_terminal_cost` — Section IV's ``γ ∫ ‖φ(x) − φ_f‖²_W ρ(x, T) dx`` estimated
+  as ``γ · mean_i ‖φ(x_i(T)) − φ_f‖²_W`` (jax, differentiable).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._checks import _is_tracer, as_float_array, check_positive, check_spd
+from .errors import InputValueError, ShapeError
+from .density._grid import StateGrid
+from .density._monte_carlo import MonteCarloDensity
+
+__all__ = [
+    "density_matching_cost",
+    "density_matching_cost_particles",
+    "expected_terminal_cost",
+    "grid_sq_integral",
+]
+
+
+def _chunked_pdf_sq_sum(target, centers_fn, total, chunk=1 << 16):
+    acc = 0.0
+    for start in range(0, total, chunk):
+        pts = centers_fn(start, min(total, start + chunk))
+        acc += float(jnp.sum(target.pdf(jnp.asarray(pts)) ** 2))
+    return acc
+
+
+def grid_sq_integral(target: Any, grid: StateGrid, *, max_cells: int = 2 * 10**6) -> float:
+    """Midpoint rule ``Σ_cells ψ(x_c)² |cell|`` over the cells that meet ψ's support box.
+
+    Needs a compactly supported ψ (``target.support`` not ``None``); only cells of ``grid``
+    count (the box is the domain of the integral). Refuses more than ``max_cells`` cells.
+    """
+    support = getattr(target, "support", None)
+    if support is None:
+        raise InputValueError(
+            f"{type(target).__name__} has no compact support, so ∫ψ² cannot be summed over the "
+            "grid cells; pass target_sq='analytic' (or a number)"
+        )
+    lo, hi = (np.asarray(s, dtype=float) for s in support)
+    first = np.floor((lo - grid.lower) / grid.spacing).astype(np.int64)
+    last = np.floor((hi - grid.lower) / grid.spacing).astype(np.int64)
+    first = np.clip(first, 0, grid.cells - 1)
+    last = np.clip(last, 0, grid.cells - 1)
+    if np.any(hi < grid.lower) or np.any(lo >= grid.upper):
+        return 0.0  # the support misses the box entirely
+    sizes = last - first + 1
+    total = int(np.prod(sizes, dtype=object))
+    if total > max_cells:
+        raise InputValueError(
+            f"ψ's support meets {total} grid cells > max_cells = {max_cells}; pass "
+            "target_sq='analytic' or raise max_cells"
+        )
+
+    def centers(a, b):
+        idx = np.stack(np.unravel_index(np.arange(a, b), tuple(sizes)), axis=-1) + first
+        return grid.lower + (idx + 0.5) * grid.spacing
+
+    return _chunked_pdf_sq_sum(target, centers, total) * grid.cell_volume
+
+
+def density_matching_cost(
+    density: MonteCarloDensity,
+    target: Any,
+    *,
+    time_index: int = -1,
+    target_sq: str | float = "grid",
+) -> float:
+    """``∫_X (ρ(x, t_k) − ψ(x))² dx`` for a Monte Carlo density on its grid.
+
+    ρ is piecewise constant on the cells (:class:`MonteCarloDensity`) and ψ is taken at the
+    cell centres, so the integral is the midpoint sum ``Σ_cells (ρ_c − ψ(x_c))² |cell|``. It is
+    computed sparsely without visiting empty cells:
+
+        Σ_occupied (ρ_c² − 2 ρ_c ψ(x_c)) |cell|  +  Ψ₂,
+
+    where ``Ψ₂ = ∫ψ²``. With ``target_sq="grid"`` (default) ``Ψ₂`` is the *same* midpoint sum
+    over every cell meeting ψ's support (:func:`grid_sq_integral`), which makes the result
+    exactly ``Σ_cells (ρ_c − ψ_c)² |cell| ≥ 0`` (0 when ρ equals ψ on the cells). With
+    ``"analytic"`` it is ``target.sq_integral()`` (the exact ``∫_{R^n} ψ²``; differs from the
+    grid sum by the midpoint-rule error and by ψ's mass outside the box); a number is used as
+    given. Mass outside the box (``density.outside``) is not part of the integral.
+
+    Note ``E[Σ ρ_c² |cell|]`` exceeds the true value by the Monte Carlo variance
+    ``Σ p_c(1 − p_c) / (N |cell|)``: the estimate is biased upward at small N.
+
+    Args:
+        density: the :class:`MonteCarloDensity`.
+        target: ψ, anything with ``pdf(x [..., n])`` (e.g. a SmoothedDelta at the goal state).
+        time_index: grid time k (default the last, T).
+        target_sq: ``"grid"``, ``"analytic"`` or a float.
+
+    Returns:
+        the cost (float).
+    """
+    if not isinstance(density, MonteCarloDensity):
+        raise TypeError(f"density must be a MonteCarloDensity, got {type(density).__name__}")
+    if not hasattr(target, "pdf"):
+        raise TypeError(f"target must have pdf(x), got {type(target).__name__}")
+    grid = density.grid
+    tdim = getattr(target, "state_dim", grid.state_dim)
+    if tdim != grid.state_dim:
+        raise ShapeError(f"target has n = {tdim} states but the grid has n = {grid.state_dim}")
+    cells, rho = density.cell_densities(time_index)
+    vol = grid.cell_volume
+    if cells.size:
+        psi = np.asarray(target.pdf(jnp.asarray(grid.linear_center(cells))))
+        occupied = float(np.sum(rho * rho - 2.0 * rho * psi) * vol)
+    else:
+        occupied = 0.0
+    if isinstance(target_sq, str):
+        if target_sq == "grid":
+            psi_sq = grid_sq_integral(target, grid)
+        elif target_sq == "analytic":
+            psi_sq = float(target.sq_integral())
+        else:
+            raise InputValueError(f"target_sq must be 'grid', 'analytic' or a number, got {target_sq!r}")
+    else:
+        psi_sq = check_positive(target_sq, "target_sq", minimum=0.0)
+    return occupied + psi_sq
+
+
+def density_matching_cost_particles(
+    final_states: Any,
+    final_densities: Any,
+    target: Any,
+    *,
+    target_sq: str | float = "analytic",
+) -> jax.Array:
+    """``∫ (ρ − ψ)² = E_ρ[ρ(X)] − 2 E_ρ[ψ(X)] + ∫ψ²`` from particles ``X_i ~ ρ(·, T)``.
+
+    Uses the particles' characteristic densities ``final_densities [N]`` (exact along each
+    particle) and ``final_states [N, n]``: ``mean_i ρ_i − 2 mean_i ψ(x_i) + ∫ψ²``, an unbiased
+    estimate, differentiable by jax (no grid). ``target_sq``: ``"analytic"``
+    (``target.sq_integral()``) or a number (e.g. :func:`grid_sq_integral`).
+    """
+    x = jnp.asarray(final_states, dtype=jnp.float64)
+    rho = jnp.asarray(final_densities, dtype=jnp.float64)
+    if x.ndim != 2 or rho.shape != (x.shape[0],):
+        raise ShapeError(
+            f"final_states must be [N, n] and final_densities [N], got shapes {tuple(x.shape)} and {tuple(rho.shape)}"
+        )
+    if isinstance(target_sq, str):
+        if target_sq != "analytic":
+            raise InputValueError(f"target_sq must be 'analytic' or a number, got {target_sq!r}")
+        psi_sq = target.sq_integral()
+    else:
+        psi_sq = target_sq
+    return jnp.mean(rho) - 2.0 * jnp.mean(target.pdf(x)) + psi_sq
+
+
+def expected_terminal_cost(
+    final_states: Any,
+    feature_fn: Callable[[jax.Array], jax.Array] | None,
+    target: Any,
+    *,
+    gamma: float = 1.0,
+    weight: Any = None,
+) -> jax.Array:
+    """``γ ∫ ‖φ(x) − φ_f‖²_W ρ(x, T) dx ≈ γ · mean_i (φ(x_i) − φ_f)ᵀ W (φ(x_i) − φ_f)``.
+
+    The particles ``x_i(T) ~ ρ(·, T)`` are the rollout's final states, so the Monte Carlo mean
+    estimates the density-weighted integral without a grid (Section IV's terminal term).
+
+    Args:
+        final_states: [N, n] particles at the final time.
+        feature_fn: φ, mapping one state [n] to features [p] (e.g. ``TwoLinkArm.end_effector``,
+            hand (X, Y, Ẋ, Ẏ)); ``None`` for the identity. It is ``vmap``-ed over particles.
+        target: φ_f [p].
+        gamma: γ >= 0 (the paper uses 1e6).
+        weight: W [p, p] symmetric positive semi-definite, default identity (e.g. a P_f).
+
+    Returns:
+        scalar (jax; differentiable in the states, hence in the law through the rollout).
+    """
+    x = jnp.asarray(final_states, dtype=jnp.float64) if not _is_tracer(final_states) else final_states
+    if x.ndim != 2:
+        raise ShapeError(f"final_states must have shape [N, n], got shape {tuple(x.shape)}; use states[:, -1]")
+    feats = x if feature_fn is None else jax.vmap(feature_fn)(x)
+    if feats.ndim != 2:
+        raise ShapeError(f"feature_fn must map a state [n] to a vector [p], got output shape {tuple(feats.shape[1:])}")
+    p = feats.shape[1]
+    target = as_float_array(target, "target")
+    if tuple(target.shape) != (p,):
+        raise ShapeError(f"target must have shape ({p},) like the features, got shape {tuple(target.shape)}")
+    if not _is_tracer(gamma):
+        gamma = check_positive(gamma, "gamma", minimum=0.0)
+    d = feats - target
+    if weight is None:
+        sq = jnp.sum(d * d, axis=1)
+    else:
+        if not _is_tracer(weight):
+            w = check_spd(weight, "weight", semi=True)
+            if w.shape != (p, p):
+                raise ShapeError(f"weight must have shape ({p}, {p}), got shape {w.shape}")
+            weight = jnp.asarray(w)
+        sq = jnp.einsum("ip,pq,iq->i", d, weight, d)
+    return gamma * jnp.mean(sq)
