@@ -53,15 +53,14 @@ def batch_lq_solution(Ad, Bd, x0, target, P, Q, R, dt, T):
     return U.reshape(T, m)
 
 
-def test_lq_problem_converges_in_one_iteration_to_the_lq_solution():
-    rng = np.random.default_rng(10)
+def _lq_problem(seed):
+    rng = np.random.default_rng(seed)
     n, m, T, dt = 3, 2, 15, 0.1
     A, B = rng.normal(size=(n, n)) * 0.5, rng.normal(size=(n, m))
-    Q, R, P = np.diag([1.0, 0.5, 2.0]), np.diag([0.3, 0.7]), 50.0 * np.eye(n)
+    Q, R, P = np.diag(rng.uniform(0.5, 2.0, n)), np.diag(rng.uniform(0.2, 1.0, m)), 50.0 * np.eye(n)
     x0, target = rng.normal(size=n), rng.normal(size=n)
     ts = np.linspace(0.0, dt * T, T + 1)
-    res = ilqr(
-        ma.LinearSystem(A, B), ts, x0,
+    kwargs = dict(
         terminal_cost=Partial(quad_terminal, jnp.asarray(target), jnp.asarray(P)),
         control_cost_weight=R,
         running_state_cost=Partial(quad_running, jnp.asarray(Q)),
@@ -69,12 +68,30 @@ def test_lq_problem_converges_in_one_iteration_to_the_lq_solution():
     )
     Ad, Bd = rk4_discretisation(A, B, dt)
     U_lq = batch_lq_solution(Ad, Bd, x0, target, P, Q, R, dt, T)
+    return ma.LinearSystem(A, B), ts, x0, kwargs, U_lq
+
+
+def test_lq_problem_converges_in_one_iteration_to_the_lq_solution():
+    system, ts, x0, kwargs, U_lq = _lq_problem(10)
+    res = ilqr(system, ts, x0, **kwargs)
     assert res.converged and res.iterations == 1, res.status
     assert res.step_size_history[1] == 1.0 and res.regularization_history[1] == 0.0
     np.testing.assert_allclose(res.controls, U_lq, rtol=1e-8, atol=1e-10)
     assert res.cost_history[1] < res.cost_history[0]
     assert res.grad_norm_history[-1] < 1e-9 * res.cost
-    assert res.states.shape == (T + 1, n) and res.controls.shape == (T, m)
+    assert res.states.shape == (16, 3) and res.controls.shape == (15, 2)
+
+
+def test_solver_compiles_once_for_new_matrices_goals_and_weights():
+    from minattention.ilqr import _solve  # the compiled solve (one while_loop)
+
+    system, ts, x0, kwargs, _ = _lq_problem(13)
+    ilqr(system, ts, x0, **kwargs)
+    size = _solve._cache_size()
+    system, ts, x0, kwargs, U_lq = _lq_problem(14)  # new A, B, Q, R, P, target, x0
+    res = ilqr(system, ts * 1.5, x0, **kwargs)  # and a new grid of the same size
+    assert _solve._cache_size() == size
+    assert res.converged and res.iterations == 1
 
 
 def test_adjoint_gradient_equals_finite_differences_on_the_arm():
@@ -112,7 +129,7 @@ def test_open_loop_rollout_is_the_simulate_rollout_with_zero_gain():
     ts = np.linspace(0.0, 0.125, T + 1)
     U = rng.normal(size=(T, 2))
     x0 = np.array([0.1, 0.2, 0.0, 0.0])
-    for substeps in (1, 3):
+    for substeps in (2,):  # substeps = 1 is checked against the iLQR states in test_initial_law
         X = open_loop_rollout(arm, ts, x0, U, substeps=substeps)
         law = ma.AffineLaw(ts, np.zeros((T + 1, 2, 4)), np.concatenate([U, U[-1:]]))
         ref = ma.rollout(arm, law, x0, substeps=substeps)
@@ -133,26 +150,10 @@ def test_line_search_rejects_non_finite_trials():
     assert np.isfinite(res.cost) and np.all(np.isfinite(res.states))
     assert np.all(np.diff(res.cost_history) <= 0.0)
     assert res.step_size_history[1] == 0.5  # α = 1 gave NaN and was rejected
+    assert np.any(res.step_size_history[1:] == 0.0) and res.regularization_history.max() > 0.0  # LM kicked in
+    assert not res.converged  # the optimum lies in the NaN region: no false convergence
     assert float(res.states[-1, 0]) <= 1.5
     assert res.cost < res.cost_history[0]
-
-
-def _to_target(target, x):
-    return 10.0 * jnp.sum((x - target) ** 2)
-
-
-def test_solver_compiles_once_for_new_goals_and_weights():
-    from minattention.ilqr import _solve  # the compiled solve (one while_loop)
-
-    sys = ma.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
-    ts = np.linspace(0.0, 1.0, 11)
-    first = ilqr(sys, ts, [0.0, 0.0], terminal_cost=Partial(_to_target, jnp.array([1.0, 0.0])), control_cost_weight=[[1.0]])
-    size = _solve._cache_size()
-    other = ma.LinearSystem([[0.0, 1.0], [-1.0, 0.0]], [[0.0], [2.0]])  # new matrices: traced, not compiled in
-    second = ilqr(other, ts * 2, [0.5, 0.0], terminal_cost=Partial(_to_target, jnp.array([-1.0, 0.5])), control_cost_weight=[[2.0]])
-    assert _solve._cache_size() == size
-    assert first.converged and second.converged
-    assert first.iterations == 1 and second.iterations == 1  # LQ: one Newton step each
 
 
 @dataclass(frozen=True)

@@ -76,9 +76,9 @@ def test_scalar_discrete_closed_form():
 def test_scalar_continuous_closed_form():
     # −ṗ = 2ap − b²p²/r: w = 1/p obeys ẇ = 2aw − b²/r.
     a, b, r, p_f, T = 0.7, 1.3, 0.2, 5.0, 2.0
-    ts = np.linspace(0.0, T, 21)
+    ts = np.linspace(0.0, T, 31)
     res = tvlqr(
-        ma.LinearSystem([[a]], [[b]]), ts, *zero_reference(20, 1, 1), P_f=[[p_f]], R=[[r]],
+        ma.LinearSystem([[a]], [[b]]), ts, *zero_reference(30, 1, 1), P_f=[[p_f]], R=[[r]],
         method="continuous",
     )
     c = b**2 / (2 * a * r)
@@ -92,23 +92,21 @@ def test_continuous_long_horizon_reaches_the_care_solution():
     n, m = 3, 2
     A, B = random_system(rng, n, m)
     Q, R = np.eye(n), np.diag([0.5, 1.5])
-    ts = np.linspace(0.0, 15.0, 301)
-    res = tvlqr(ma.LinearSystem(A, B), ts, *zero_reference(300, n, m), P_f=np.eye(n), R=R, Q=Q, method="continuous")
+    ts = np.linspace(0.0, 20.0, 401)
+    res = tvlqr(ma.LinearSystem(A, B), ts, *zero_reference(400, n, m), P_f=np.eye(n), R=R, Q=Q, method="continuous")
     P_inf = scipy.linalg.solve_continuous_are(A, B, Q, R)
     np.testing.assert_allclose(res.P[0], P_inf, rtol=1e-7)
     np.testing.assert_allclose(res.K[0], -np.linalg.solve(R, B.T @ P_inf), rtol=1e-7, atol=1e-9)
 
 
 def test_discrete_gain_converges_to_continuous_at_first_order():
-    rng = np.random.default_rng(3)
-    A, B = random_system(rng, 2, 1)
-    kw = dict(P_f=np.eye(2) * 2.0, R=[[0.3]], Q=np.eye(2))
+    kw = dict(P_f=[[2.0]], R=[[0.3]], Q=[[1.0]])
+    sys = ma.LinearSystem([[0.7]], [[1.3]])
     errors = []
-    for T in (40, 80):
-        ts = np.linspace(0.0, 1.0, T + 1)
-        sys = ma.LinearSystem(A, B)
-        Kd = tvlqr(sys, ts, *zero_reference(T, 2, 1), **kw).K[0]
-        Kc = tvlqr(sys, ts, *zero_reference(T, 2, 1), method="continuous", **kw).K[0]
+    for T in (30, 60):
+        ts = np.linspace(0.0, 1.5, T + 1)
+        Kd = tvlqr(sys, ts, *zero_reference(T, 1, 1), **kw).K[0]
+        Kc = tvlqr(sys, ts, *zero_reference(T, 1, 1), method="continuous", **kw).K[0]
         errors.append(np.max(np.abs(Kd - Kc)))
     assert errors[1] < errors[0]
     assert 1.6 < errors[0] / errors[1] < 2.4  # first order in Δt
@@ -117,8 +115,8 @@ def test_discrete_gain_converges_to_continuous_at_first_order():
 def test_law_reproduces_reference_controls_and_last_point():
     rng = np.random.default_rng(4)
     A, B = random_system(rng, 3, 2)
-    T = 12
-    ts = np.linspace(0.0, 0.6, T + 1)
+    T = 400  # the DARE/CARE tests' size: same compiled code
+    ts = np.linspace(0.0, 20.0, T + 1)
     X, U = rng.normal(size=(T + 1, 3)), rng.normal(size=(T, 2))
     for method in ("discrete", "continuous"):
         res = tvlqr(ma.LinearSystem(A, B), ts, X, U, P_f=np.eye(3) * 10, R=np.eye(2), method=method)
@@ -133,8 +131,8 @@ def test_law_reproduces_reference_controls_and_last_point():
 
 def test_arm_defaults_are_the_printed_weights():
     arm = ma.TwoLinkArm()
-    T = 4
-    ts = np.linspace(0.0, 0.05, T + 1)
+    T = 40  # the paper's grid (shares compiled code with the initial-law tests)
+    ts = np.linspace(0.0, 0.5, T + 1)
     X, U = np.zeros((T + 1, 4)), np.zeros((T, 2))
     res = tvlqr(arm, ts, X, U)
     np.testing.assert_allclose(res.P[-1], ARM_P_F_PRINTED)

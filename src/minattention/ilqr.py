@@ -283,6 +283,7 @@ class _LoopState(NamedTuple):
     mu: jax.Array
     it: jax.Array
     status: jax.Array
+    pending: jax.Array  # status to report once the gradient at the new nominal is recorded
     costs: jax.Array
     gnorms: jax.Array
     mus: jax.Array
@@ -296,7 +297,7 @@ def _solve(problem: _Problem, U0, opts: _Options, substeps: int, max_iterations:
     nan_hist = jnp.full((max_iterations + 1,), jnp.nan, dtype=J0.dtype)
     init = _LoopState(
         X0, U0, J0, opts.mu_init, jnp.array(0, jnp.int32),
-        jnp.where(jnp.isfinite(J0), _RUNNING, _BADINIT).astype(jnp.int32),
+        jnp.where(jnp.isfinite(J0), _RUNNING, _BADINIT).astype(jnp.int32), jnp.array(_RUNNING, jnp.int32),
         nan_hist.at[0].set(J0), nan_hist, nan_hist.at[0].set(opts.mu_init), nan_hist.at[0].set(0.0),
     )
 
@@ -313,7 +314,8 @@ def _solve(problem: _Problem, U0, opts: _Options, substeps: int, max_iterations:
         def iterate(_):
             k, K, dv1, dv2, bp_ok = _backward_pass(lin, s.mu)
             # Predicted decrease of the full step; with μ = 0 and convex Q_uu it is ½ Quᵀ Quu⁻¹ Qu.
-            predicted_small = bp_ok & (-(dv1 + dv2) <= opts.tolerance * scale)
+            # Only an unregularised prediction counts: a large μ shrinks it artificially.
+            predicted_small = bp_ok & (s.mu <= opts.mu_min) & (-(dv1 + dv2) <= opts.tolerance * scale)
 
             def ls_cond(c):
                 i, accepted, *_ = c
@@ -344,29 +346,27 @@ def _solve(problem: _Problem, U0, opts: _Options, substeps: int, max_iterations:
             mu = jnp.where(accepted, mu_down, jnp.where(predicted_small, s.mu, mu_up))
             it = s.it + 1
             rel_small = accepted & ((s.J - Jn) <= opts.tolerance * scale)
-            status = jnp.select(
-                [predicted_small, rel_small, mu > opts.mu_max, it >= max_iterations],
-                [_EXPECTED, _RELCOST, _MUMAX, _MAXITER],
-                _RUNNING,
+            # Exits found here are reported by the next pass, after it has recorded the gradient at
+            # the new nominal (so the linearisation is compiled once, inside the loop).
+            pending = jnp.select(
+                [rel_small, mu > opts.mu_max, it >= max_iterations], [_RELCOST, _MUMAX, _MAXITER], _RUNNING
             ).astype(jnp.int32)
+            status = jnp.where(predicted_small, _EXPECTED, _RUNNING).astype(jnp.int32)
             # A predicted-small exit is no iteration (nothing was tried): keep the histories.
             it = jnp.where(predicted_small, s.it, it).astype(jnp.int32)
             keep = lambda hist, val: hist.at[it].set(jnp.where(predicted_small, hist[it], val))
             return _LoopState(
-                Xn, Un, Jn, mu, it, status,
+                Xn, Un, Jn, mu, it, status, pending,
                 keep(s.costs, Jn), gnorms, keep(s.mus, mu), keep(s.alphas, alpha),
             )
 
         def stop(_):
-            return s._replace(status=jnp.array(_GRAD, jnp.int32), gnorms=gnorms)
+            status = jnp.where(grad_small, _GRAD, s.pending).astype(jnp.int32)
+            return s._replace(status=status, gnorms=gnorms)
 
-        return jax.lax.cond(grad_small, stop, iterate, None)
+        return jax.lax.cond(grad_small | (s.pending != _RUNNING), stop, iterate, None)
 
-    final = jax.lax.while_loop(cond, body, init)
-    # The gradient at the returned controls (for the history's last entry).
-    lin = _linearize(problem, substeps, final.X, final.U)
-    gnorm = jnp.max(jnp.abs(_adjoint_gradient(lin)))
-    return final._replace(gnorms=final.gnorms.at[final.it].set(gnorm))
+    return jax.lax.while_loop(cond, body, init)
 
 
 # ----------------------------------------------------------------------------- input handling
