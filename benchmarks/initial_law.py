@@ -1,0 +1,152 @@
+"""Benchmark of the initial law (issue 3): iLQR reference + TV-LQR gains for Experiments 1 and 2.
+
+Prints, per experiment and elbow: iLQR compile and run time (run = a second identical call),
+iterations, terminal end-effector error, TV-LQR compile/run time, ‖K0(t)‖ and ‖v0(t)‖ at the
+start, middle and end of the grid; then the P_f comparison (NOTES.md, "P_f ordering"): spread
+of the terminal hand error of closed-loop rollouts of particles drawn from the paper's initial
+density around x_init (cosine kernel, half-width 4 cells of 10/256 rad and 600/256 rad/s).
+
+    .venv/bin/python benchmarks/initial_law.py [--gravity 9.81] [--particles 2000] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jax.tree_util import Partial
+
+import minattention as ma
+from minattention.ilqr import ilqr
+from minattention.init import (
+    DEFAULT_TERMINAL_WEIGHT,
+    DEFAULT_TS,
+    P_F_READINGS,
+    hand_error_cost,
+    initial_law,
+    inverse_dynamics_controls,
+)
+from minattention.lqr import ARM_P_F_POSITION, ARM_R, tvlqr
+
+EXPERIMENTS = {
+    1: (np.array([0.0, 0.0, 0.0, 0.0]), np.array([-0.26, 0.40, 0.0, 0.0])),
+    2: (np.array([0.1, -0.1, 0.0, 0.0]), np.array([-0.32, 0.27, 0.0, 0.0])),
+}
+HALF_WIDTH = np.array([4 * 10 / 256] * 2 + [4 * 600 / 256] * 2)  # rad, rad/s
+
+
+def cosine_kernel_particles(x_center: np.ndarray, n: int, rng: np.random.Generator, scale: float = 1.0):
+    """n samples [n, 4] of the tensor-product cosine kernel (1 + cos(π r / w)) / 2w around x_center."""
+    w = HALF_WIDTH * scale
+    out = np.empty((0, 4))
+    while out.shape[0] < n:
+        r = rng.uniform(-1.0, 1.0, size=(4 * n, 4))
+        keep = np.all(rng.uniform(size=r.shape) < 0.5 * (1.0 + np.cos(np.pi * r)), axis=1)
+        out = np.concatenate([out, r[keep]], axis=0)
+    return x_center + out[:n] * w
+
+
+def timed(fn, *args, **kwargs):
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    jax.block_until_ready(jax.tree_util.tree_leaves(out))
+    return out, time.perf_counter() - t0
+
+
+def norms_at(values: np.ndarray) -> str:
+    T = values.shape[0] - 1
+    idx = [0, T // 2, T - 1, T]
+    return ", ".join(f"t={DEFAULT_TS[i]:.4f}: {values[i]:.4g}" for i in idx)
+
+
+def warm_start(arm, x0, goal, elbow):
+    """The minimum-jerk / inverse-dynamics controls initial_law starts iLQR from."""
+    x_goal = np.asarray(arm.inverse_kinematics(goal, elbow=elbow))
+    x_goal[0] = x0[0] + np.remainder(x_goal[0] - x0[0] + np.pi, 2 * np.pi) - np.pi
+    return inverse_dynamics_controls(arm, DEFAULT_TS, x0, x_goal)
+
+
+def timing_section(arm) -> None:
+    print(f"== timings (g = {arm.params.gravity}) on {jax.devices()[0].device_kind}; 'first' includes "
+          "tracing + compilation when the shapes/functions are new, 'run' is a second identical call")
+    for exp, (x0, goal) in EXPERIMENTS.items():
+        for elbow in ("down", "up"):
+            u0 = warm_start(arm, x0, goal, elbow)
+            term = Partial(hand_error_cost, arm, jnp.asarray(goal), jnp.asarray(DEFAULT_TERMINAL_WEIGHT))
+            call = lambda: ilqr(
+                arm, DEFAULT_TS, x0, terminal_cost=term, control_cost_weight=ARM_R, controls_init=u0
+            )
+            _, t_first = timed(call)
+            ref, t_run = timed(call)
+            lq = lambda: tvlqr(arm, DEFAULT_TS, ref.states, ref.controls, P_f=ARM_P_F_POSITION, R=ARM_R)
+            _, tl_first = timed(lq)
+            law, tl_run = timed(lq)
+            K = np.linalg.norm(np.asarray(law.law.K), axis=(1, 2))
+            v = np.linalg.norm(np.asarray(law.law.v), axis=1)
+            err = np.asarray(arm.end_effector(ref.states[-1])) - goal
+            print(
+                f"Exp {exp} elbow {elbow:4s}: iLQR {ref.iterations} it ({ref.status}); "
+                f"first {t_first:.3f} s, run {t_run * 1e3:.1f} ms | "
+                f"TV-LQR first {tl_first:.3f} s, run {tl_run * 1e3:.2f} ms"
+            )
+            print(
+                f"    cost {ref.cost:.5g}; terminal |pos err| = {np.linalg.norm(err[:2]) * 1e3:.4f} mm, "
+                f"|vel err| = {np.linalg.norm(err[2:]) * 1e3:.4f} mm/s"
+            )
+            print(f"    ‖K0‖_F (P_f 'position'): {norms_at(K)}")
+            print(f"    ‖v0‖   (P_f 'position'): {norms_at(v)}")
+    for exp, (x0, goal) in EXPERIMENTS.items():
+        for elbow in ("down", "up"):
+            res = initial_law(arm, x0, goal, elbow=elbow)
+            print(
+                f"Exp {exp} elbow {elbow:4s}: joint excursion {np.round(res.joint_excursion, 3)} rad, "
+                f"travel {np.round(res.joint_travel, 3)} rad, |final joint error| "
+                f"{np.abs(res.joint_goal_error[:2]).max():.2e} rad, extra turn: {res.extra_turn}"
+            )
+
+
+def pf_section(arm, n_particles: int, seed: int, scale: float) -> None:
+    print(
+        f"== P_f readings: terminal hand error of {n_particles} closed-loop particles "
+        f"(cosine kernel x {scale:g} around x_init, half-widths {np.round(HALF_WIDTH * scale, 4)}), "
+        f"g = {arm.params.gravity}, elbow down"
+    )
+    print("   reading        method      |pos err| mean / p95 / max (mm)     |vel err| mean / p95 / max (mm/s)   pos std (mm)")
+    for exp, (x0, goal) in EXPERIMENTS.items():
+        rng = np.random.default_rng(seed + exp)
+        particles = jnp.asarray(cosine_kernel_particles(x0, n_particles, rng, scale))
+        for reading in P_F_READINGS:
+            for method in ("discrete", "continuous"):
+                if method == "continuous" and reading != "position":
+                    continue
+                res = initial_law(arm, x0, goal, P_f=reading, lqr_method=method)
+                out = ma.rollout(arm, res.law, particles)
+                hand = np.asarray(arm.end_effector(out.states[:, -1]))
+                pos = np.linalg.norm(hand[:, :2] - goal[:2], axis=1) * 1e3
+                vel = np.linalg.norm(hand[:, 2:] - goal[2:], axis=1) * 1e3
+                std = np.sqrt(np.sum(np.var(hand[:, :2], axis=0))) * 1e3
+                fin = np.isfinite(pos)
+                stats = lambda a: f"{np.mean(a):9.3g} / {np.percentile(a, 95):9.3g} / {np.max(a):9.3g}" if np.all(np.isfinite(a)) else f"non-finite in {np.sum(~np.isfinite(a))} particles"
+                print(f"Exp {exp} {reading:12s} {method:10s}  {stats(pos)}    {stats(vel)}    {std if fin.all() else float('nan'):.3g}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--gravity", type=float, default=0.0)
+    parser.add_argument("--particles", type=int, default=2000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scale", type=float, default=1.0, help="scale of the particle cloud")
+    parser.add_argument("--skip-pf", action="store_true")
+    args = parser.parse_args()
+    arm = ma.TwoLinkArm(gravity=args.gravity)
+    timing_section(arm)
+    if not args.skip_pf:
+        pf_section(arm, args.particles, args.seed, args.scale)
+
+
+if __name__ == "__main__":
+    main()
