@@ -164,12 +164,12 @@ def test_empirical_density():
     q = np.random.default_rng(5).normal(size=(9, 2))
     np.testing.assert_allclose(np.asarray(rho.log_pdf(q)), kde.logpdf(q.T), rtol=1e-10)
     assert float(rho.sq_integral()) == pytest.approx(kde.integrate_kde(kde), rel=1e-10)
-    draws = np.asarray(rho.sample(jax.random.key(6), 1000))
+    draws = np.asarray(rho.sample(jax.random.key(6), NUM))
     # Resampling: every draw is one of the samples.
-    assert np.all(np.any(np.all(draws[:, None, :] == pts[None], axis=-1), axis=1))
+    assert np.all(np.any(np.all(draws[:1000, None, :] == pts[None], axis=-1), axis=1))
     np.testing.assert_allclose(np.asarray(rho.mean), pts.mean(0), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(rho.covariance), np.cov(pts.T, ddof=0), rtol=1e-12)
-    _check_moments(rho.sample(jax.random.key(7), NUM), pts.mean(0), np.cov(pts.T, ddof=0))
+    _check_moments(draws, pts.mean(0), np.cov(pts.T, ddof=0))
     with pytest.raises(ValueError, match=r"the KDE log_pdf needs more samples than states \(M > n\), got M = 2, n = 2"):
         EmpiricalDensity(pts[:2]).log_pdf(q)
 

@@ -72,7 +72,7 @@ def test_analytic_values():
 
 
 def test_kernel_gradients_finite_everywhere():
-    g = jax.vmap(jax.grad(lambda r: peskin4_kernel(r)))
+    g = jax.jit(jax.vmap(jax.grad(lambda r: peskin4_kernel(r))))
     r = np.linspace(-2.5, 2.5, 101)
     assert np.all(np.isfinite(np.asarray(g(r))))
     # Derivative is continuous at r = 0 (both sides 0) and at the support edge.

@@ -79,7 +79,7 @@ def test_density_matching_converges_to_the_exact_integral():
     rho, psi = GaussianDensity(m1, S1), GaussianDensity(m2, S2)
     cross = float(GaussianDensity(m2, S1 + S2).pdf(m1))
     exact = float(rho.sq_integral()) - 2 * cross + float(psi.sq_integral())
-    x = rho.sample(jax.random.key(3), 200_000)
+    x = rho.sample(jax.random.key(3), 100_000)
     # Particle estimate with the exact densities at the particles (what characteristics give).
     est = float(density_matching_cost_particles(x, rho.pdf(x), psi))
     assert est == pytest.approx(exact, rel=0.02)
@@ -88,7 +88,7 @@ def test_density_matching_converges_to_the_exact_integral():
     mc = count_particles(np.asarray(x), grid)
     grid_est = density_matching_cost(mc, psi, target_sq="analytic")
     # E[Σ ρ_c² |cell|] = Σ (p_c² + p_c (1 − p_c)/N) / |cell|: the upward bias is ≤ 1/(N |cell|).
-    bias = 1.0 / (200_000 * grid.cell_volume)
+    bias = 1.0 / (100_000 * grid.cell_volume)
     print(f"exact {exact:.5f} particle {est:.5f} grid {grid_est:.5f} bias bound {bias:.5f}")
     assert exact - 0.02 * exact <= grid_est <= exact + bias + 0.02 * exact
 
@@ -130,7 +130,7 @@ def test_particle_costs_are_differentiable_through_a_rollout():
         )
 
     v0 = jnp.full((4, 1), 0.5)
-    jac = jax.jacobian(costs)(v0)
+    jac = jax.jacfwd(costs)(v0)
     for k in range(3):
         e = np.zeros((4, 1))
         e[k, 0] = 1e-6

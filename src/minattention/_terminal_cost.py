@@ -12,6 +12,7 @@ Shapes: N particles, n states, p features; ``final_states [N, n]`` are the parti
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, Callable
 
 import jax
@@ -190,7 +191,7 @@ def expected_terminal_cost(
     x = jnp.asarray(final_states, dtype=jnp.float64) if not _is_tracer(final_states) else final_states
     if x.ndim != 2:
         raise ShapeError(f"final_states must have shape [N, n], got shape {tuple(x.shape)}; use states[:, -1]")
-    feats = x if feature_fn is None else jax.vmap(feature_fn)(x)
+    feats = jax.eval_shape(lambda y: y if feature_fn is None else jax.vmap(feature_fn)(y), x)
     if feats.ndim != 2:
         raise ShapeError(f"feature_fn must map a state [n] to a vector [p], got output shape {tuple(feats.shape[1:])}")
     p = feats.shape[1]
@@ -199,14 +200,21 @@ def expected_terminal_cost(
         raise ShapeError(f"target must have shape ({p},) like the features, got shape {tuple(target.shape)}")
     if not _is_tracer(gamma):
         gamma = check_positive(gamma, "gamma", minimum=0.0)
+    if weight is not None and not _is_tracer(weight):
+        w = check_spd(weight, "weight", semi=True)
+        if w.shape != (p, p):
+            raise ShapeError(f"weight must have shape ({p}, {p}), got shape {w.shape}")
+        weight = jnp.asarray(w)
+    return _expected_cost(x, target, gamma, weight, feature_fn)
+
+
+@partial(jax.jit, static_argnums=(4,))
+def _expected_cost(x, target, gamma, weight, feature_fn):
+    # Jitted with φ static so that eager calls compile once instead of op by op.
+    feats = x if feature_fn is None else jax.vmap(feature_fn)(x)
     d = feats - target
     if weight is None:
         sq = jnp.sum(d * d, axis=1)
     else:
-        if not _is_tracer(weight):
-            w = check_spd(weight, "weight", semi=True)
-            if w.shape != (p, p):
-                raise ShapeError(f"weight must have shape ({p}, {p}), got shape {w.shape}")
-            weight = jnp.asarray(w)
         sq = jnp.einsum("ip,pq,iq->i", d, weight, d)
     return gamma * jnp.mean(sq)

@@ -481,6 +481,28 @@ def _kde_log_pdf(samples, chol, x):
     return out.reshape(x.shape[:-1])
 
 
+@jax.jit
+def _kde_chol(samples, factor):
+    n = samples.shape[1]
+    cov = jnp.cov(samples, rowvar=False, ddof=1).reshape(n, n)
+    return jnp.linalg.cholesky(factor**2 * cov)
+
+
+@jax.jit
+def _kde_sq_integral(samples, chol):
+    m, n = samples.shape
+    chol = chol * math.sqrt(2.0)  # the convolution of two kernels N(0, H) is N(0, 2H)
+    zs = jax.scipy.linalg.solve_triangular(chol, samples.T, lower=True).T
+    log_norm = -0.5 * n * math.log(2.0 * math.pi) - jnp.sum(jnp.log(jnp.diag(chol)))
+    row = lambda z: jax.scipy.special.logsumexp(-0.5 * jnp.sum((zs - z) ** 2, axis=1))
+    return jnp.exp(jax.scipy.special.logsumexp(jax.lax.map(row, zs)) + log_norm - 2.0 * math.log(m))
+
+
+@partial(jax.jit, static_argnums=(2,))
+def _resample(key, samples, num):
+    return samples[jax.random.randint(key, (num,), 0, samples.shape[0])]
+
+
 # ---------------------------------------------------------------------------------------------
 @jax.tree_util.register_pytree_node_class
 class EmpiricalDensity(InitialDensity):
@@ -540,8 +562,7 @@ class EmpiricalDensity(InitialDensity):
         m, n = self._samples.shape
         if m <= n:
             raise InputValueError(f"the KDE log_pdf needs more samples than states (M > n), got M = {m}, n = {n}")
-        cov = jnp.cov(self._samples, rowvar=False, ddof=1).reshape(n, n)
-        chol = jnp.linalg.cholesky(self._factor**2 * cov)
+        chol = _kde_chol(self._samples, self._factor)
         if not _is_tracer(chol) and not bool(jnp.all(jnp.isfinite(chol))):
             raise InputValueError("the samples' covariance is singular; the KDE log_pdf is undefined")
         return chol
@@ -552,9 +573,7 @@ class EmpiricalDensity(InitialDensity):
 
     def sample(self, key: jax.Array, num: int) -> jax.Array:
         _check_key(key)
-        num = _check_num(num)
-        idx = jax.random.randint(key, (num,), 0, self._samples.shape[0])
-        return self._samples[idx]
+        return _resample(key, self._samples, _check_num(num))
 
     @property
     def mean(self) -> jax.Array:
@@ -567,12 +586,7 @@ class EmpiricalDensity(InitialDensity):
 
     def sq_integral(self) -> float:
         """``∫ KDE² = (1/M²) Σ_ij N(x_i − x_j; 0, 2H)`` (O(M²) work, O(M) memory)."""
-        m, n = self._samples.shape
-        chol = self._kde_chol() * math.sqrt(2.0)
-        zs = jax.scipy.linalg.solve_triangular(chol, self._samples.T, lower=True).T
-        log_norm = -0.5 * n * math.log(2.0 * math.pi) - jnp.sum(jnp.log(jnp.diag(chol)))
-        row = lambda z: jax.scipy.special.logsumexp(-0.5 * jnp.sum((zs - z) ** 2, axis=1))
-        return jnp.exp(jax.scipy.special.logsumexp(jax.lax.map(row, zs)) + log_norm - 2.0 * math.log(m))
+        return _kde_sq_integral(self._samples, self._kde_chol())
 
 
 # ---------------------------------------------------------------------------------------------
