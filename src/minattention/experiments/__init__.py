@@ -1,0 +1,53 @@
+"""The paper's experiments as data, and the loader/validator of experiment TOML files.
+
+``experiment1.toml`` and ``experiment2.toml`` (shipped with the package) are Section IV's two
+experiments; user configurations use the same format (see :mod:`._config`).
+
+>>> from minattention.experiments import experiment_config, build_experiment
+>>> cfg = experiment_config(1)
+>>> built = build_experiment(cfg)          # system, rho0, AttentionProblem, initial-law kwargs
+"""
+
+from ._config import (
+    SHIPPED_EXPERIMENTS,
+    ArmConfig,
+    BuiltExperiment,
+    CostConfig,
+    DensityConfig,
+    ExperimentConfig,
+    GridConfig,
+    InitialLawConfig,
+    SolverConfig,
+    TaskConfig,
+    build_experiment,
+    config_from_dict,
+    config_hash,
+    config_to_dict,
+    experiment_config,
+    experiment_path,
+    load_config,
+    parse_config,
+    with_overrides,
+)
+
+__all__ = [
+    "SHIPPED_EXPERIMENTS",
+    "ArmConfig",
+    "BuiltExperiment",
+    "CostConfig",
+    "DensityConfig",
+    "ExperimentConfig",
+    "GridConfig",
+    "InitialLawConfig",
+    "SolverConfig",
+    "TaskConfig",
+    "build_experiment",
+    "config_from_dict",
+    "config_hash",
+    "config_to_dict",
+    "experiment_config",
+    "experiment_path",
+    "load_config",
+    "parse_config",
+    "with_overrides",
+]
