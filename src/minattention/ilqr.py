@@ -49,7 +49,7 @@ import numpy as np
 from jax.scipy.linalg import cho_solve
 from jax.tree_util import Partial
 
-from ._checks import as_float_array, check_positive, check_shape, check_spd
+from ._checks import as_float_array, check_positive, check_spd
 from .errors import InputValueError, ShapeError, SolveError
 from .law import check_time_grid
 from .simulate import step

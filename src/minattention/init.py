@@ -61,7 +61,7 @@ from jax.tree_util import Partial
 
 from ._checks import as_float_array, check_positive, check_shape, check_spd
 from .errors import InputValueError
-from .ilqr import ILQRResult, ilqr
+from .ilqr import ILQRResult, _SystemBox, ilqr
 from .law import AffineLaw, check_time_grid
 from .lqr import ARM_P_F_POSITION, ARM_P_F_PRINTED, ARM_R, TVLQRResult, tvlqr
 
@@ -192,6 +192,10 @@ def hand_error_cost(system: Any, goal: jax.Array, weight: jax.Array, x: jax.Arra
     return e @ weight @ e
 
 
+def _boxed_hand_error_cost(box: _SystemBox, goal, weight, x):
+    return hand_error_cost(box.system, goal, weight, x)
+
+
 def _resolve_P_f(P_f: Any, system: Any, x_T: jax.Array) -> np.ndarray:
     if isinstance(P_f, str):
         if P_f == "printed":
@@ -282,7 +286,8 @@ def initial_law(
     u_init = inverse_dynamics_controls(system, ts_np, x_init, x_goal)
     q_mj, dq_mj, _ = minimum_jerk(ts_np, x_init, x_goal)
 
-    terminal = Partial(hand_error_cost, system, jnp.asarray(goal), W)
+    # The system rides in a _SystemBox: a pytree arm is traced, a plain (hashable) class static.
+    terminal = Partial(_boxed_hand_error_cost, _SystemBox(system), jnp.asarray(goal), W)
     ref = ilqr(
         system, ts, x_init,
         terminal_cost=terminal, control_cost_weight=R_ilqr, controls_init=u_init,
