@@ -10,6 +10,7 @@ from minattention import AffineLaw, LinearSystem, TwoLinkArm, rollout
 from minattention.density import (
     GaussianDensity,
     MonteCarloDensity,
+    SmoothedDelta,
     StateGrid,
     characteristic_density,
     count_particles,
@@ -130,6 +131,15 @@ def test_chunked_solver_equals_one_pass():
     np.testing.assert_allclose(mc.ts, np.asarray(LAW2.ts))
 
 
+def test_default_sampler_is_the_papers_rejection_sampler():
+    rho0 = SmoothedDelta([0.2, -0.1], [0.1, 0.1])
+    mc = monte_carlo_density(SYS2, LAW2, rho0, GRID2, jax.random.key(4), 300, chunk_size=300)
+    x0s = rho0.sample(jax.random.fold_in(jax.random.key(4), 0), 300, method="rejection")
+    ref = count_particles(np.asarray(rollout(SYS2, LAW2, x0s).states), GRID2)
+    np.testing.assert_array_equal(mc.cells, ref.cells)
+    np.testing.assert_array_equal(mc.counts, ref.counts)
+
+
 # -- the arm on the paper's grid ---------------------------------------------------------------
 ARM = TwoLinkArm()
 ARM_TS = np.linspace(0.0, 0.5, 41)
@@ -222,6 +232,8 @@ def test_monte_carlo_errors():
         mc.merge(other)
     with pytest.raises(ValueError, match=r"the marginal over dims \[0, 1, 2, 3\] has 4294967296 cells > max_cells"):
         count_particles(np.zeros((1, 4)), paper_arm_grid()).to_dense(0)
+    with pytest.raises(ValueError, match=r"GaussianDensity.sample takes no method, got sampler='exact'; pass sampler=None"):
+        monte_carlo_density(SYS2, LAW2, RHO2, GRID2, jax.random.key(0), 10, sampler="exact")
     with pytest.raises(ValueError, match=r"num_particles must be >= 1, got 0"):
         monte_carlo_density(SYS2, LAW2, RHO2, GRID2, jax.random.key(0), 0)
     assert isinstance(mc, MonteCarloDensity) and mc.density(np.array([0.6, 0.6]), -1) == pytest.approx(10 / (10 * 1 / 16))

@@ -28,6 +28,7 @@ constant in the law). For gradients use the characteristic densities.
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import jax
@@ -258,7 +259,7 @@ def monte_carlo_density(
     key: jax.Array,
     num_particles: int,
     *,
-    sampler: str | None = "rejection",
+    sampler: str | None = None,
     chunk_size: int = 65536,
     substeps: int = 1,
 ) -> MonteCarloDensity:
@@ -275,8 +276,10 @@ def monte_carlo_density(
         key: ``jax.random`` key.
         num_particles: trackmax = N.
         sampler: ``method`` passed to ``initial_density.sample`` (``"rejection"``, the paper's
-            sampler, or ``"exact"`` for :class:`SmoothedDelta`); ``None`` calls ``sample``
-            without a method (Gaussian/empirical densities).
+            sampler, or ``"exact"``, for densities whose ``sample`` takes a ``method``, such as
+            :class:`SmoothedDelta`). ``None`` (default): ``"rejection"`` where ``sample`` takes
+            a method (Algorithm 2 as printed, with the fixed acceptance test), else the
+            density's own sampler (Gaussian, empirical).
         chunk_size: particles per rollout chunk.
         substeps: RK4 steps per interval.
     """
@@ -284,6 +287,14 @@ def monte_carlo_density(
     chunk_size = check_positive(chunk_size, "chunk_size", integer=True)
     if not isinstance(initial_density, InitialDensity):
         raise TypeError(f"initial_density must be an InitialDensity, got {type(initial_density).__name__}")
+    takes_method = "method" in inspect.signature(initial_density.sample).parameters
+    if sampler is None:
+        sampler = "rejection" if takes_method else None
+    elif not takes_method:
+        raise InputValueError(
+            f"{type(initial_density).__name__}.sample takes no method, got sampler={sampler!r}; "
+            "pass sampler=None"
+        )
     parts = []
     done, c = 0, 0
     while done < num_particles:
