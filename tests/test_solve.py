@@ -100,16 +100,28 @@ def test_solution_has_no_grid_to_grid_oscillation():
     assert float(grid_oscillation(jnp.asarray(u.mean(axis=0)))) < 0.1
 
 
-def test_checkpoint_resume_equals_uninterrupted(tmp_path):
+@pytest.mark.parametrize("optimizer, split", [("lbfgs", 8), ("gauss_newton", 3), ("descent", 8)])
+def test_checkpoint_resume_equals_uninterrupted(tmp_path, optimizer, split):
     problem, law = _linear_problem()
-    full = solve(problem, law, max_iterations=20, tolerance=1e-14)
+    full = solve(problem, law, optimizer=optimizer, max_iterations=20, tolerance=1e-14)
+    assert full.iterations > split
     ckpt = tmp_path / "ckpt.npz"
-    part = solve(problem, law, max_iterations=8, tolerance=1e-14, checkpoint=ckpt, checkpoint_every=4)
-    assert part.iterations == 8 and ckpt.exists()
-    resumed = solve(problem, law, max_iterations=20, tolerance=1e-14, resume=ckpt)
-    assert resumed.iterations == 20
+    part = solve(problem, law, optimizer=optimizer, max_iterations=split, tolerance=1e-14, checkpoint=ckpt,
+                 checkpoint_every=2)
+    assert part.iterations == split and ckpt.exists()
+    resumed = solve(problem, law, optimizer=optimizer, max_iterations=20, tolerance=1e-14, resume=ckpt)
+    assert resumed.iterations == full.iterations
     assert np.array_equal(np.asarray(resumed.law.K), np.asarray(full.law.K))
     assert np.array_equal(resumed.eta_history, full.eta_history)
+    assert resumed.status == full.status
+
+
+def test_resume_with_other_optimizer_is_rejected(tmp_path):
+    problem, law = _linear_problem()
+    ckpt = tmp_path / "ckpt.npz"
+    solve(problem, law, optimizer="lbfgs", max_iterations=2, checkpoint=ckpt)
+    with pytest.raises(ma.InputValueError, match="checkpoint was written with optimizer = 'lbfgs'"):
+        solve(problem, law, optimizer="gauss_newton", resume=ckpt)
 
 
 class _NaNBeyond:
@@ -163,7 +175,7 @@ def test_throw_raises_solve_error_when_not_converged():
     "kwargs, match",
     [
         (dict(method="newton"), "method must be one of 'gradient', 'paper'; got 'newton'"),
-        (dict(optimizer="adam"), "optimizer must be one of 'lbfgs', 'descent'"),
+        (dict(optimizer="adam"), "optimizer must be one of 'gauss_newton', 'lbfgs', 'descent'"),
         (dict(paper_update="flipped"), "paper_update must be one of"),
         (dict(step_size=0.0), "step_size must be > 0"),
         (dict(max_iterations=-1), "max_iterations must be >= 0"),

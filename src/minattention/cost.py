@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .law import AffineLaw, time_derivative
 from .simulate import _rollout
@@ -71,13 +72,18 @@ def _closed_loop_controls(K: jax.Array, v: jax.Array, states: jax.Array) -> jax.
     return jnp.einsum("kmn,ikn->ikm", K, states) + v[None]
 
 
-def _time_attention(problem_static: dict, ts, K, v, states, lower, upper) -> jax.Array:
-    domain = problem_static["attention_domain"]
-    deriv = problem_static["time_derivative"]
-    stencil = problem_static["time_stencil"]
+def _time_residuals(static: dict, arrays: dict, K, v, states) -> jax.Array:
+    """Residuals r (flat) with ‖r‖² = the time-attention term (before the weight a_t)."""
+    domain = static["attention_domain"]
+    deriv = static["time_derivative"]
+    stencil = static["time_stencil"]
+    ts = arrays["ts"]
     dts = jnp.diff(ts)
     if domain == "box":
-        volume, mean, second = box_moments(lower, upper)
+        # |X| Σ_k w_k E_uniform‖K̇x + v̇‖² = |X| Σ_k w_k ‖[K̇ v̇] L‖², L Lᵀ = E[(x, 1)(x, 1)ᵀ].
+        volume, mean, second = box_moments(arrays["lower"], arrays["upper"])
+        moments = jnp.block([[second, mean[:, None]], [mean[None, :], jnp.ones((1, 1))]])
+        chol = jnp.linalg.cholesky(moments)
         if stencil == "difference":
             K_rate = jnp.diff(K, axis=0) / dts[:, None, None]
             v_rate = jnp.diff(v, axis=0) / dts[:, None]
@@ -86,47 +92,60 @@ def _time_attention(problem_static: dict, ts, K, v, states, lower, upper) -> jax
             K_rate = time_derivative(K, ts)
             v_rate = time_derivative(v, ts)
             weights = trapezoid_weights(ts)
-        per_time = (
-            jnp.einsum("kmi,ij,kmj->k", K_rate, second, K_rate)
-            + 2 * jnp.einsum("km,kmi,i->k", v_rate, K_rate, mean)
-            + jnp.sum(v_rate**2, axis=-1)
-        )
-        return volume * jnp.sum(weights * per_time)
+        affine = jnp.concatenate([K_rate, v_rate[:, :, None]], axis=2)  # [k, m, n+1]
+        r = jnp.einsum("kmi,ij->kmj", affine, chol) * jnp.sqrt(volume * weights)[:, None, None]
+        return r.ravel()
+    num = states.shape[0]
     if deriv == "total":
         u = _closed_loop_controls(K, v, states)  # [N, T+1, m]
         if stencil == "difference":
-            du = jnp.diff(u, axis=1)  # [N, T, m]
-            return jnp.mean(jnp.sum(jnp.sum(du**2, axis=-1) / dts[None], axis=1))
+            # exact ∫‖du/dt‖² dt for u linear between grid points: Σ ‖Δu‖²/Δt
+            return (jnp.diff(u, axis=1) / jnp.sqrt(num * dts)[None, :, None]).ravel()
         rate = jax.vmap(lambda ui: time_derivative(ui, ts))(u)
-        return jnp.mean(jnp.sum(jnp.sum(rate**2, axis=-1) * trapezoid_weights(ts)[None], axis=1))
+        return (rate * jnp.sqrt(trapezoid_weights(ts) / num)[None, :, None]).ravel()
     # partial derivative at fixed x
     if stencil == "difference":
         dK = jnp.diff(K, axis=0)  # [T, m, n]
         dv = jnp.diff(v, axis=0)  # [T, m]
         at_start = jnp.einsum("kmn,ikn->ikm", dK, states[:, :-1]) + dv[None]
         at_end = jnp.einsum("kmn,ikn->ikm", dK, states[:, 1:]) + dv[None]
-        sq = 0.5 * (jnp.sum(at_start**2, -1) + jnp.sum(at_end**2, -1))
-        return jnp.mean(jnp.sum(sq / dts[None], axis=1))
+        scale = jnp.sqrt(0.5 / (num * dts))[None, :, None]
+        return jnp.concatenate([(at_start * scale).ravel(), (at_end * scale).ravel()])
     K_rate = time_derivative(K, ts)
     v_rate = time_derivative(v, ts)
     rate = jnp.einsum("kmn,ikn->ikm", K_rate, states) + v_rate[None]
-    return jnp.mean(jnp.sum(jnp.sum(rate**2, -1) * trapezoid_weights(ts)[None], axis=1))
+    return (rate * jnp.sqrt(trapezoid_weights(ts) / num)[None, :, None]).ravel()
+
+
+def residual_blocks(static: dict, arrays: dict, K, v, states) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """η as a sum of squares: flat residuals (terminal, state attention, time attention).
+
+    ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² = η``; the Gauss–Newton solver uses the Jacobian
+    of their concatenation. Every term of η is defined here, once.
+    """
+    ts = arrays["ts"]
+    num = states.shape[0]
+    outputs = jax.vmap(static["output"])(states[:, -1])  # [N, p]
+    err = outputs - arrays["goal"][None]
+    r_terminal = (jnp.sqrt(arrays["gamma"] / num) * err @ arrays["W_sqrt"]).ravel()
+    state_scale = trapezoid_weights(ts) * arrays["a_x"]
+    if static["attention_domain"] == "box":
+        state_scale = state_scale * box_moments(arrays["lower"], arrays["upper"])[0]
+    r_state = (K * jnp.sqrt(state_scale)[:, None, None]).ravel()
+    r_time = jnp.sqrt(arrays["a_t"]) * _time_residuals(static, arrays, K, v, states)
+    return r_terminal, r_state, r_time
 
 
 def _terms_from_states(static: dict, arrays: dict, K, v, states) -> AttentionTerms:
-    ts = arrays["ts"]
-    output = static["output"]
-    outputs = jax.vmap(output)(states[:, -1])  # [N, p]
-    err = outputs - arrays["goal"][None]
-    terminal = arrays["gamma"] * jnp.mean(jnp.einsum("ip,pq,iq->i", err, arrays["W"], err))
-    state_att = jnp.sum(trapezoid_weights(ts) * jnp.sum(K**2, axis=(1, 2)))
-    if static["attention_domain"] == "box":
-        volume, _, _ = box_moments(arrays["lower"], arrays["upper"])
-        state_att = volume * state_att
-    time_att = _time_attention(static, ts, K, v, states, arrays["lower"], arrays["upper"])
-    state_att = arrays["a_x"] * state_att
-    time_att = arrays["a_t"] * time_att
+    r_terminal, r_state, r_time = residual_blocks(static, arrays, K, v, states)
+    terminal, state_att, time_att = (jnp.sum(r**2) for r in (r_terminal, r_state, r_time))
     return AttentionTerms(terminal + state_att + time_att, terminal, state_att, time_att)
+
+
+def _psd_sqrt(matrix) -> jax.Array:
+    """Symmetric square root S (S S = W) of a positive semi-definite matrix."""
+    eigval, eigvec = np.linalg.eigh(np.asarray(matrix))
+    return jnp.asarray((eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T)
 
 
 def problem_parts(problem: Any) -> tuple[dict, dict]:
@@ -143,13 +162,20 @@ def problem_parts(problem: Any) -> tuple[dict, dict]:
         "ts": problem.ts,
         "goal": problem.goal,
         "gamma": jnp.asarray(problem.terminal_weight),
-        "W": problem.terminal_matrix,
+        "W_sqrt": _psd_sqrt(problem.terminal_matrix),
         "lower": problem.state_lower,
         "upper": problem.state_upper,
         "a_x": jnp.asarray(problem.attention_weight * problem.state_attention_weight),
         "a_t": jnp.asarray(problem.attention_weight * problem.time_attention_weight),
     }
     return static, arrays
+
+
+def evaluate_residuals(static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array) -> jax.Array:
+    """All residuals of η, concatenated (‖r‖² = η). Pure; jit or differentiate it."""
+    law = AffineLaw.tree_unflatten(None, (arrays["ts"], K, v))
+    states = _rollout(static["system"], law, x0s, static["substeps"], False).states
+    return jnp.concatenate(residual_blocks(static, arrays, K, v, states))
 
 
 def evaluate(static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array) -> tuple[AttentionTerms, jax.Array]:

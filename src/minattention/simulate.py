@@ -80,10 +80,7 @@ def step(
     return jax.lax.fori_loop(0, substeps, body, x)
 
 
-# The system is a static argument: any hashable object with the protocol works (a user's plain
-# class included, hashed by identity); its parameters are compiled in as constants.
-@partial(jax.jit, static_argnames=("system", "substeps", "with_log_density"))
-def _rollout(system, law, x0s, substeps, with_log_density):
+def _rollout_impl(system, law, x0s, substeps, with_log_density):
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)
 
@@ -110,6 +107,23 @@ def _rollout(system, law, x0s, substeps, with_log_density):
 
     states, controls, logs = jax.vmap(one_particle)(x0s)
     return RolloutResult(states, controls, logs if with_log_density else None)
+
+
+# A registered pytree system (LinearSystem, TwoLinkArm) is traced: new instances of the same
+# shapes reuse the compiled code. Any other object is a static argument (hashable, e.g. a user's
+# plain class hashed by identity) and its parameters are compiled in as constants.
+_rollout_traced = jax.jit(_rollout_impl, static_argnames=("substeps", "with_log_density"))
+_rollout_static = jax.jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density"))
+
+
+def _is_pytree(system) -> bool:
+    return not jax.tree_util.all_leaves([system])
+
+
+def _rollout(system, law, x0s, substeps, with_log_density):
+    """Compiled rollout (no input checks); dispatches on whether ``system`` is a pytree."""
+    fn = _rollout_traced if _is_pytree(system) else _rollout_static
+    return fn(system, law, x0s, substeps, with_log_density)
 
 
 def rollout(

@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check_positive
-from .cost import AttentionTerms, evaluate, problem_parts
+from .cost import AttentionTerms, evaluate, evaluate_residuals, problem_parts
 from .errors import InputValueError, ShapeError, SolveError
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
@@ -73,7 +73,7 @@ __all__ = ["solve", "Solution", "IterationRecord", "METHODS", "paper_direction",
 logger = logging.getLogger("minattention.solve")
 
 METHODS = ("gradient", "paper")
-OPTIMIZERS = ("lbfgs", "descent")
+OPTIMIZERS = ("gauss_newton", "lbfgs", "descent")
 PAPER_UPDATES = ("printed", "corrected")
 LINE_SEARCH_EXITS = ("accepted", "printed")
 DENSITY_SOLVERS = ("characteristic", "monte_carlo")
@@ -174,6 +174,15 @@ class _Objective:
             t = terms(K, v, x0s)
             return t.total, t
 
+        def residuals_from_z(z, x0s):
+            K, v = self.unpack(z)
+            return evaluate_residuals(static, arrays, K, v, x0s)
+
+        def residuals_and_jacobian(z, x0s):
+            fn = lambda zz: residuals_from_z(zz, x0s)
+            return fn(z), jax.jacfwd(fn)(z)
+
+        self._residuals_and_jacobian = jax.jit(residuals_and_jacobian)
         self._terms = jax.jit(terms)
         self._value = jax.jit(total_from_z)
         self._value_and_grad = jax.jit(jax.value_and_grad(total_from_z, has_aux=True))
@@ -196,6 +205,13 @@ class _Objective:
         self.evaluations += 1
         (total, terms), grad = self._value_and_grad(z, self.x0s)
         return float(total), terms, grad
+
+
+    def residuals_and_jacobian(self, z) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals r [R] (‖r‖² = η) and their Jacobian ∂r/∂z [R, dim z] (forward mode)."""
+        self.evaluations += 1
+        r, J = self._residuals_and_jacobian(z, self.x0s)
+        return np.asarray(r), np.asarray(J)
 
 
 def exact_gradient(problem: AttentionProblem, law: AffineLaw) -> tuple[AttentionTerms, jax.Array, jax.Array]:
@@ -384,7 +400,7 @@ def solve(
     law: AffineLaw,
     method: str = "gradient",
     *,
-    optimizer: str = "lbfgs",
+    optimizer: str = "gauss_newton",
     step_size: float = 2e-3,
     tolerance: float = 5e-5,
     max_iterations: int = 500,
@@ -406,7 +422,7 @@ def solve(
         problem: the :class:`AttentionProblem`.
         law: the starting :class:`AffineLaw` on ``problem.ts``.
         method: ``"gradient"`` (exact gradient, default) or ``"paper"`` (Algorithm 1).
-        optimizer: for ``"gradient"``: ``"lbfgs"`` (default) or ``"descent"``.
+        optimizer: for ``"gradient"``: ``"gauss_newton"`` (default), ``"lbfgs"`` or ``"descent"``.
         step_size: ε0, the first trial step (paper 2e-3; for L-BFGS the first step is
             normalised so that the largest change of u is ε0·10³ N·m, then 1 on later iterations).
         tolerance: ε_tol of the stopping rule |Δη|/η ≤ ε_tol.
@@ -451,9 +467,13 @@ def solve(
 
     emit = _make_emitter(progress)
     start = time.perf_counter()
-    scale = _gain_scale(problem, law) if (rescale and method == "gradient") else np.ones(problem.state_dim)
+    use_scale = rescale and method == "gradient" and optimizer != "gauss_newton"  # LM is scale-invariant
+    scale = _gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)
     obj = _Objective(problem, scale)
-    runner = _GradientRunner if method == "gradient" else _PaperRunner
+    if method == "paper":
+        runner = _PaperRunner
+    else:
+        runner = _GaussNewtonRunner if optimizer == "gauss_newton" else _GradientRunner
     state = runner(problem, law, obj, options, emit)
     if resume is not None:
         state.load(_read_checkpoint(Path(resume)))
@@ -697,6 +717,77 @@ class _GradientRunner(_RunnerBase):
         self.grad = jnp.asarray(data["grad"])
         self.s_hist = [jnp.asarray(s) for s in data["s_hist"]]
         self.y_hist = [jnp.asarray(y) for y in data["y_hist"]]
+
+
+class _GaussNewtonRunner(_RunnerBase):
+    """Levenberg–Marquardt on η = ‖r(z)‖² with the exact Jacobian of the residuals.
+
+    Every term of η is a sum of squares (:func:`minattention.cost.residual_blocks`), so the
+    Gauss–Newton matrix JᵀJ is a positive semi-definite model of the Hessian that captures the
+    very different sensitivities of the grid values (which ruin plain gradient descent here).
+    Marquardt's scaling (damping μ·diag(JᵀJ)) makes the step invariant to the units of K and v.
+    A trial that does not decrease η, or is non-finite, is rejected and μ grows ×4 (a
+    "halving" in the records); an accepted step shrinks μ ÷3. ``step_size`` in the records is μ.
+    """
+
+    def _initial_eval(self):
+        self.mu = 1e-3
+        self._linearize()
+        return self.obj.value(self.z)
+
+    def _linearize(self):
+        r, J = self.obj.residuals_and_jacobian(self.z)
+        self.grad_half = J.T @ r  # ½∇η
+        self.gn = J.T @ J
+        diag = np.diag(self.gn).copy()
+        self.damping_diag = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
+
+    def iterate(self) -> str | None:
+        halvings = nonfinite = 0
+        if not np.any(self.grad_half):
+            self.converged = True
+            return "converged: the gradient is zero"
+        while True:
+            matrix = self.gn + self.mu * np.diag(self.damping_diag)
+            # Damped normal equations; ill-conditioning is expected where a variable has no
+            # curvature (e.g. with attention off) and is what the damping μ is for.
+            try:
+                delta = -np.linalg.solve(matrix, self.grad_half)
+            except np.linalg.LinAlgError:
+                delta = -np.linalg.lstsq(matrix, self.grad_half, rcond=None)[0]
+            z_new = self.z + jnp.asarray(delta)
+            eta_new, terms_new = self.obj.value(z_new)
+            finite = bool(np.isfinite(eta_new))
+            nonfinite += 0 if finite else 1
+            if finite and eta_new < self.eta:
+                break
+            if halvings >= self.options["max_halvings"]:
+                self.nonfinite += nonfinite
+                self._record(self.eta, self.terms_hist[-1], self.mu, halvings, False, nonfinite)
+                return (
+                    f"line search failed: no decrease of eta after {halvings} increases of the "
+                    f"damping (mu {self.mu:.3e}; {nonfinite} non-finite trial(s))"
+                )
+            self.mu *= 4.0
+            halvings += 1
+        self.nonfinite += nonfinite
+        mu_used = self.mu
+        self.mu = max(self.mu / 3.0, 1e-12)
+        reason = self._accept(z_new, eta_new, terms_new)
+        self._record(eta_new, self.terms_hist[-1], mu_used, halvings, True, nonfinite)
+        if reason is None:
+            self._linearize()
+        return reason
+
+    def dump(self):
+        out = super().dump()
+        out["mu"] = np.asarray(self.mu)
+        return out
+
+    def load(self, data):
+        super().load(data)
+        self.mu = float(data["mu"])
+        self._linearize()
 
 
 class _PaperRunner(_RunnerBase):
