@@ -77,24 +77,15 @@ class PeakRSS:
         self.extra = self.peak - self.base
 
 
-def compile_rollout(arm, law, x0s) -> float:
-    """AOT-compile the rollout for this shape (fills jit's cache); returns seconds, or nan if the
-    private entry point moved (then the first rollout includes the compile)."""
-    try:
-        from minattention.simulate import _rollout
-    except ImportError:  # pragma: no cover
-        return float("nan")
-    t = time.perf_counter()
-    _rollout.lower(arm, law, x0s, 1, True).compile()
-    return time.perf_counter() - t
-
-
 def bench(num: int, chunk: int, seed: int) -> dict:
     arm = ma.TwoLinkArm()
     law = pd_law(arm)
     grid = paper_arm_grid()
     rho0 = paper_arm_initial_density()
     key = jax.random.key(seed)
+    # Our own jitted wrappers, so that compiling ahead of time (``.lower().compile()``) fills their
+    # caches and the timed calls below run without compiling.
+    rollout_fn = jax.jit(lambda x0: ma.rollout(arm, law, x0, with_log_density=True))
     char_fn = jax.jit(lambda x0, ldc: characteristic_density(rho0, x0, ldc))
     out = dict(N=num, rollout=0.0, rollout_compile=0.0, count=0.0, char=0.0, char_compile=0.0)
     out.update(count_rss=0, char_rss=0, count_traced=0)
@@ -104,9 +95,11 @@ def bench(num: int, chunk: int, seed: int) -> dict:
         m = min(chunk, num - done)
         x0s = rho0.sample(jax.random.fold_in(key, c), m)
         if m not in compiled:
-            out["rollout_compile"] += compile_rollout(arm, law, x0s)
+            t = time.perf_counter()
+            rollout_fn.lower(x0s).compile()
+            out["rollout_compile"] += time.perf_counter() - t
         t = time.perf_counter()
-        res = ma.rollout(arm, law, x0s, with_log_density=True)
+        res = rollout_fn(x0s)
         res.states.block_until_ready()
         out["rollout"] += time.perf_counter() - t
         states = np.asarray(res.states)
