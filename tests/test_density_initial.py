@@ -56,6 +56,18 @@ def test_smoothed_delta_samplers_reproduce_moments(kernel, method):
         assert stats.kstest(r, lambda s: np.asarray(cdf(s))).pvalue > 1e-3
 
 
+@pytest.mark.parametrize("kernel", ["cosine", "peskin4"])
+def test_inverse_cdf_to_machine_precision(kernel):
+    from minattention.density._initial import _inverse_cdf
+
+    k = get_kernel(kernel)
+    u = np.concatenate([np.logspace(-15, np.log10(0.5), 300), 1 - np.logspace(-15, np.log10(0.5), 300), [0.0, 0.5]])
+    r = jax.jit(lambda u: _inverse_cdf(k, u))(u)
+    assert np.all(np.abs(np.asarray(r)) <= k.radius)
+    np.testing.assert_allclose(np.asarray(jax.jit(k.cdf)(r)), u, rtol=0, atol=2e-15)
+    assert np.all(np.diff(np.asarray(r)[:300]) > 0)  # monotone in u
+
+
 def test_samplers_are_reproducible():
     rho0 = SmoothedDelta(CENTER, SPACING)
     for method in ("exact", "rejection"):

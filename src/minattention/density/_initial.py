@@ -336,9 +336,9 @@ class SmoothedDelta(InitialDensity):
             num: number of samples.
             method: ``"exact"`` — each 1-D factor by inverting its closed-form CDF (Newton on
                 ``F^{1/3}`` to machine precision, :func:`_inverse_cdf`; jit-able, fixed cost);
-                ``"rejection"`` — the
-                paper's Algorithm 2 sampler (:func:`rejection_sample`, uniform proposals on the
-                support box, accept when ``r < ρ0(x)/max ρ0``; expected acceptance ``2^−n``).
+                ``"rejection"`` — the paper's Algorithm 2 sampler (:func:`rejection_sample`,
+                uniform proposals on the support box, accept when ``r < ρ0(x)/max ρ0``;
+                expected acceptance ``2^−n``, as ``φ(0) · 2R = 2`` for both kernels).
         """
         _check_key(key)
         num = _check_num(num)
