@@ -1,0 +1,416 @@
+"""The ``minattention`` command line.
+
+::
+
+    minattention reproduce --experiment {1,2,all} --out DIR [run options]
+    minattention solve CONFIG.toml --out DIR [run options]
+    minattention plot DIR
+    minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
+
+Run options: ``--method paper|gradient``, ``--particles N``, ``--seed S``,
+``--checkpoint-every K`` (0 turns checkpointing off; default 10), ``--resume``, ``--quiet``,
+``--debug``.
+
+A run writes into DIR: ``config.json`` (the resolved configuration), ``checkpoint.npz`` (while
+solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` (+ ``fig4`` for Experiment 2,
+``fig5_feedforward_feedback``) as PNG and PDF, and ``arm.gif`` (see :mod:`minattention.results`
+and :mod:`minattention.plots`). ``reproduce --experiment all`` uses DIR/experiment1 and
+DIR/experiment2.
+
+Exit status: 0 success; 1 the solve did not converge (or failed); 2 bad input (configuration,
+option, output folder, missing checkpoint); 130/143 interrupted by SIGINT/SIGTERM (the checkpoint
+is written first; continue with ``--resume``). Errors are one line on stderr; ``--debug`` adds the
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["main", "build_parser", "UsageError", "RunFailed"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """Bad input that is not a configuration error (output folder, missing checkpoint, ...)."""
+
+
+class RunFailed(Exception):
+    """A run finished but did not converge (exit status 1)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``prog: error: message``), exit status 2."""
+
+    def error(self, message: str):  # noqa: D401
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+# ------------------------------------------------------------------------------------- parser
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    p.add_argument("--method", choices=("gradient", "paper"), default=None,
+                   help="solver: 'gradient' (exact gradient, L-BFGS) or 'paper' (Algorithm 1 as "
+                        "printed); default: the configuration's")
+    p.add_argument("--particles", type=int, default=None, metavar="N",
+                   help="Monte Carlo particles (default: the configuration's, 256 for the paper)")
+    p.add_argument("--seed", type=int, default=None, metavar="S", help="seed of the particle draw")
+    p.add_argument("--checkpoint-every", type=int, default=10, metavar="K",
+                   help="write DIR/checkpoint.npz every K accepted iterations, at the end and on "
+                        "SIGINT/SIGTERM (0: no checkpoint; default 10)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from DIR/checkpoint.npz (same configuration and options)")
+    p.add_argument("--quiet", action="store_true", help="no per-iteration progress; one summary line")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    # Test/tuning options, not part of the documented interface.
+    p.add_argument("--max-iterations", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--tolerance", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--no-figures", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--no-gif", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--iteration-delay", type=float, default=0.0, help=argparse.SUPPRESS)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="minattention",
+        description="Minimum attention optimal control laws u = K(t)x + v(t) (Lee & Park): "
+                    "reproduce the paper's experiments, solve your own, redraw figures, sweep goals.",
+        epilog="Exit status: 0 ok, 1 solve did not converge, 2 bad input, 130/143 interrupted.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("reproduce", help="run the paper's Experiment 1, 2 or both",
+                       description="Run the paper's experiments (shipped configurations) end to end: "
+                                   "initial law, solve, result.json, law.npz, figures.")
+    p.add_argument("--experiment", choices=("1", "2", "all"), default="all",
+                   help="which experiment (default: all; 'all' writes DIR/experiment1 and DIR/experiment2)")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("solve", help="run an experiment described by a TOML configuration",
+                       description="Run an experiment from a TOML configuration (the format of "
+                                   "minattention/experiments/experiment1.toml).")
+    p.add_argument("config", metavar="CONFIG.toml", help="experiment configuration file")
+    _add_run_options(p)
+    p.set_defaults(func=_cmd_solve)
+
+    p = sub.add_parser("plot", help="redraw the figures of a run folder from its saved files",
+                       description="Redraw fig1-fig5 and arm.gif from DIR/result.json, DIR/law.npz and "
+                                   "DIR/config.json (or of every run folder directly inside DIR).")
+    p.add_argument("dir", metavar="DIR", help="a run folder (or a folder of run folders)")
+    p.add_argument("--no-gif", action="store_true", help="skip the animation")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("sweep", help="solve many random reachable goals; count convergence",
+                       description="Seeded random goals in the reachable annulus and random initial "
+                                   "states, alternating elbows; writes sweep.json, sweep.md and sweep.png/pdf.")
+    p.add_argument("--goals", type=int, required=True, metavar="N", help="number of cases (>= 1)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the random cases (default 0)")
+    p.add_argument("--particles", type=int, default=64, metavar="N", help="particles per case (default 64)")
+    p.add_argument("--max-iterations", type=int, default=150, metavar="M",
+                   help="iteration cap per case (default 150)")
+    p.add_argument("--method", choices=("gradient", "paper"), default="gradient", help="solver (default gradient)")
+    p.add_argument("--quiet", action="store_true", help="one line per case only")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.set_defaults(func=_cmd_sweep)
+    return parser
+
+
+# ----------------------------------------------------------------------------------- helpers
+def _err(msg: str) -> None:
+    print(f"minattention: error: {msg}", file=sys.stderr, flush=True)
+
+
+def _info(msg: str, quiet: bool = False) -> None:
+    if not quiet:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def prepare_out_dir(path: str | os.PathLike) -> Path:
+    """Create ``path`` (and parents) and check that files can be written there."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise UsageError(f"output folder {str(out)!r} exists and is not a folder") from None
+    except NotADirectoryError:
+        raise UsageError(f"output folder {str(out)!r} cannot be created: a part of its path is a file") from None
+    except OSError as exc:
+        raise UsageError(f"output folder {str(out)!r} cannot be created: {exc.strerror or exc}") from None
+    if not out.is_dir():
+        raise UsageError(f"output folder {str(out)!r} is not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".write-test.", dir=out)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise UsageError(f"output folder {str(out)!r} is not writable: {exc.strerror or exc}") from None
+    return out
+
+
+def _raise_on_sigterm(signum, frame):
+    raise KeyboardInterrupt("interrupted by SIGTERM")
+
+
+@dataclass
+class RunOptions:
+    out: Path
+    checkpoint_every: int = 10
+    resume: bool = False
+    quiet: bool = False
+    figures: bool = True
+    gif: bool = True
+    iteration_delay: float = 0.0
+
+
+def _overrides(args) -> dict[str, Any]:
+    return dict(method=args.method, particles=args.particles, seed=args.seed,
+                max_iterations=args.max_iterations, tolerance=args.tolerance)
+
+
+def _run_options(args, out: Path) -> RunOptions:
+    if args.checkpoint_every < 0:
+        raise UsageError(f"--checkpoint-every must be >= 0 (0: no checkpoint), got {args.checkpoint_every}")
+    if args.iteration_delay < 0:
+        raise UsageError("--iteration-delay must be >= 0")
+    return RunOptions(out=out, checkpoint_every=args.checkpoint_every, resume=args.resume, quiet=args.quiet,
+                      figures=not args.no_figures, gif=not args.no_gif, iteration_delay=args.iteration_delay)
+
+
+def run_config(cfg, opts: RunOptions) -> dict:
+    """Run one experiment into ``opts.out``; return its result dict.
+
+    Raises :class:`RunFailed` (after writing every file) when the solve did not converge.
+    """
+    import jax  # noqa: F401
+
+    from . import initial_law, solve
+    from .experiments import build_experiment, config_from_dict, config_hash, config_to_dict
+    from .plots import draw_all
+    from .results import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, build_outputs, \
+        format_claims, read_json, write_json, write_npz
+
+    out = opts.out
+    name = cfg.name
+    ckpt = out / CHECKPOINT_FILE
+    cfg_dict = config_to_dict(cfg)
+    digest = config_hash(cfg)
+    if opts.resume:
+        if not ckpt.exists():
+            raise UsageError(f"--resume: no checkpoint {str(ckpt)!r} (run without --resume first)")
+        saved_path = out / CONFIG_FILE
+        if saved_path.exists():
+            saved = read_json(saved_path)
+            if saved.get("hash") != digest:
+                try:
+                    old = config_from_dict({k: v for k, v in saved.items() if k not in ("hash", "source")})
+                    diff = _config_diff(old, cfg)
+                except Exception:
+                    diff = "unreadable config.json"
+                raise UsageError(
+                    f"--resume: {str(ckpt)!r} was written for another configuration ({diff}); "
+                    "use the same configuration and options, or run without --resume"
+                )
+    else:
+        for stale in (ckpt, out / RESULT_FILE, out / LAW_FILE):
+            if stale.exists():
+                stale.unlink()
+    write_json(out / CONFIG_FILE, {"hash": digest, "source": cfg.source, **cfg_dict})
+
+    built = build_experiment(cfg)
+    _info(f"[{name}] initial law: iLQR reference to phi_f = {list(cfg.task.goal)} "
+          f"({cfg.task.elbow} elbow), TV-LQR with P_f = {cfg.initial_law.P_f!r}", opts.quiet)
+    t0 = time.perf_counter()
+    init = initial_law(**built.initial_law_kwargs)
+    t_init = time.perf_counter() - t0
+    _info(f"[{name}] initial law ready in {t_init:.1f} s: reference hand error "
+          f"{1e3 * init.position_error:.3f} mm, iLQR {init.ilqr.status}", opts.quiet)
+
+    def progress(record):
+        if not opts.quiet:
+            print(f"[{name}] {record.line()}", file=sys.stderr, flush=True)
+        if opts.iteration_delay:
+            time.sleep(opts.iteration_delay)
+
+    ckpt_arg = ckpt if opts.checkpoint_every > 0 else None
+    _info(f"[{name}] solving: method {cfg.solver.method}, {cfg.density.particles} particles, seed "
+          f"{cfg.density.seed}" + (f", checkpoint every {opts.checkpoint_every} -> {ckpt}" if ckpt_arg else "")
+          + (" (resumed)" if opts.resume else ""), opts.quiet)
+    t1 = time.perf_counter()
+    try:
+        solution = solve(
+            built.problem, init.law, progress=progress, checkpoint=ckpt_arg,
+            checkpoint_every=max(opts.checkpoint_every, 1), resume=ckpt if opts.resume else None,
+            **built.solve_kwargs,
+        )
+    except KeyboardInterrupt as exc:
+        where = f"; checkpoint {ckpt} written, continue with --resume" if ckpt_arg else ""
+        raise KeyboardInterrupt(f"{exc}{where}") from None
+    t_solve = time.perf_counter() - t1
+    runtime = {"initial_law": t_init, "solve": t_solve}
+    result, arrays = build_outputs(built, init, solution, runtime=runtime, config_dict=cfg_dict)
+    result["resumed"] = bool(opts.resume)
+    write_npz(out / LAW_FILE, arrays)
+    write_json(out / RESULT_FILE, result)
+    if opts.figures:
+        t2 = time.perf_counter()
+        paths = draw_all(out, result, arrays, cfg_dict, gif=opts.gif)
+        runtime["figures"] = time.perf_counter() - t2
+        result["runtime_s"] = runtime
+        result["files"] = sorted(p.name for p in paths)
+        write_json(out / RESULT_FILE, result)
+    if opts.quiet:
+        g = result["claims"]["reaches_goal"]
+        print(f"{name}: {result['status']}; {result['iterations']} iterations; eta "
+              f"{result['cost_history'][0]:.5e} -> {result['cost_history'][-1]:.5e}; nominal hand error "
+              f"{g['nominal_position_error_mm']:.3f} mm -> {out}", flush=True)
+    else:
+        print(format_claims(result), flush=True)
+        print(f"  files in {out}: " + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith("."))),
+              flush=True)
+    if not solution.converged:
+        raise RunFailed(f"{name}: the solve did not converge: {solution.status} (results written to {out})")
+    return result
+
+
+def _config_diff(old, new) -> str:
+    from .experiments import config_to_dict
+
+    a, b = config_to_dict(old), config_to_dict(new)
+    diffs = []
+    for table in a:
+        if isinstance(a[table], dict):
+            for key in a[table]:
+                if a[table][key] != b.get(table, {}).get(key):
+                    diffs.append(f"[{table}] {key}: {a[table][key]!r} then, {b[table][key]!r} now")
+        elif a[table] != b.get(table):
+            diffs.append(f"{table}: {a[table]!r} then, {b.get(table)!r} now")
+    return "; ".join(diffs[:3]) or "same values, other file"
+
+
+# ---------------------------------------------------------------------------------- commands
+def _cmd_reproduce(args) -> int:
+    from .experiments import experiment_config, with_overrides
+
+    numbers = (1, 2) if args.experiment == "all" else (int(args.experiment),)
+    root = prepare_out_dir(args.out)
+    configs = [with_overrides(experiment_config(k), **_overrides(args)) for k in numbers]
+    failures = []
+    for k, cfg in zip(numbers, configs):
+        out = prepare_out_dir(root / f"experiment{k}") if len(numbers) > 1 else root
+        try:
+            run_config(cfg, _run_options(args, out))
+        except RunFailed as exc:
+            failures.append(str(exc))
+    if failures:
+        raise RunFailed(" | ".join(failures))
+    return EXIT_OK
+
+
+def _cmd_solve(args) -> int:
+    from .experiments import load_config, with_overrides
+
+    cfg = with_overrides(load_config(args.config), **_overrides(args))
+    out = prepare_out_dir(args.out)
+    run_config(cfg, _run_options(args, out))
+    return EXIT_OK
+
+
+def _cmd_plot(args) -> int:
+    from .plots import redraw
+    from .results import LAW_FILE, RESULT_FILE
+
+    root = Path(args.dir)
+    if not root.is_dir():
+        raise UsageError(f"{str(root)!r} is not a folder")
+    runs = [root] if (root / RESULT_FILE).exists() else sorted(
+        p for p in root.iterdir() if p.is_dir() and (p / RESULT_FILE).exists())
+    if not runs:
+        raise UsageError(f"no {RESULT_FILE} in {str(root)!r} or in the folders directly inside it")
+    for run in runs:
+        if not (run / LAW_FILE).exists():
+            raise UsageError(f"{str(run / LAW_FILE)!r} is missing: cannot redraw {str(run)!r}")
+        try:
+            paths = redraw(run, gif=not args.no_gif)
+        except (KeyError, ValueError, OSError) as exc:
+            raise UsageError(f"cannot redraw {str(run)!r} from its saved files: {type(exc).__name__}: {exc}") from exc
+        print(f"{run}: " + ", ".join(p.name for p in paths), flush=True)
+    return EXIT_OK
+
+
+def _cmd_sweep(args) -> int:
+    from .sweep import run_sweep
+
+    if args.goals < 1:
+        raise UsageError(f"--goals must be >= 1, got {args.goals}")
+    if args.particles < 1:
+        raise UsageError(f"--particles must be >= 1, got {args.particles}")
+    if args.max_iterations < 1:
+        raise UsageError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    out = prepare_out_dir(args.out)
+    summary = run_sweep(args.goals, out, seed=args.seed, particles=args.particles,
+                        max_iterations=args.max_iterations, method=args.method, quiet=args.quiet)
+    print(summary["markdown"], flush=True)
+    return EXIT_OK
+
+
+# -------------------------------------------------------------------------------------- main
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``minattention`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
+    from .errors import ConfigError, InputValueError, MinAttentionError, ShapeError, SolveError
+
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_on_sigterm)
+    except ValueError:  # not in the main thread (e.g. called from a test thread)
+        previous = None
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt as exc:
+        text = str(exc) or "interrupted by SIGINT"
+        _err(text if text.startswith("interrupted") else f"interrupted: {text}")
+        if debug:
+            traceback.print_exc()
+        return 143 if "SIGTERM" in text else 130
+    except RunFailed as exc:
+        _err(str(exc))
+        return EXIT_FAILED
+    except SolveError as exc:
+        _err(f"solve failed: {exc}")
+        if debug:
+            traceback.print_exc()
+        return EXIT_FAILED
+    except (UsageError, ConfigError, InputValueError, ShapeError) as exc:
+        kind = "configuration" if isinstance(exc, ConfigError) else "input" if isinstance(exc, MinAttentionError) else ""
+        _err(f"{kind + ': ' if kind else ''}{exc}")
+        if debug:
+            traceback.print_exc()
+        return EXIT_USAGE
+    except Exception as exc:  # an unexpected failure: one line unless --debug
+        _err(f"{type(exc).__name__}: {exc} (run with --debug for the traceback)")
+        if debug:
+            traceback.print_exc()
+        return EXIT_FAILED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""The paper's figures from saved run files (``result.json``, ``law.npz``, ``config.json``).
+
+Colours follow the captions: initial law **red**, converged law **blue**; the initial state is a
+**circle**, the final (goal) state a **box**.
+
+* ``fig1`` — (a) q1–q2 paths of the nominal motion from x_init under the initial and the
+  converged law, with the start (circle) and the inverse-kinematics goal of the elbow used (box);
+  (b) arm pose snapshots along the converged motion, start and goal hand positions marked.
+* ``fig2`` — (a) u1(t), (b) u2(t), (c) ‖K(t)‖ (Frobenius), (d) ‖v(t)‖.
+* ``fig3`` — η against the iteration (log scale; the terms of η thin).
+* ``fig4`` — Experiment 2's fig1 (drawn for a run named ``experiment2``).
+* ``fig5_feedforward_feedback`` — ‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path (the claim of
+  Section IV that feedforward dominates early and feedback late).
+* ``arm.gif`` — the converged motion with the particle cloud's hands (~T+1 frames).
+
+Only matplotlib's object API (``Figure`` + Agg canvas) is used: no pyplot state, no display.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .results import CONFIG_FILE, LAW_FILE, RESULT_FILE, read_json, read_law
+
+__all__ = ["draw_all", "redraw", "fig1", "fig2", "fig3", "fig_feedforward_feedback", "animate", "FIGURES"]
+
+RED = "#d62728"
+BLUE = "#1f77b4"
+FIGURES = ("fig1", "fig2", "fig3", "fig5_feedforward_feedback")
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    """A figure with constrained layout and an Agg canvas (no pyplot)."""
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+_FORMATS = ("png", "pdf")
+
+
+def _save(fig: Figure, out_dir: Path, stem: str, formats: tuple[str, ...] = _FORMATS, dpi: int = 150) -> list[Path]:
+    paths = []
+    for ext in formats:
+        path = Path(out_dir) / f"{stem}.{ext}"
+        tmp = path.with_name(path.name + ".part")
+        fig.savefig(tmp, dpi=dpi, format=ext)
+        tmp.replace(path)
+        paths.append(path)
+    return paths
+
+
+def _links(cfg: dict) -> tuple[float, float]:
+    return float(cfg["arm"]["L1"]), float(cfg["arm"]["L2"])
+
+
+def _joints(states: np.ndarray, L1: float, L2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Elbow and hand positions [..., 2] (m) of joint states [..., ≥2]."""
+    q1, q2 = states[..., 0], states[..., 1]
+    elbow = np.stack([L1 * np.cos(q1), L1 * np.sin(q1)], axis=-1)
+    hand = elbow + np.stack([L2 * np.cos(q1 + q2), L2 * np.sin(q1 + q2)], axis=-1)
+    return elbow, hand
+
+
+def _title(result: dict) -> str:
+    name = result.get("experiment", "")
+    if name.startswith("experiment") and name[len("experiment"):].isdigit():
+        return f"Experiment {name[len('experiment'):]}"
+    return name
+
+
+# ------------------------------------------------------------------------------------ figures
+def fig1(law: dict, result: dict, cfg: dict, out_dir: Path, stem: str = "fig1",
+         formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """q1–q2 paths (a) and arm pose snapshots (b); see the module docstring."""
+    L1, L2 = _links(cfg)
+    x_init, goal, joint_goal = law["x_init"], law["goal"], law["joint_goal"]
+    x0, x = law["x0"], law["x"]
+    fig = _new_figure(10.0, 4.6)
+    ax, bx = fig.subplots(1, 2)
+
+    ax.plot(x0[:, 0], x0[:, 1], "-", color=RED, lw=2, label="initial law")
+    ax.plot(x[:, 0], x[:, 1], "-", color=BLUE, lw=2, label="converged law")
+    ax.plot(x0[:, 0], x0[:, 1], ".", color=RED, ms=4)
+    ax.plot(x[:, 0], x[:, 1], ".", color=BLUE, ms=4)
+    ax.plot(x_init[0], x_init[1], "o", mfc="none", mec="k", ms=11, mew=1.8, label="initial state")
+    ax.plot(joint_goal[0], joint_goal[1], "s", mfc="none", mec="k", ms=11, mew=1.8,
+            label=f"goal ({cfg['task']['elbow']} elbow)")
+    ax.set_xlabel("$q_1$ (rad)")
+    ax.set_ylabel("$q_2$ (rad)")
+    ax.set_title("(a) joint paths")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+
+    elbow, hand = _joints(x, L1, L2)
+    T1 = x.shape[0]
+    idx = np.unique(np.linspace(0, T1 - 1, 11).round().astype(int))
+    shades = np.linspace(0.25, 1.0, idx.size)
+    for j, k in enumerate(idx):
+        c = (0.12 * shades[j] + (1 - shades[j]), 0.47 * shades[j] + (1 - shades[j]), 0.71 * shades[j] + (1 - shades[j]))
+        bx.plot([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]], "-o", color=c, lw=2, ms=3)
+    _, hand0 = _joints(x0, L1, L2)
+    bx.plot(hand0[:, 0], hand0[:, 1], "--", color=RED, lw=1.2, label="hand, initial law")
+    bx.plot(hand[:, 0], hand[:, 1], "-", color=BLUE, lw=1.2, label="hand, converged law")
+    _, hand_start = _joints(x_init, L1, L2)
+    bx.plot(hand_start[0], hand_start[1], "o", mfc="none", mec="k", ms=11, mew=1.8, label="initial hand position")
+    bx.plot(goal[0], goal[1], "s", mfc="none", mec="k", ms=11, mew=1.8, label="goal hand position")
+    bx.plot(0, 0, "k^", ms=7)
+    bx.set_aspect("equal", adjustable="datalim")
+    bx.set_xlabel("X (m)")
+    bx.set_ylabel("Y (m)")
+    bx.set_title("(b) arm poses along the converged motion")
+    bx.grid(alpha=0.3)
+    bx.legend(loc="best", fontsize=7)
+    fig.suptitle(
+        f"{_title(result)}: x_init = {np.round(x_init, 3).tolist()} to φ_f = {np.round(goal, 3).tolist()}, "
+        f"T = {law['t'][-1]:g} s"
+    )
+    return _save(fig, out_dir, stem, formats)
+
+
+def fig2(law: dict, result: dict, out_dir: Path, stem: str = "fig2", formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """u1(t), u2(t), ‖K(t)‖, ‖v(t)‖: initial red, converged blue."""
+    t = law["t"]
+    fig = _new_figure(9.0, 6.4)
+    axes = fig.subplots(2, 2, sharex=True).ravel()
+    for i, ax in enumerate(axes[:2]):
+        ax.step(t[:-1], law["u0"][:, i], where="post", color=RED, lw=1.6, label="initial")
+        ax.step(t[:-1], law["u"][:, i], where="post", color=BLUE, lw=1.6, label="converged")
+        ax.set_ylabel(f"$u_{i + 1}$ (N·m)")
+        ax.set_title(f"({'ab'[i]}) $u_{i + 1}(t)$ on the nominal path")
+    ax = axes[2]
+    ax.plot(t, np.linalg.norm(law["K0"], axis=(1, 2)), "-", color=RED, lw=1.6, label="initial")
+    ax.plot(t, np.linalg.norm(law["K"], axis=(1, 2)), "-", color=BLUE, lw=1.6, label="converged")
+    ax.set_yscale("log")
+    ax.set_ylabel("$\\|K(t)\\|_F$ (N·m/rad, N·m·s/rad)")
+    ax.set_title("(c) $\\|K(t)\\|$")
+    ax = axes[3]
+    ax.plot(t, np.linalg.norm(law["v0"], axis=1), "-", color=RED, lw=1.6, label="initial")
+    ax.plot(t, np.linalg.norm(law["v"], axis=1), "-", color=BLUE, lw=1.6, label="converged")
+    ax.set_yscale("log")
+    ax.set_ylabel("$\\|v(t)\\|$ (N·m)")
+    ax.set_title("(d) $\\|v(t)\\|$")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best")
+    for ax in axes[2:]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(f"{_title(result)}: control, feedback gain and feedforward")
+    return _save(fig, out_dir, stem, formats)
+
+
+def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """(a) η against the iteration number; (b) the terms of η (log scale)."""
+    eta = np.asarray(result["cost_history"], float)
+    it = np.arange(eta.size)
+    fig = _new_figure(10.0, 4.0)
+    ax, bx = fig.subplots(1, 2)
+    ax.plot(it, eta, "-o", color=BLUE, ms=3, lw=2)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("attention cost η")
+    ax.set_title(f"(a) η: {eta[0]:.5g} → {eta[-1]:.5g}")
+    ax.grid(alpha=0.3)
+    hist = result.get("cost_terms_history", {})
+    styles = {"terminal": ("--", "terminal γ∫‖φ−φ_f‖²ρ"), "state_attention": (":", "state attention ∫∫‖∂u/∂x‖²ρ"),
+              "time_attention": ("-.", "time attention ∫∫‖∂u/∂t‖²ρ")}
+    for key, (ls, label) in styles.items():
+        vals = np.asarray(hist.get(key, []), float)
+        if vals.size == eta.size and np.all(vals > 0):
+            bx.semilogy(it, vals, ls, color=BLUE, lw=1.5, label=label)
+    bx.set_xlabel("iteration")
+    bx.set_ylabel("term of η")
+    bx.set_title("(b) the terms of η")
+    bx.grid(alpha=0.3, which="both")
+    bx.legend(fontsize=8)
+    fig.suptitle(f"{_title(result)}: attention cost against iteration (method {result.get('method', '')}, "
+                 f"{result.get('particles', '?')} particles)")
+    return _save(fig, out_dir, stem, formats)
+
+
+def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str = "fig5_feedforward_feedback",
+                             formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """‖v‖ against ‖Kx‖ on the nominal path (a), and about the goal state x_f (b); initial red, converged blue."""
+    t, xg = law["t"], law["joint_goal"]
+    fig = _new_figure(10.0, 4.2)
+    axes = fig.subplots(1, 2, sharey=False)
+    for panel, ax in enumerate(axes):
+        for K, v, x, color, name in ((law["K0"], law["v0"], law["x0"], RED, "initial"),
+                                     (law["K"], law["v"], law["x"], BLUE, "converged")):
+            if panel == 0:
+                ff, fb = np.linalg.norm(v, axis=1), np.linalg.norm(np.einsum("kmn,kn->km", K, x), axis=1)
+                labels = ("‖v‖", "‖K x‖")
+            else:
+                ff = np.linalg.norm(v + np.einsum("kmn,n->km", K, xg), axis=1)
+                fb = np.linalg.norm(np.einsum("kmn,kn->km", K, x - xg), axis=1)
+                labels = ("‖v + K x_f‖", "‖K (x − x_f)‖")
+            # log scale: exact zeros (e.g. K x at x = 0) are left out, not clamped
+            ax.semilogy(t, np.where(ff > 1e-9, ff, np.nan), "-", color=color, lw=1.8, label=f"{labels[0]} feedforward, {name}")
+            ax.semilogy(t, np.where(fb > 1e-9, fb, np.nan), "--", color=color, lw=1.8, label=f"{labels[1]} feedback, {name}")
+        key = "feedforward_feedback" if panel == 0 else "feedforward_feedback_about_goal"
+        cross = (result.get(key) or {}).get("crossing_time_s")
+        if cross is not None:
+            ax.axvline(cross, color=BLUE, lw=0.8, alpha=0.6)
+            ax.text(cross, 0.02, f" crossing {cross:.3f} s", transform=ax.get_xaxis_transform(), fontsize=8)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("N·m")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    axes[0].set_title("(a) u = K x + v, on the nominal path", fontsize=10)
+    axes[1].set_title("(b) about the goal: u = K (x − x_f) + (v + K x_f)", fontsize=10)
+    fig.suptitle(f"{_title(result)}: feedforward and feedback terms")
+    return _save(fig, out_dir, stem, formats)
+
+
+def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.gif",
+            max_frames: int = 41, dpi: int = 80) -> Path:
+    """GIF of the converged motion with the particle cloud's hand positions (pillow writer)."""
+    from matplotlib.animation import PillowWriter
+
+    L1, L2 = _links(cfg)
+    x, cloud, goal = law["x"], law["particles"], law["goal"]
+    elbow, hand = _joints(x, L1, L2)
+    _, cloud_hand = _joints(cloud, L1, L2)  # [N, T+1, 2]
+    t = law["t"]
+    frames = np.unique(np.linspace(0, x.shape[0] - 1, min(max_frames, x.shape[0])).round().astype(int))
+    fig = Figure(figsize=(4.0, 4.0))
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.16, 0.12, 0.8, 0.78))
+    reach = L1 + L2
+    ax.set_xlim(-reach * 1.05, reach * 1.05)
+    ax.set_ylim(-reach * 1.05, reach * 1.05)
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m)", fontsize=8)
+    ax.set_ylabel("Y (m)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3)
+    ax.plot(hand[0, 0], hand[0, 1], "o", mfc="none", mec="k", ms=9, mew=1.5)
+    ax.plot(goal[0], goal[1], "s", mfc="none", mec="k", ms=9, mew=1.5)
+    (trace,) = ax.plot([], [], "-", color=BLUE, lw=1)
+    (arm_line,) = ax.plot([], [], "-o", color=BLUE, lw=3, ms=4)
+    dots = ax.scatter(cloud_hand[:, 0, 0], cloud_hand[:, 0, 1], s=4, color="0.3", alpha=0.5)
+    title = ax.set_title("", fontsize=9)
+    path = Path(out_dir) / name
+    tmp = path.with_name(path.name + ".part.gif")
+    writer = PillowWriter(fps=12)
+    with writer.saving(fig, str(tmp), dpi):
+        for k in frames:
+            arm_line.set_data([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]])
+            trace.set_data(hand[: k + 1, 0], hand[: k + 1, 1])
+            dots.set_offsets(cloud_hand[:, k])
+            title.set_text(f"{_title(result)}  t = {t[k]:.3f} s  ({cloud.shape[0]} particles)")
+            writer.grab_frame()
+    tmp.replace(path)
+    return path
+
+
+# -------------------------------------------------------------------------------------- driver
+def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bool = True,
+             formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """Every figure of a run into ``out_dir``; returns the paths written.
+
+    ``fig4`` (a copy of fig1 titled for Experiment 2) is drawn when the run is ``experiment2``.
+    ``formats``: file types of the static figures (default PNG and PDF).
+    """
+    bad = [f for f in formats if f not in _FORMATS]
+    if bad or not formats:
+        raise ValueError(f"formats must be a non-empty subset of {_FORMATS}, got {formats!r}")
+    out_dir, formats = Path(out_dir), tuple(formats)
+    paths = []
+    paths += fig1(law, result, cfg, out_dir, formats=formats)
+    paths += fig2(law, result, out_dir, formats=formats)
+    paths += fig3(result, out_dir, formats=formats)
+    paths += fig_feedforward_feedback(law, result, out_dir, formats=formats)
+    if result.get("experiment") == "experiment2":
+        paths += fig1(law, result, cfg, out_dir, stem="fig4", formats=formats)
+    if gif:
+        paths.append(animate(law, result, cfg, out_dir))
+    return paths
+
+
+def redraw(out_dir: str | Path, *, gif: bool = True, formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """Redraw every figure of a run folder from its ``result.json``, ``law.npz``, ``config.json``."""
+    out_dir = Path(out_dir)
+    result = read_json(out_dir / RESULT_FILE)
+    law = read_law(out_dir / LAW_FILE)
+    cfg_path = out_dir / CONFIG_FILE
+    cfg = read_json(cfg_path) if cfg_path.exists() else result["config"]
+    return draw_all(out_dir, result, law, cfg, gif=gif, formats=formats)

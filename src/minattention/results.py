@@ -1,0 +1,384 @@
+"""What a run measures and writes: ``result.json``, ``law.npz``, ``config.json``.
+
+Shapes: T intervals (T+1 grid points), n = 4 states, m = 2 controls, N particles.
+
+``law.npz`` (all float64)
+    ``t`` [T+1]; ``K`` [T+1, m, n], ``v`` [T+1, m] the converged law; ``x`` [T+1, n], ``u`` [T, m]
+    its nominal path from x_init (held controls); ``K0``, ``v0`` the initial law, ``x0``, ``u0``
+    the initial law's nominal path; ``x_star`` [T+1, n], ``u_star`` [T, m] the iLQR reference
+    (x*, u*); ``joint_goal`` [n] the inverse-kinematics goal state of the elbow used; ``goal``
+    φ_f [4]; ``x_init`` [n]; ``eta`` [iterations + 1] the cost history; ``particles`` [N, T+1, n]
+    and ``particles0`` the particle cloud under the converged and the initial law.
+
+``result.json``
+    ``experiment``, ``method``, ``converged``, ``status``, ``iterations``, ``cost_history`` (η of
+    the initial law, then after each accepted iteration), ``cost_terms`` (``initial``/``final``
+    by term), ``terminal_error_position_m`` and ``terminal_error_velocity_mps`` (``nominal``: the
+    path from x_init; ``particle_mean``: the mean over the particle cloud; both for the
+    converged law and, under ``initial_law_*``, for the initial one), ``feedforward_feedback``
+    (‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path at the grid points, and where they cross),
+    ``runtime_s``, ``particles``, ``seed``, ``versions``, ``claims`` (see :func:`measure_claims`),
+    ``config`` (the resolved configuration).
+
+All files are written atomically (temporary file in the same folder, then rename), so an
+interrupted run never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "RESULT_FILE",
+    "LAW_FILE",
+    "CONFIG_FILE",
+    "CHECKPOINT_FILE",
+    "POSITION_THRESHOLD_MM",
+    "versions",
+    "feedforward_feedback",
+    "crossings",
+    "about_goal",
+    "measure_claims",
+    "build_outputs",
+    "write_json",
+    "write_npz",
+    "read_json",
+    "read_law",
+    "format_claims",
+]
+
+RESULT_FILE = "result.json"
+LAW_FILE = "law.npz"
+CONFIG_FILE = "config.json"
+CHECKPOINT_FILE = "checkpoint.npz"
+#: The threshold (mm) behind the boolean ``claims.reaches_goal.within_threshold``.
+POSITION_THRESHOLD_MM = 5.0
+#: Keys law.npz always holds.
+LAW_KEYS = ("t", "K", "v", "x", "u", "K0", "v0", "x0", "u0", "x_star", "u_star", "joint_goal",
+            "goal", "x_init", "eta", "particles", "particles0")
+
+
+# ------------------------------------------------------------------------------------ file I/O
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _atomic(path: Path, write) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual file mode
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if np.isfinite(f) else None  # JSON has no NaN/inf
+    return value
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    """Write ``data`` as indented JSON, atomically (NaN/inf become null)."""
+    text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
+    _atomic(Path(path), lambda fh: fh.write(text.encode()))
+
+
+def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
+    """Write ``arrays`` to an ``.npz`` atomically."""
+    _atomic(Path(path), lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
+
+
+def read_json(path: str | Path) -> dict:
+    with open(path, "rb") as fh:
+        return json.loads(fh.read().decode())
+
+
+def read_law(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a ``law.npz`` as a dict."""
+    with np.load(Path(path)) as data:
+        return {k: data[k] for k in data.files}
+
+
+def versions() -> dict[str, str]:
+    """Versions of minattention, jax, jaxlib, numpy, scipy, matplotlib and Python."""
+    import jax
+    import jaxlib
+    import matplotlib
+    import scipy
+
+    from . import __version__
+
+    return {
+        "minattention": __version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+        "numpy": np.__version__, "scipy": scipy.__version__, "matplotlib": matplotlib.__version__,
+        "python": platform.python_version(),
+    }
+
+
+# ----------------------------------------------------------------------------------- measuring
+def crossings(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> list[dict[str, Any]]:
+    """Times where ``a − b`` changes sign (linear interpolation between grid points).
+
+    Returns a list of ``{"t": time, "to": "b"}`` (b overtakes a) or ``{"t": ..., "to": "a"}``.
+    """
+    d = np.asarray(a, float) - np.asarray(b, float)
+    out = []
+    for k in range(len(d) - 1):
+        if d[k] == 0.0 and k > 0:
+            continue
+        if d[k] * d[k + 1] < 0 or (d[k + 1] == 0.0 and d[k] != 0.0):
+            frac = d[k] / (d[k] - d[k + 1])
+            out.append({"t": float(t[k] + frac * (t[k + 1] - t[k])), "to": "b" if d[k] > 0 else "a"})
+    return out
+
+
+def feedforward_feedback(t: np.ndarray, K: np.ndarray, v: np.ndarray, x: np.ndarray) -> dict[str, Any]:
+    """‖v(t_k)‖ and ‖K(t_k) x(t_k)‖ (N·m) on a path x [T+1, n] at every grid point, and crossings.
+
+    ``crossing_time_s`` is the first time where the feedback term ‖Kx‖ overtakes the
+    feedforward ‖v‖ (or ``None`` if it never does); ``crossings`` lists every sign change of
+    ‖v‖ − ‖Kx‖ with its direction (``"feedback"``: ‖Kx‖ overtakes; ``"feedforward"``).
+    The first and last quarters are the grid points with t ≤ T/4 and t ≥ 3T/4.
+    """
+    t = np.asarray(t, float)
+    v_norm = np.linalg.norm(np.asarray(v), axis=1)
+    kx_norm = np.linalg.norm(np.einsum("kmn,kn->km", np.asarray(K), np.asarray(x)), axis=1)
+    cr = [{"t_s": c["t"], "overtakes": "feedback" if c["to"] == "b" else "feedforward"}
+          for c in crossings(t, v_norm, kx_norm)]
+    first = next((c["t_s"] for c in cr if c["overtakes"] == "feedback"), None)
+    T0, T1 = t[0], t[-1]
+    q1 = t <= T0 + 0.25 * (T1 - T0) + 1e-12
+    q4 = t >= T0 + 0.75 * (T1 - T0) - 1e-12
+    return {
+        "t_s": t, "v_norm": v_norm, "Kx_norm": kx_norm,
+        "crossing_time_s": first, "crossings": cr,
+        "first_quarter": {"mean_v_norm": float(v_norm[q1].mean()), "mean_Kx_norm": float(kx_norm[q1].mean())},
+        "last_quarter": {"mean_v_norm": float(v_norm[q4].mean()), "mean_Kx_norm": float(kx_norm[q4].mean())},
+    }
+
+
+def about_goal(t: np.ndarray, K: np.ndarray, v: np.ndarray, x: np.ndarray, x_goal: np.ndarray) -> dict[str, Any]:
+    """The same comparison for the law written about the goal state x_f (a second reading).
+
+    ``u = K x + v = K (x − x_f) + (v + K x_f)``: feedback ‖K(t)(x(t) − x_f)‖ against the
+    open-loop part ‖v(t) + K(t) x_f‖. With ``x`` absolute, ‖Kx‖ and ‖v‖ both grow with the
+    gains wherever x is far from 0 and largely cancel; about x_f they do not. Reported next to
+    :func:`feedforward_feedback`, not in the claims.
+    """
+    K, v, x, xg = (np.asarray(a, float) for a in (K, v, x, x_goal))
+    v_goal = v + np.einsum("kmn,n->km", K, xg)
+    out = feedforward_feedback(t, K, v_goal, x - xg)
+    out["note"] = "u = K (x - x_f) + (v + K x_f): v_norm = |v + K x_f|, Kx_norm = |K (x - x_f)|"
+    return out
+
+
+def _terminal_errors(system, goal: np.ndarray, x_final: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hand position error (m) and velocity error (m/s) for final states [..., n]."""
+    phi = np.asarray(system.end_effector(np.asarray(x_final)))
+    e = phi - np.asarray(goal)
+    return np.linalg.norm(e[..., :2], axis=-1), np.linalg.norm(e[..., 2:], axis=-1)
+
+
+def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
+    """The paper's claims, measured from a result dict (reported, never asserted).
+
+    * ``reaches_goal``: nominal hand position error of the converged path (mm), the initial
+      law's, and whether the converged one is below :data:`POSITION_THRESHOLD_MM`.
+    * ``cost_decreases``: whether η fell on every accepted iteration, with counts.
+    * ``feedforward_to_feedback``: ‖v‖ against ‖Kx‖ on the nominal path in the first and last
+      quarter, the crossing time, and four booleans reading them.
+    """
+    pos = result["terminal_error_position_m"]
+    eta = np.asarray(result["cost_history"], float)
+    steps = np.diff(eta)
+    ff = result["feedforward_feedback"]
+    a, b = ff["first_quarter"], ff["last_quarter"]
+    nominal_mm = 1e3 * pos["nominal"]
+    return {
+        "reaches_goal": {
+            "nominal_position_error_mm": nominal_mm,
+            "particle_mean_position_error_mm": 1e3 * pos["particle_mean"],
+            "initial_law_nominal_position_error_mm": 1e3 * pos["initial_law_nominal"],
+            "threshold_mm": POSITION_THRESHOLD_MM,
+            "within_threshold": bool(nominal_mm <= POSITION_THRESHOLD_MM),
+        },
+        "cost_decreases": {
+            "every_accepted_iteration": bool(np.all(steps < 0)) if steps.size else None,
+            "accepted_iterations": int(steps.size),
+            "decreasing_iterations": int(np.sum(steps < 0)),
+            "non_decreasing_iterations": int(np.sum(steps >= 0)),
+            "initial_eta": float(eta[0]),
+            "final_eta": float(eta[-1]),
+        },
+        "feedforward_to_feedback": {
+            "first_quarter_mean_v_norm": a["mean_v_norm"],
+            "first_quarter_mean_Kx_norm": a["mean_Kx_norm"],
+            "last_quarter_mean_v_norm": b["mean_v_norm"],
+            "last_quarter_mean_Kx_norm": b["mean_Kx_norm"],
+            "feedforward_dominates_first_quarter": bool(a["mean_v_norm"] > a["mean_Kx_norm"]),
+            "feedback_dominates_last_quarter": bool(b["mean_Kx_norm"] > b["mean_v_norm"]),
+            "feedforward_fades": bool(b["mean_v_norm"] < a["mean_v_norm"]),
+            "feedback_grows": bool(b["mean_Kx_norm"] > a["mean_Kx_norm"]),
+            "crossing_time_s": ff["crossing_time_s"],
+        },
+    }
+
+
+def build_outputs(built, init, solution, *, runtime: dict[str, float], config_dict: dict) -> tuple[dict, dict]:
+    """(result dict for result.json, arrays for law.npz) of a finished run.
+
+    Args:
+        built: the :class:`~minattention.experiments.BuiltExperiment`.
+        init: the :class:`~minattention.InitialLawResult`.
+        solution: the :class:`~minattention.Solution`.
+        runtime: seconds by phase (``initial_law``, ``solve``, ...).
+        config_dict: the resolved configuration (:func:`~minattention.experiments.config_to_dict`).
+    """
+    from .simulate import rollout
+
+    system, problem, cfg = built.system, built.problem, built.config
+    x_init = np.array(cfg.task.x_init)
+    goal = np.array(cfg.task.goal)
+    law, law0 = solution.law.to_numpy(), init.law.to_numpy()
+    # One rollout per law of [x_init; particles] (one compiled shape for both laws).
+    starts = np.concatenate([x_init[None], np.asarray(problem.particles)], axis=0)
+    final = rollout(system, solution.law, starts, substeps=problem.substeps)
+    first = rollout(system, init.law, starts, substeps=problem.substeps)
+    x, u, cloud = np.asarray(final.states[0]), np.asarray(final.controls[0]), np.asarray(final.states[1:])
+    x0, u0, cloud0 = np.asarray(first.states[0]), np.asarray(first.controls[0]), np.asarray(first.states[1:])
+
+    pos_n, vel_n = _terminal_errors(system, goal, x[-1])
+    pos_c, vel_c = _terminal_errors(system, goal, cloud[:, -1])
+    pos_n0, vel_n0 = _terminal_errors(system, goal, x0[-1])
+    pos_c0, vel_c0 = _terminal_errors(system, goal, cloud0[:, -1])
+    ff = feedforward_feedback(law["t"], law["K"], law["v"], x)
+    ff0 = feedforward_feedback(law0["t"], law0["K"], law0["v"], x0)
+    xg = np.asarray(init.joint_goal)
+    ff_goal = about_goal(law["t"], law["K"], law["v"], x, xg)
+    ff_goal0 = about_goal(law0["t"], law0["K"], law0["v"], x0, xg)
+    result: dict[str, Any] = {
+        "experiment": cfg.name,
+        "description": cfg.description,
+        "config_source": cfg.source,
+        "method": solution.method,
+        "optimizer": solution.optimizer,
+        "converged": bool(solution.converged),
+        "status": solution.status,
+        "iterations": int(solution.iterations),
+        "cost_history": np.asarray(solution.eta_history),
+        "cost_terms": {"initial": dict(solution.initial_terms), "final": dict(solution.final_terms)},
+        "cost_terms_history": {k: np.asarray(v) for k, v in solution.terms_history.items()},
+        "terminal_error_position_m": {
+            "nominal": float(pos_n), "particle_mean": float(pos_c.mean()),
+            "particle_max": float(pos_c.max()),
+            "initial_law_nominal": float(pos_n0), "initial_law_particle_mean": float(pos_c0.mean()),
+        },
+        "terminal_error_velocity_mps": {
+            "nominal": float(vel_n), "particle_mean": float(vel_c.mean()),
+            "particle_max": float(vel_c.max()),
+            "initial_law_nominal": float(vel_n0), "initial_law_particle_mean": float(vel_c0.mean()),
+        },
+        "feedforward_feedback": {**ff, "initial_law": ff0},
+        "feedforward_feedback_about_goal": {**ff_goal, "initial_law": ff_goal0},
+        "initial_law": {
+            "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
+            "ilqr_status": str(init.ilqr.status),
+            "reference_position_error_m": float(init.position_error),
+            "reference_velocity_error_mps": float(init.velocity_error),
+            "joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn),
+            "P_f": np.asarray(init.P_f),
+        },
+        "joint_goal": np.asarray(init.joint_goal),
+        "evaluations": int(solution.evaluations),
+        "nonfinite_trials": int(solution.nonfinite_trials),
+        "runtime_s": dict(runtime),
+        "particles": int(problem.num_particles),
+        "seed": int(problem.seed),
+        "versions": versions(),
+        "solve_options": dict(solution.options),
+        "config": config_dict,
+    }
+    result["claims"] = measure_claims(_jsonable(result))
+    arrays = {
+        "t": law["t"], "K": law["K"], "v": law["v"], "x": x, "u": u,
+        "K0": law0["K"], "v0": law0["v"], "x0": x0, "u0": u0,
+        "x_star": np.asarray(init.states), "u_star": np.asarray(init.controls),
+        "joint_goal": np.asarray(init.joint_goal), "goal": goal, "x_init": x_init,
+        "eta": np.asarray(solution.eta_history), "particles": cloud, "particles0": cloud0,
+    }
+    return result, arrays
+
+
+def _goal_line(result: dict[str, Any]) -> str:
+    g = result.get("feedforward_feedback_about_goal")
+    if not g:
+        return "  (no about-goal reading)"
+    a, b, cross = g["first_quarter"], g["last_quarter"], g["crossing_time_s"]
+    return (
+        f"  second reading, about the goal state (u = K(x - x_f) + (v + K x_f)): first quarter "
+        f"|v + K x_f| {a['mean_v_norm']:.3f} vs |K(x - x_f)| {a['mean_Kx_norm']:.3f} N m; last quarter "
+        f"{b['mean_v_norm']:.3f} vs {b['mean_Kx_norm']:.3f} N m; crossing at "
+        + ("none" if cross is None else f"t = {cross:.4f} s")
+    )
+
+
+def format_claims(result: dict[str, Any]) -> str:
+    """A few lines summarising a result's measured numbers and claims (for the terminal)."""
+    c = result["claims"]
+    g, d, f = c["reaches_goal"], c["cost_decreases"], c["feedforward_to_feedback"]
+    ti, tf = result["cost_terms"]["initial"], result["cost_terms"]["final"]
+    vel = result["terminal_error_velocity_mps"]
+    rt = result["runtime_s"]
+    cross = f["crossing_time_s"]
+    lines = [
+        f"{result['experiment']}: method {result['method']}, {result['status']} after "
+        f"{result['iterations']} iterations",
+        f"  eta  initial {ti['total']:.5e} (terminal {ti['terminal']:.4e}, attn_x {ti['state_attention']:.4e}, "
+        f"attn_t {ti['time_attention']:.4e})",
+        f"       final   {tf['total']:.5e} (terminal {tf['terminal']:.4e}, attn_x {tf['state_attention']:.4e}, "
+        f"attn_t {tf['time_attention']:.4e})",
+        f"  claim: path reaches the goal: nominal hand error {g['nominal_position_error_mm']:.3f} mm "
+        f"(initial law {g['initial_law_nominal_position_error_mm']:.3f} mm; particle mean "
+        f"{g['particle_mean_position_error_mm']:.3f} mm), velocity error {vel['nominal']:.4f} m/s "
+        f"-> within {g['threshold_mm']:g} mm: {g['within_threshold']}",
+        f"  claim: cost falls every accepted iteration: {d['every_accepted_iteration']} "
+        f"({d['decreasing_iterations']} of {d['accepted_iterations']})",
+        f"  claim: feedforward dominates early / feedback late: first quarter |v| {f['first_quarter_mean_v_norm']:.3f} "
+        f"vs |Kx| {f['first_quarter_mean_Kx_norm']:.3f} N m; last quarter |v| {f['last_quarter_mean_v_norm']:.3f} "
+        f"vs |Kx| {f['last_quarter_mean_Kx_norm']:.3f} N m; crossing at "
+        + ("none" if cross is None else f"t = {cross:.4f} s"),
+        f"         feedforward dominates first quarter: {f['feedforward_dominates_first_quarter']}, "
+        f"feedback dominates last quarter: {f['feedback_dominates_last_quarter']}, "
+        f"|v| fades: {f['feedforward_fades']}, |Kx| grows: {f['feedback_grows']}",
+        _goal_line(result),
+        "  runtime: " + ", ".join(f"{k} {v:.1f} s" for k, v in rt.items()),
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,251 @@
+"""Robustness sweep: many random reachable goals and initial states, how many converge.
+
+Cases are drawn with ``numpy.random.default_rng(seed)``; case ``i`` uses the ``"down"`` elbow
+for even ``i`` and ``"up"`` for odd ``i``:
+
+* initial state ``x_init = (q1, q2, 0, 0)`` with q1, q2 ~ U(−0.6, 0.6) rad;
+* goal ``φ_f = (X, Y, 0, 0)`` with the hand distance r ~ U(0.15, 0.58) m from the shoulder
+  (inside the reachable annulus 0.03 < r < 0.63 m of the default arm, away from its edges) and
+  the angle ~ U(−π, π), redrawn until the goal is at least 0.1 m from the start hand position.
+
+Every other setting is Experiment 1's (``experiment1.toml``), with fewer particles and an
+iteration cap so the sweep runs in minutes. Writes ``sweep.json`` (every case and a summary),
+``sweep.md`` (a markdown table) and ``sweep.png``/``sweep.pdf`` (goals on the workspace coloured
+by the terminal error, and the errors per case).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .results import POSITION_THRESHOLD_MM, versions, write_json
+
+__all__ = ["draw_cases", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE"]
+
+SWEEP_FILE = "sweep.json"
+SWEEP_TABLE = "sweep.md"
+Q_RANGE = 0.6
+R_RANGE = (0.15, 0.58)
+MIN_HAND_TRAVEL = 0.1
+
+
+def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[dict[str, Any]]:
+    """``num`` seeded random cases ``{"x_init", "goal", "elbow"}`` (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for i in range(num):
+        q = rng.uniform(-Q_RANGE, Q_RANGE, size=2)
+        start = np.array([L1 * np.cos(q[0]) + L2 * np.cos(q[0] + q[1]), L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1])])
+        while True:
+            r, a = rng.uniform(*R_RANGE), rng.uniform(-np.pi, np.pi)
+            goal = np.array([r * np.cos(a), r * np.sin(a)])
+            if np.linalg.norm(goal - start) >= MIN_HAND_TRAVEL:
+                break
+        cases.append({
+            "case": i,
+            "x_init": [float(q[0]), float(q[1]), 0.0, 0.0],
+            "goal": [float(goal[0]), float(goal[1]), 0.0, 0.0],
+            "elbow": "down" if i % 2 == 0 else "up",
+        })
+    return cases
+
+
+def _run_case(case: dict, base: dict, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
+    from . import initial_law, rollout, solve
+    from .experiments import build_experiment, parse_config
+
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    data["name"] = f"sweep{case['case']:03d}"
+    data["task"].update(x_init=case["x_init"], goal=case["goal"], elbow=case["elbow"])
+    data["density"].update(particles=particles)
+    data["solver"].update(max_iterations=max_iterations, method=method)
+    data = {k: ({kk: vv for kk, vv in v.items() if vv is not None} if isinstance(v, dict) else v)
+            for k, v in data.items()}
+    cfg = parse_config(data, f"sweep case {case['case']}")
+    built = build_experiment(cfg)
+    out = dict(case)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        init = initial_law(**built.initial_law_kwargs)
+    out["initial_law_s"] = time.perf_counter() - t0
+    out["extra_turn"] = bool(init.extra_turn)
+    out["warnings"] = [str(w.message) for w in caught]
+    t1 = time.perf_counter()
+    sol = solve(built.problem, init.law, **built.solve_kwargs)
+    out["solve_s"] = time.perf_counter() - t1
+    goal = np.asarray(cfg.task.goal)
+    x0 = np.asarray(cfg.task.x_init)[None]
+
+    def errors(law):
+        xT = np.asarray(rollout(built.system, law, x0).states[0, -1])
+        cloud = np.asarray(rollout(built.system, law, built.problem.particles).states[:, -1])
+        e = np.asarray(built.system.end_effector(xT)) - goal
+        ec = np.asarray(built.system.end_effector(cloud)) - goal
+        return (float(np.linalg.norm(e[:2])), float(np.linalg.norm(e[2:])),
+                float(np.linalg.norm(ec[:, :2], axis=1).mean()))
+
+    pos, vel, cloud_pos = errors(sol.law)
+    pos0, vel0, _ = errors(init.law)
+    eta = np.asarray(sol.eta_history)
+    out.update(
+        converged=bool(sol.converged), status=sol.status, iterations=int(sol.iterations),
+        eta_initial=float(eta[0]), eta_final=float(eta[-1]),
+        cost_fell_every_iteration=bool(np.all(np.diff(eta) < 0)) if eta.size > 1 else None,
+        position_error_mm=1e3 * pos, velocity_error_mps=vel, particle_mean_position_error_mm=1e3 * cloud_pos,
+        initial_law_position_error_mm=1e3 * pos0, initial_law_velocity_error_mps=vel0,
+        within_threshold=bool(1e3 * pos <= POSITION_THRESHOLD_MM),
+    )
+    return out
+
+
+def _summary(cases: list[dict], settings: dict) -> dict[str, Any]:
+    ok = [c for c in cases if "error" not in c]
+    conv = [c for c in ok if c["converged"]]
+    err = np.array([c["position_error_mm"] for c in ok]) if ok else np.array([])
+    err_conv = np.array([c["position_error_mm"] for c in conv]) if conv else np.array([])
+    stat = lambda a, f: float(f(a)) if a.size else None
+    return {
+        "cases": len(cases), "failed_with_error": len(cases) - len(ok),
+        "converged": len(conv), "not_converged": len(ok) - len(conv),
+        "within_threshold": int(sum(c["within_threshold"] for c in ok)), "threshold_mm": POSITION_THRESHOLD_MM,
+        "position_error_mm_median": stat(err, np.median), "position_error_mm_max": stat(err, np.max),
+        "position_error_mm_median_converged": stat(err_conv, np.median),
+        "position_error_mm_max_converged": stat(err_conv, np.max),
+        "extra_turns": int(sum(c.get("extra_turn", False) for c in ok)),
+        "by_elbow": {
+            e: {"cases": sum(c["elbow"] == e for c in cases),
+                "converged": sum(c["elbow"] == e and c.get("converged", False) for c in cases)}
+            for e in ("down", "up")
+        },
+        **settings,
+    }
+
+
+def _markdown(cases: list[dict], summary: dict) -> str:
+    s = summary
+    lines = [
+        f"# Sweep: {s['cases']} random reachable goals (seed {s['seed']}, {s['particles']} particles, "
+        f"max {s['max_iterations']} iterations, method {s['method']})",
+        "",
+        f"Converged: **{s['converged']} / {s['cases']}** (down elbow {s['by_elbow']['down']['converged']}/"
+        f"{s['by_elbow']['down']['cases']}, up elbow {s['by_elbow']['up']['converged']}/{s['by_elbow']['up']['cases']}); "
+        f"nominal hand error within {s['threshold_mm']:g} mm: {s['within_threshold']} / {s['cases']}; "
+        f"median error {_f(s['position_error_mm_median'])} mm, max {_f(s['position_error_mm_max'])} mm; "
+        f"errors raised: {s['failed_with_error']}; wall time {s['wall_time_s']:.0f} s.",
+        "",
+        "| case | elbow | x_init (q1, q2) rad | goal (X, Y) m | converged | iterations | η initial → final | "
+        "hand error mm (initial law) | velocity error m/s | particle mean error mm | time s |",
+        "|---:|:---:|:---:|:---:|:---:|---:|:---:|---:|---:|---:|---:|",
+    ]
+    for c in cases:
+        q, g = c["x_init"], c["goal"]
+        head = f"| {c['case']} | {c['elbow']} | ({q[0]:+.2f}, {q[1]:+.2f}) | ({g[0]:+.3f}, {g[1]:+.3f}) |"
+        if "error" in c:
+            lines.append(head + f" error: {c['error']} | | | | | | |")
+            continue
+        lines.append(
+            head + f" {'yes' if c['converged'] else 'no'} | {c['iterations']} | {c['eta_initial']:.4g} → "
+            f"{c['eta_final']:.4g} | {c['position_error_mm']:.3f} ({c['initial_law_position_error_mm']:.3f}) | "
+            f"{c['velocity_error_mps']:.4f} | {c['particle_mean_position_error_mm']:.3f} | "
+            f"{c['initial_law_s'] + c['solve_s']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _f(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
+def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11.0, 4.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, bx = fig.subplots(1, 2)
+    th = np.linspace(0, 2 * np.pi, 200)
+    for r in (abs(L1 - L2), L1 + L2):
+        ax.plot(r * np.cos(th), r * np.sin(th), "-", color="0.6", lw=0.8)
+    ok = [c for c in cases if "error" not in c]
+    errs = np.array([max(c["position_error_mm"], 1e-3) for c in ok])
+    norm = LogNorm(vmin=max(errs.min(), 1e-3), vmax=max(errs.max(), errs.min() * 10)) if ok else None
+    for c in cases:
+        q = c["x_init"]
+        start = (L1 * np.cos(q[0]) + L2 * np.cos(q[0] + q[1]), L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1]))
+        ax.plot([start[0], c["goal"][0]], [start[1], c["goal"][1]], "-", color="0.8", lw=0.7, zorder=1)
+        ax.plot(*start, "o", mfc="none", mec="0.4", ms=5, zorder=2)
+    if ok:
+        sc = ax.scatter([c["goal"][0] for c in ok], [c["goal"][1] for c in ok], c=errs, norm=norm, cmap="viridis",
+                        marker="s", s=[60 if c["converged"] else 25 for c in ok],
+                        edgecolors=["k" if c["converged"] else "r" for c in ok], zorder=3)
+        fig.colorbar(sc, ax=ax, label="nominal hand error at T (mm)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    ax.set_title("(a) start hand (circle) → goal (box; black edge: converged, red: not)", fontsize=9)
+    ax.grid(alpha=0.3)
+    idx = np.arange(len(ok))
+    if ok:
+        bx.semilogy(idx, [max(c["initial_law_position_error_mm"], 1e-4) for c in ok], "o", color="#d62728",
+                    mfc="none", label="initial law")
+        bx.semilogy(idx, [max(c["position_error_mm"], 1e-4) for c in ok], "s", color="#1f77b4", label="after solve")
+        bx.axhline(POSITION_THRESHOLD_MM, color="0.5", ls="--", lw=0.8, label=f"{POSITION_THRESHOLD_MM:g} mm")
+        bx.set_xticks(idx, [f"{c['case']}{c['elbow'][0]}" for c in ok], fontsize=6, rotation=90)
+    bx.set_xlabel("case (d: down elbow, u: up elbow)")
+    bx.set_ylabel("nominal hand error at T (mm)")
+    bx.set_title("(b) terminal hand error per case", fontsize=9)
+    bx.grid(alpha=0.3, which="both")
+    bx.legend(fontsize=8)
+    paths = []
+    for ext in ("png", "pdf"):
+        p = out_dir / f"sweep.{ext}"
+        fig.savefig(p, dpi=130)
+        paths.append(p)
+    return paths
+
+
+def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: int = 64,
+              max_iterations: int = 150, method: str = "gradient", quiet: bool = False) -> dict[str, Any]:
+    """Run the sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``."""
+    from .experiments import config_to_dict, experiment_config
+
+    out_dir = Path(out_dir)
+    base = config_to_dict(experiment_config(1))
+    L1, L2 = base["arm"]["L1"], base["arm"]["L2"]
+    cases = draw_cases(num_goals, seed, L1, L2)
+    settings = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method)
+    results = []
+    start = time.perf_counter()
+    for case in cases:
+        try:
+            res = _run_case(case, base, particles, max_iterations, method)
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # one failed case must not end the sweep: record it
+            res = {**case, "error": f"{type(exc).__name__}: {exc}"}
+        results.append(res)
+        if "error" in res:
+            line = f"case {case['case']:3d} ({case['elbow']}): ERROR {res['error']}"
+        else:
+            line = (f"case {case['case']:3d} ({case['elbow']:4s}) goal ({case['goal'][0]:+.3f}, {case['goal'][1]:+.3f}): "
+                    f"{'converged' if res['converged'] else 'NOT converged'} in {res['iterations']} it, hand error "
+                    f"{res['position_error_mm']:.3f} mm (initial law {res['initial_law_position_error_mm']:.3f}), "
+                    f"{res['initial_law_s'] + res['solve_s']:.1f} s")
+        print(line, file=sys.stderr, flush=True)
+        summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start})
+        write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(),
+                                          "complete": len(results) == len(cases)})
+    summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start})
+    markdown = _markdown(results, summary)
+    (out_dir / SWEEP_TABLE).write_text(markdown)
+    files = [out_dir / SWEEP_FILE, out_dir / SWEEP_TABLE] + _figure(results, out_dir, L1, L2)
+    write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(), "complete": True})
+    return {"summary": summary, "cases": results, "markdown": markdown, "files": files}

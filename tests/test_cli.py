@@ -1,0 +1,286 @@
+"""The ``minattention`` command line end to end: exit codes, files, result.json schema, plot, sweep.
+
+Runs use 16 particles and a loose tolerance so the whole file stays within about a minute; child
+processes share a JAX compilation cache in the session's temporary folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import minattention as ma
+from minattention.cli import main
+from minattention.results import LAW_KEYS, crossings, feedforward_feedback, measure_claims
+
+EXE = Path(sys.executable).with_name("minattention")
+FIGURES = ("fig1", "fig2", "fig3", "fig5_feedforward_feedback")
+
+
+def run_cli(args, cache_dir: Path, timeout: float = 400) -> subprocess.CompletedProcess:
+    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache_dir),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PLATFORMS="cpu")
+    return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory) -> Path:
+    path = tmp_path_factory.getbasetemp() / "jax-cache"
+    path.mkdir(exist_ok=True)
+    return path
+
+
+@pytest.fixture(scope="module")
+def run1(tmp_path_factory, cache_dir):
+    """A small, converging ``reproduce --experiment 1`` with figures and checkpoints."""
+    out = tmp_path_factory.mktemp("cli") / "exp1"
+    proc = run_cli(["reproduce", "--experiment", "1", "--out", out, "--particles", 16, "--seed", 3,
+                    "--tolerance", 3e-3, "--max-iterations", 40, "--checkpoint-every", 5], cache_dir)
+    return out, proc
+
+
+# ----------------------------------------------------------------------------- a full run
+def test_reproduce_exits_0_and_writes_every_file(run1):
+    out, proc = run1
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = {p.name for p in out.iterdir()}
+    expected = {"config.json", "checkpoint.npz", "law.npz", "result.json", "arm.gif"}
+    expected |= {f"{s}.{e}" for s in FIGURES for e in ("png", "pdf")}
+    assert expected <= names
+    assert "fig4.png" not in names  # fig4 is Experiment 2's
+    assert not [n for n in names if n.endswith(".tmp") or ".part" in n]
+
+
+def test_progress_is_one_line_per_iteration_and_claims_are_printed(run1):
+    out, proc = run1
+    result = json.loads((out / "result.json").read_text())
+    iteration_lines = [ln for ln in proc.stderr.splitlines() if "] iter " in ln and " eta " in ln]
+    accepted = [ln for ln in iteration_lines if "(rejected)" not in ln]
+    assert len(accepted) == result["iterations"] >= 1
+    for text in ("claim: path reaches the goal", "claim: cost falls every accepted iteration",
+                 "claim: feedforward dominates early", "runtime: initial_law"):
+        assert text in proc.stdout
+    assert "Traceback" not in proc.stderr
+
+
+def test_result_json_schema(run1):
+    out, _ = run1
+    r = json.loads((out / "result.json").read_text())
+    assert r["experiment"] == "experiment1" and r["method"] == "gradient"
+    assert r["converged"] is True and r["status"].startswith("converged")
+    assert isinstance(r["iterations"], int) and r["iterations"] >= 1
+    eta = np.array(r["cost_history"])
+    assert eta.shape == (r["iterations"] + 1,) and np.all(np.diff(eta) < 0)
+    for when in ("initial", "final"):
+        t = r["cost_terms"][when]
+        assert set(t) == {"total", "terminal", "state_attention", "time_attention"}
+        assert t["total"] == pytest.approx(t["terminal"] + t["state_attention"] + t["time_attention"], rel=1e-12)
+    assert r["cost_terms"]["initial"]["total"] == eta[0] and r["cost_terms"]["final"]["total"] == eta[-1]
+    for key in ("terminal_error_position_m", "terminal_error_velocity_mps"):
+        e = r[key]
+        assert {"nominal", "particle_mean", "initial_law_nominal", "initial_law_particle_mean"} <= set(e)
+        assert all(isinstance(v, float) and v >= 0 for v in e.values())
+    ff = r["feedforward_feedback"]
+    assert len(ff["t_s"]) == len(ff["v_norm"]) == len(ff["Kx_norm"]) == 41
+    assert ff["crossing_time_s"] is None or 0.0 <= ff["crossing_time_s"] <= 0.5
+    assert set(r["runtime_s"]) == {"initial_law", "solve", "figures"} and min(r["runtime_s"].values()) > 0
+    assert r["particles"] == 16 and r["seed"] == 3
+    assert set(r["versions"]) >= {"minattention", "jax", "numpy", "python"}
+    assert r["versions"]["minattention"] == ma.__version__
+    c = r["claims"]
+    assert set(c) == {"reaches_goal", "cost_decreases", "feedforward_to_feedback"}
+    assert c["reaches_goal"]["nominal_position_error_mm"] == pytest.approx(1e3 * r["terminal_error_position_m"]["nominal"])
+    assert c["cost_decreases"]["every_accepted_iteration"] is True
+    assert c["cost_decreases"]["decreasing_iterations"] == r["iterations"]
+    assert r["config"]["density"]["particles"] == 16
+    assert json.loads((out / "config.json").read_text())["solver"]["epsilon_tol"] == 3e-3
+
+
+def test_law_npz_matches_a_fresh_rollout_and_result_json(run1):
+    out, _ = run1
+    with np.load(out / "law.npz") as data:
+        law = {k: data[k] for k in data.files}
+    assert set(LAW_KEYS) <= set(law)
+    assert law["t"].shape == (41,) and law["K"].shape == (41, 2, 4) and law["v"].shape == (41, 2)
+    assert law["x"].shape == (41, 4) and law["u"].shape == (40, 2) and law["particles"].shape == (16, 41, 4)
+    assert law["K0"].shape == (41, 2, 4) and law["x_star"].shape == (41, 4) and law["u_star"].shape == (40, 2)
+    arm = ma.TwoLinkArm()
+    states = np.asarray(ma.rollout(arm, ma.AffineLaw(law["t"], law["K"], law["v"]), law["x_init"][None]).states[0])
+    np.testing.assert_allclose(states, law["x"], rtol=1e-12, atol=1e-12)
+    r = json.loads((out / "result.json").read_text())
+    err = np.linalg.norm(np.asarray(arm.end_effector(states[-1]))[:2] - law["goal"][:2])
+    assert err == pytest.approx(r["terminal_error_position_m"]["nominal"], rel=1e-9)
+    np.testing.assert_array_equal(law["eta"], np.array(r["cost_history"]))
+    np.testing.assert_allclose(law["x_star"][0], [0, 0, 0, 0])
+    np.testing.assert_allclose(arm.end_effector(law["joint_goal"]), [-0.26, 0.40, 0, 0], atol=1e-12)
+
+
+def test_plot_redraws_the_same_figures_from_saved_files(run1, capsys):
+    out, _ = run1
+    before = {s: (out / f"{s}.png").read_bytes() for s in FIGURES}
+    for s in FIGURES:
+        (out / f"{s}.png").unlink()
+        (out / f"{s}.pdf").unlink()
+    gif = (out / "arm.gif").stat().st_mtime_ns
+    # the parent folder holds this run folder: a folder of run folders is redrawn run by run
+    assert main(["plot", str(out.parent), "--no-gif"]) == 0
+    for s in FIGURES:
+        assert (out / f"{s}.png").read_bytes() == before[s], s
+        assert (out / f"{s}.pdf").stat().st_size > 1000
+    assert (out / "arm.gif").stat().st_mtime_ns == gif  # --no-gif leaves the animation alone
+    assert "fig1.png" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------ bad input
+def one_line(err: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_bad_config_exits_2_with_one_line_naming_file_and_key(tmp_path, cache_dir):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[task]\nx_init = [0, 0, 0, 0]\ngoal = [-0.26, 0.40, 0, 0]\nspeed = 3\n')
+    proc = run_cli(["solve", cfg, "--out", tmp_path / "o"], cache_dir)
+    assert proc.returncode == 2
+    line = one_line(proc.stderr)
+    assert str(cfg) in line and "unknown key 'speed' in [task]" in line and "accepted keys: elbow, goal" in line
+
+
+def test_debug_adds_the_traceback(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[task]\nx_init = [0, 0, 0, 0]\n')
+    assert main(["solve", str(cfg), "--out", str(tmp_path / "o"), "--debug"]) == 2
+    err = capsys.readouterr().err
+    assert "missing required key 'goal' in [task]" in err and "Traceback" in err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["reproduce", "--experiment", "1", "--out", "{file}/sub"], "a part of its path is a file"),
+        (["reproduce", "--experiment", "1", "--out", "{file}"], "exists and is not a folder"),
+        (["reproduce", "--experiment", "1", "--out", "{tmp}/o", "--resume"], "--resume: no checkpoint"),
+        (["reproduce", "--experiment", "1", "--out", "{tmp}/o", "--particles", "0"], "particles = 0: expected an integer >= 1"),
+        (["reproduce", "--experiment", "1", "--out", "{tmp}/o", "--checkpoint-every", "-1"], "--checkpoint-every must be >= 0"),
+        (["solve", "{tmp}/missing.toml", "--out", "{tmp}/o"], "missing.toml: no such configuration file"),
+        (["plot", "{tmp}"], "no result.json in"),
+        (["plot", "{file}"], "is not a folder"),
+        (["sweep", "--goals", "0", "--out", "{tmp}/s"], "--goals must be >= 1"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, args, message):
+    regular = tmp_path / "regular_file"
+    regular.write_text("not a folder")
+    argv = [a.format(file=regular, tmp=tmp_path) for a in args]
+    assert main(argv) == 2
+    line = one_line(capsys.readouterr().err)
+    assert line.startswith("minattention: error: ") and message in line
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["reproduce", "--experiment", "1", "--out", "o", "--method", "newton"], "invalid choice: 'newton'"),
+        (["reproduce", "--experiment", "3", "--out", "o"], "invalid choice: '3'"),
+        (["solve", "--out", "o"], "the following arguments are required: CONFIG.toml"),
+        (["reproduce", "--experiment", "1", "--out", "o", "--particles", "many"], "invalid int value: 'many'"),
+        (["frobnicate"], "invalid choice: 'frobnicate'"),
+    ],
+)
+def test_usage_errors_exit_2_with_one_line(capsys, args, message):
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    line = one_line(capsys.readouterr().err)
+    assert message in line and "--help" in line
+
+
+@pytest.mark.parametrize("command", [[], ["reproduce"], ["solve"], ["plot"], ["sweep"]])
+def test_help_on_every_command(capsys, command):
+    with pytest.raises(SystemExit) as info:
+        main(command + ["--help"])
+    assert info.value.code == 0
+    text = capsys.readouterr().out
+    assert text.startswith("usage: minattention")
+    for flag in {"reproduce": ("--experiment", "--method", "--particles", "--seed", "--checkpoint-every",
+                               "--resume", "--quiet", "--debug"),
+                 "solve": ("CONFIG.toml", "--out", "--resume"), "plot": ("DIR",),
+                 "sweep": ("--goals", "--out", "--seed")}.get(command[0] if command else "", ("reproduce", "sweep")):
+        assert flag in text
+    assert "--iteration-delay" not in text  # test-only options stay hidden
+
+
+# ---------------------------------------------------------------------------------- sweep
+def test_sweep_writes_json_table_and_figure(tmp_path, cache_dir):
+    out = tmp_path / "sweep"
+    proc = run_cli(["sweep", "--goals", 2, "--out", out, "--particles", 8, "--max-iterations", 3, "--seed", 5], cache_dir)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["complete"] is True and len(data["cases"]) == 2
+    s = data["summary"]
+    assert s["cases"] == 2 and s["converged"] + s["not_converged"] + s["failed_with_error"] == 2
+    assert s["by_elbow"] == {"down": {"cases": 1, "converged": s["by_elbow"]["down"]["converged"]},
+                             "up": {"cases": 1, "converged": s["by_elbow"]["up"]["converged"]}}
+    arm = ma.TwoLinkArm()
+    for case in data["cases"]:
+        assert "error" not in case, case.get("error")
+        assert case["iterations"] <= 3 and case["position_error_mm"] >= 0
+        r = np.hypot(*case["goal"][:2])
+        assert 0.15 <= r <= 0.58
+        x = np.array(case["x_init"])
+        start = np.asarray(arm.end_effector(x))[:2]
+        assert np.linalg.norm(start - np.array(case["goal"][:2])) >= 0.1
+    table = (out / "sweep.md").read_text()
+    rows = [ln for ln in table.splitlines() if ln.startswith("| ") and not ln.startswith("| case")]
+    assert [r.split("|")[2].strip() for r in rows] == ["down", "up"]
+    assert (out / "sweep.png").stat().st_size > 10_000 and (out / "sweep.pdf").exists()
+    assert "Converged:" in proc.stdout
+
+
+def test_sweep_cases_are_seeded():
+    from minattention.sweep import draw_cases
+
+    a, b, c = draw_cases(6, 1), draw_cases(6, 1), draw_cases(6, 2)
+    assert a == b and a != c
+    assert [x["elbow"] for x in a] == ["down", "up"] * 3
+
+
+# -------------------------------------------------------------------- measured quantities
+def test_crossings_are_interpolated_and_directed():
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    a = np.array([2.0, 1.0, 0.0, 2.0])
+    b = np.array([0.0, 0.0, 1.0, 1.0])
+    got = crossings(t, a, b)
+    assert got == [{"t": pytest.approx(1.5), "to": "b"}, {"t": pytest.approx(2.5), "to": "a"}]
+    assert crossings(t, a + 10, b) == []
+
+
+def test_feedforward_feedback_and_claims_on_known_numbers():
+    t = np.linspace(0, 1, 5)
+    K = np.zeros((5, 1, 1))
+    K[:, 0, 0] = [0.0, 1.0, 2.0, 3.0, 4.0]
+    v = np.array([[4.0], [3.0], [2.0], [1.0], [0.0]])
+    x = np.ones((5, 1))
+    ff = feedforward_feedback(t, K, v, x)
+    assert ff["crossing_time_s"] == pytest.approx(0.5)
+    assert ff["first_quarter"] == {"mean_v_norm": 3.5, "mean_Kx_norm": 0.5}
+    assert ff["last_quarter"] == {"mean_v_norm": 0.5, "mean_Kx_norm": 3.5}
+    result = {"terminal_error_position_m": {"nominal": 0.002, "particle_mean": 0.003, "initial_law_nominal": 0.05},
+              "cost_history": [3.0, 2.0, 2.0], "feedforward_feedback": ff}
+    c = measure_claims(result)
+    assert c["reaches_goal"]["nominal_position_error_mm"] == pytest.approx(2.0)
+    assert c["reaches_goal"]["within_threshold"] is True
+    assert c["cost_decreases"]["every_accepted_iteration"] is False
+    assert c["cost_decreases"]["non_decreasing_iterations"] == 1
+    f = c["feedforward_to_feedback"]
+    assert f["feedforward_dominates_first_quarter"] and f["feedback_dominates_last_quarter"]
+    assert f["feedforward_fades"] and f["feedback_grows"] and f["crossing_time_s"] == pytest.approx(0.5)

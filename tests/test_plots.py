@@ -1,0 +1,135 @@
+"""Figures: every file is written, colours follow the captions, redraw from saved files matches."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from minattention import plots
+from minattention.experiments import config_to_dict, experiment_config
+from minattention.results import read_json, read_law, write_json, write_npz
+from minattention.systems import TwoLinkArm
+
+RED = np.array([0xD6, 0x27, 0x28])
+BLUE = np.array([0x1F, 0x77, 0xB4])
+
+
+def synthetic_run(name: str = "experiment2", num_particles: int = 12):
+    """A consistent (result, law, config) triple with the shapes a real run saves."""
+    cfg = config_to_dict(experiment_config(2))
+    rng = np.random.default_rng(7)
+    t = np.linspace(0.0, 0.5, 41)
+    x_init = np.array(cfg["task"]["x_init"])
+    goal = np.array(cfg["task"]["goal"])
+    joint_goal = TwoLinkArm().inverse_kinematics(goal, elbow="down")
+    s = (10 * (t / 0.5) ** 3 - 15 * (t / 0.5) ** 4 + 6 * (t / 0.5) ** 5)[:, None]
+    x0 = x_init + (joint_goal - x_init) * s
+    x0[:, 2:] = np.gradient(x0[:, :2], t, axis=0)
+    x = x0.copy()
+    x[:, 1] += 0.2 * np.sin(np.pi * t / 0.5)
+    K0 = np.exp(8 * t)[:, None, None] * np.ones((41, 2, 4))
+    K = 0.9 * K0
+    v0 = np.stack([np.cos(6 * t), np.sin(6 * t)], axis=1) * 3.0
+    v = 0.8 * v0
+    u0 = np.einsum("kmn,kn->km", K0, x0)[:-1] + v0[:-1]
+    u = np.einsum("kmn,kn->km", K, x)[:-1] + v[:-1]
+    particles = x[None] + 0.01 * rng.standard_normal((num_particles, 41, 4))
+    law = dict(t=t, K=K, v=v, x=x, u=u, K0=K0, v0=v0, x0=x0, u0=u0, x_star=x0, u_star=u0,
+               joint_goal=joint_goal, goal=goal, x_init=x_init, eta=np.array([3.0, 2.0, 1.5]),
+               particles=particles, particles0=particles)
+    result = {
+        "experiment": name, "method": "gradient", "particles": num_particles,
+        "cost_history": [3.0, 2.0, 1.5],
+        "cost_terms_history": {"total": [3.0, 2.0, 1.5], "terminal": [2.0, 1.0, 0.5],
+                               "state_attention": [0.5, 0.5, 0.5], "time_attention": [0.5, 0.5, 0.5]},
+        "feedforward_feedback": {"crossing_time_s": 0.2},
+        "feedforward_feedback_about_goal": {"crossing_time_s": None},
+    }
+    return result, law, cfg
+
+
+def colour_pixels(path: Path, colour: np.ndarray, tol: int = 40) -> int:
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    return int(np.sum(np.all(np.abs(img - colour) <= tol, axis=-1)))
+
+
+@pytest.fixture(scope="module")
+def drawn(tmp_path_factory):
+    out = tmp_path_factory.mktemp("figs")
+    result, law, cfg = synthetic_run()
+    paths = plots.draw_all(out, result, law, cfg)
+    return out, paths, (result, law, cfg)
+
+
+def test_every_figure_is_written_as_png_and_pdf(drawn):
+    out, paths, _ = drawn
+    names = {p.name for p in paths}
+    for stem in ("fig1", "fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
+        assert {f"{stem}.png", f"{stem}.pdf"} <= names
+        assert (out / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-"
+        with Image.open(out / f"{stem}.png") as im:
+            assert im.format == "PNG" and min(im.size) >= 400
+    assert "arm.gif" in names
+    assert not list(out.glob("*.part*")), "no temporary files are left behind"
+
+
+@pytest.mark.parametrize("stem", ["fig1", "fig2", "fig5_feedforward_feedback"])
+def test_initial_is_red_and_converged_is_blue(drawn, stem):
+    out, _, _ = drawn
+    assert colour_pixels(out / f"{stem}.png", RED) > 200
+    assert colour_pixels(out / f"{stem}.png", BLUE) > 200
+
+
+def test_fig3_draws_the_cost_in_blue_only(drawn):
+    out, _, _ = drawn
+    assert colour_pixels(out / "fig3.png", BLUE) > 200
+    assert colour_pixels(out / "fig3.png", RED) == 0
+
+
+def test_fig4_is_experiment_2s_fig1(drawn):
+    out, _, _ = drawn
+    a = np.asarray(Image.open(out / "fig1.png"))
+    b = np.asarray(Image.open(out / "fig4.png"))
+    assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_fig4_only_for_experiment_2(tmp_path):
+    result, law, cfg = synthetic_run("experiment1")
+    names = {p.name for p in plots.draw_all(tmp_path, result, law, cfg, gif=False, formats=("png",))}
+    assert "fig1.png" in names and "fig4.png" not in names and "arm.gif" not in names
+    assert not any(n.endswith(".pdf") for n in names)
+
+
+def test_unknown_format_is_refused(tmp_path):
+    result, law, cfg = synthetic_run()
+    with pytest.raises(ValueError, match="formats must be a non-empty subset of"):
+        plots.draw_all(tmp_path, result, law, cfg, formats=("svg",))
+
+
+def test_animation_is_small_and_moves(drawn):
+    out, _, _ = drawn
+    gif = out / "arm.gif"
+    assert gif.stat().st_size < 2 * 1024 * 1024
+    with Image.open(gif) as im:
+        assert 30 <= im.n_frames <= 45
+        im.seek(0)
+        first = np.asarray(im.convert("RGB"))
+        im.seek(im.n_frames - 1)
+        last = np.asarray(im.convert("RGB"))
+        assert max(im.size) <= 400
+    assert np.mean(np.any(first != last, axis=-1)) > 0.001
+
+
+def test_redraw_from_saved_files_gives_the_same_pngs(drawn, tmp_path):
+    out, _, (result, law, cfg) = drawn
+    write_json(tmp_path / "result.json", result)
+    write_npz(tmp_path / "law.npz", law)
+    write_json(tmp_path / "config.json", cfg)
+    assert set(read_law(tmp_path / "law.npz")) == set(law)
+    assert read_json(tmp_path / "result.json")["experiment"] == "experiment2"
+    plots.redraw(tmp_path, gif=False, formats=("png",))
+    for stem in ("fig1", "fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
+        assert (tmp_path / f"{stem}.png").read_bytes() == (out / f"{stem}.png").read_bytes(), stem
