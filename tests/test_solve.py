@@ -210,3 +210,34 @@ def test_paper_direction_matches_its_formula_on_a_linear_system():
     # ρ along the nominal path from the centre: ρ0(centre)·|det Φ|⁻¹, the closed-loop flow is linear.
     rho0 = float(jnp.exp(problem.initial_density.log_pdf(problem.initial_density.mean)))
     assert float(q["rho"][0]) == pytest.approx(rho0)
+
+
+@pytest.mark.parametrize(
+    "domain, deriv, stencil",
+    [("density", "total", "difference"), ("density", "total", "centred"), ("density", "partial", "difference"),
+     ("density", "partial", "centred"), ("box", "partial", "difference")],
+)
+def test_sensitivity_jacobian_equals_forward_mode_autodiff(domain, deriv, stencil):
+    from minattention.solve import _Objective
+
+    problem, law = _linear_problem(attention_domain=domain, time_derivative=deriv, time_stencil=stencil, substeps=2)
+    obj = _Objective(problem, np.array([0.5, 2.0]))
+    rng = np.random.default_rng(4)
+    z = obj.pack(law.K + 0.1 * rng.normal(size=law.K.shape), law.v)
+    r_fast, J_fast = obj._residuals_and_jacobian(z, obj.x0s)
+    r_ref, J_ref = obj._residuals_and_jacobian_reference(z, obj.x0s)
+    np.testing.assert_allclose(r_fast, r_ref, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(J_fast, J_ref, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(J_ref))))
+    # ‖r‖² is η and 2Jᵀr its gradient.
+    total, _, grad = obj.value_and_grad(z)
+    assert float(jnp.sum(r_fast**2)) == pytest.approx(total, rel=1e-12)
+    np.testing.assert_allclose(2 * J_fast.T @ r_fast, grad, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(grad))))
+
+
+def test_gauss_newton_and_lbfgs_reach_the_same_minimum():
+    problem, law = _linear_problem()
+    gn = solve(problem, law, optimizer="gauss_newton", tolerance=1e-14, max_iterations=100)
+    lb = solve(problem, law, optimizer="lbfgs", tolerance=1e-14, max_iterations=400, rescale=False)
+    assert gn.eta == pytest.approx(lb.eta, rel=1e-7)
+    assert gn.iterations < lb.iterations
+    np.testing.assert_allclose(gn.law.v, lb.law.v, atol=1e-3)

@@ -202,3 +202,82 @@ def grid_oscillation(values: jax.Array) -> jax.Array:
     d1 = jnp.diff(values, axis=0)
     d2 = jnp.diff(values, n=2, axis=0)
     return jnp.sum(d2**2) / (4 * jnp.sum(d1**2) + 1e-300)
+
+
+def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1) -> tuple[jax.Array, jax.Array]:
+    """States [N, T+1, n] and their sensitivities ∂x_{i,k}/∂z [N, T+1, n, Z] to the law's grid
+    values z = (K.ravel(), v.ravel()) (Z = (T+1)(mn + m)), by the forward recursion
+
+        S_{k+1} = (F_k + G_k K_k) S_k + G_k ∂u_k/∂(K_k, v_k),   F_k = ∂x_{k+1}/∂x_k|_u,  G_k = ∂x_{k+1}/∂u_k,
+
+    which needs the 4×4 and 4×2 step Jacobians only (n + m tangents per step), instead of pushing
+    Z tangents through every Runge–Kutta stage as ``jax.jacfwd`` of the rollout would.
+    """
+    from .simulate import rk4_step
+
+    n_t = ts.shape[0]
+    m, n = K.shape[1], K.shape[2]
+    size_K = n_t * m * n
+    size = size_K + n_t * m
+    dts = jnp.diff(ts)
+
+    def held_step(x, u, t, dt):
+        h = dt / substeps
+
+        def body(i, y):
+            return rk4_step(system, y, u, t + i * h, h)
+
+        return body(0, x) if substeps == 1 else jax.lax.fori_loop(0, substeps, body, x)
+
+    def one_particle(x0):
+        def body(carry, k):
+            x, sens = carry
+            u = K[k] @ x + v[k]
+            x_next = held_step(x, u, ts[k], dts[k])
+            F, G = jax.jacfwd(held_step, argnums=(0, 1))(x, u, ts[k], dts[k])
+            sens_next = (F + G @ K[k]) @ sens
+            block_K = jnp.einsum("ia,b->iab", G, x).reshape(n, m * n)
+            sens_next = jax.lax.dynamic_update_slice(
+                sens_next, jax.lax.dynamic_slice(sens_next, (0, k * m * n), (n, m * n)) + block_K, (0, k * m * n)
+            )
+            off_v = size_K + k * m
+            sens_next = jax.lax.dynamic_update_slice(
+                sens_next, jax.lax.dynamic_slice(sens_next, (0, off_v), (n, m)) + G, (0, off_v)
+            )
+            return (x_next, sens_next), (x_next, sens_next)
+
+        init = (x0, jnp.zeros((n, size), x0.dtype))
+        _, (xs, sens) = jax.lax.scan(body, init, jnp.arange(n_t - 1))
+        states = jnp.concatenate([x0[None], xs])
+        sens = jnp.concatenate([jnp.zeros((1, n, size), x0.dtype), sens])
+        return states, sens
+
+    return jax.vmap(one_particle)(x0s)
+
+
+def residual_jacobian(static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Residuals r [R] of η and their exact Jacobian ∂r/∂z [R, Z] (z = (K.ravel(), v.ravel())).
+
+    J = ∂r/∂(K, v)|_states + ∂r/∂states · ∂states/∂z, with the state sensitivities of
+    :func:`state_sensitivities`; the residuals are cheap functions of (K, v, states), so their
+    Z directional derivatives are too. Equals ``jax.jacfwd`` of :func:`evaluate_residuals`
+    (tested) at a fraction of its cost.
+    """
+    states, sens = state_sensitivities(static["system"], arrays["ts"], K, v, x0s, static["substeps"])
+    size_K = K.size
+
+    def r_of(K_, v_, states_):
+        return jnp.concatenate(residual_blocks(static, arrays, K_, v_, states_))
+
+    r = r_of(K, v, states)
+    size = size_K + v.size
+    eye = jnp.eye(size, dtype=K.dtype)
+    tangents_K = eye[:, :size_K].reshape((size,) + K.shape)
+    tangents_v = eye[:, size_K:].reshape((size,) + v.shape)
+    tangents_states = jnp.moveaxis(sens, -1, 0)  # [Z, N, T+1, n]
+
+    def column(dK, dv, dstates):
+        return jax.jvp(r_of, (K, v, states), (dK, dv, dstates))[1]
+
+    J = jax.lax.map(lambda args: column(*args), (tangents_K, tangents_v, tangents_states), batch_size=64)
+    return r, J.T

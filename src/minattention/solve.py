@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check_positive
-from .cost import AttentionTerms, evaluate, evaluate_residuals, problem_parts
+from .cost import AttentionTerms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
 from .errors import InputValueError, ShapeError, SolveError
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
@@ -179,10 +179,20 @@ class _Objective:
             return evaluate_residuals(static, arrays, K, v, x0s)
 
         def residuals_and_jacobian(z, x0s):
+            # J with respect to z: chain rule through K = z_K / s (v unscaled).
+            K, v = self.unpack(z)
+            r, J = residual_jacobian(static, arrays, K, v, x0s)
+            column_scale = jnp.concatenate(
+                [jnp.broadcast_to(1.0 / self.scale, K.shape).ravel(), jnp.ones(v.size, K.dtype)]
+            )
+            return r, J * column_scale[None, :]
+
+        def residuals_and_jacobian_reference(z, x0s):
             fn = lambda zz: residuals_from_z(zz, x0s)
             return fn(z), jax.jacfwd(fn)(z)
 
         self._residuals_and_jacobian = jax.jit(residuals_and_jacobian)
+        self._residuals_and_jacobian_reference = jax.jit(residuals_and_jacobian_reference)
         self._terms = jax.jit(terms)
         self._value = jax.jit(total_from_z)
         self._value_and_grad = jax.jit(jax.value_and_grad(total_from_z, has_aux=True))
