@@ -224,14 +224,18 @@ def test_sensitivity_jacobian_equals_forward_mode_autodiff(domain, deriv, stenci
     obj = _Objective(problem, np.array([0.5, 2.0]))
     rng = np.random.default_rng(4)
     z = obj.pack(law.K + 0.1 * rng.normal(size=law.K.shape), law.v)
-    r_fast, J_fast = obj._residuals_and_jacobian(z, obj.x0s)
-    r_ref, J_ref = obj._residuals_and_jacobian_reference(z, obj.x0s)
+    r_fast, J_fast = obj.residuals_and_jacobian(z)
+    r_ref, J_ref = obj.residuals_and_jacobian(z, reference=True)
     np.testing.assert_allclose(r_fast, r_ref, rtol=1e-13, atol=0)
     np.testing.assert_allclose(J_fast, J_ref, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(J_ref))))
     # ‖r‖² is η and 2Jᵀr its gradient.
     total, _, grad = obj.value_and_grad(z)
     assert float(jnp.sum(r_fast**2)) == pytest.approx(total, rel=1e-12)
     np.testing.assert_allclose(2 * J_fast.T @ r_fast, grad, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(grad))))
+    eta, jtr, jtj = obj.normal_equations(z)
+    assert eta == pytest.approx(total, rel=1e-12)
+    np.testing.assert_allclose(jtr, J_fast.T @ r_fast, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(jtr))))
+    np.testing.assert_allclose(jtj, J_fast.T @ J_fast, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(jtj))))
 
 
 def test_gauss_newton_and_lbfgs_reach_the_same_minimum():

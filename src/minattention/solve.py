@@ -54,6 +54,7 @@ import tempfile
 import time
 import weakref
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
@@ -152,75 +153,97 @@ class Solution:
 # Objective and gradient
 
 
+def _unpack(shape_key, z, scale):
+    """z = (K·s, v) flattened -> (K [T+1, m, n], v [T+1, m]); s [n] scales the gain columns."""
+    T1, m, n = shape_key
+    size_K = T1 * m * n
+    K = z[:size_K].reshape(T1, m, n) / scale[None, None, :]
+    v = z[size_K:].reshape(T1, m)
+    return K, v
+
+
+def _column_scale(shape_key, scale):
+    T1, m, n = shape_key
+    return jnp.concatenate([jnp.broadcast_to(1.0 / scale, (T1, m, n)).ravel(), jnp.ones(T1 * m, scale.dtype)])
+
+
+# Compiled once per static configuration (system, output map, attention variant, sizes) and
+# reused across problems and solves: a new goal, γ, seed or particle set costs no compilation.
+@partial(jax.jit, static_argnames=("static_key", "shape_key"))
+def _value_jit(static_key, shape_key, arrays, z, scale, x0s):
+    K, v = _unpack(shape_key, z, scale)
+    terms = evaluate(dict(static_key), arrays, K, v, x0s)[0]
+    return terms.total, terms
+
+
+_value_and_grad_jit = jax.jit(
+    jax.value_and_grad(_value_jit.__wrapped__, argnums=3, has_aux=True), static_argnames=("static_key", "shape_key")
+)
+
+
+@partial(jax.jit, static_argnames=("static_key", "shape_key"))
+def _normal_equations_jit(static_key, shape_key, arrays, z, scale, x0s):
+    """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z, J from state sensitivities."""
+    K, v = _unpack(shape_key, z, scale)
+    r, J = residual_jacobian(dict(static_key), arrays, K, v, x0s)
+    J = J * _column_scale(shape_key, scale)[None, :]
+    return jnp.sum(r**2), J.T @ r, J.T @ J
+
+
+@partial(jax.jit, static_argnames=("static_key", "shape_key", "reference"))
+def _jacobian_jit(static_key, shape_key, arrays, z, scale, x0s, reference):
+    """Residuals and their Jacobian w.r.t. z (``reference``: plain ``jax.jacfwd``, for tests)."""
+    static = dict(static_key)
+    if reference:
+        fn = lambda zz: evaluate_residuals(static, arrays, *_unpack(shape_key, zz, scale), x0s)
+        return fn(z), jax.jacfwd(fn)(z)
+    K, v = _unpack(shape_key, z, scale)
+    r, J = residual_jacobian(static, arrays, K, v, x0s)
+    return r, J * _column_scale(shape_key, scale)[None, :]
+
+
 class _Objective:
-    """Jitted η and its gradient for one problem, in (optionally scaled) variables.
+    """η, its gradient and Gauss–Newton normal equations for one problem, in scaled variables.
 
     The variable vector z holds (K·s, v) flattened, where s [n] scales the gain columns: K = z_K / s.
     """
 
     def __init__(self, problem: AttentionProblem, scale: np.ndarray) -> None:
-        static, arrays = problem_parts(problem)
+        static, self.arrays = problem_parts(problem)
+        self.static_key = tuple(static.items())
+        self.shape_key = (int(problem.ts.shape[0]), problem.control_dim, problem.state_dim)
         self.x0s = problem.particles
-        self.T1 = int(problem.ts.shape[0])
-        self.m, self.n = problem.control_dim, problem.state_dim
-        self.scale = jnp.asarray(scale)
-        self.size_K = self.T1 * self.m * self.n
-
-        def terms(K, v, x0s):
-            return evaluate(static, arrays, K, v, x0s)[0]
-
-        def total_from_z(z, x0s):
-            K, v = self.unpack(z)
-            t = terms(K, v, x0s)
-            return t.total, t
-
-        def residuals_from_z(z, x0s):
-            K, v = self.unpack(z)
-            return evaluate_residuals(static, arrays, K, v, x0s)
-
-        def residuals_and_jacobian(z, x0s):
-            # J with respect to z: chain rule through K = z_K / s (v unscaled).
-            K, v = self.unpack(z)
-            r, J = residual_jacobian(static, arrays, K, v, x0s)
-            column_scale = jnp.concatenate(
-                [jnp.broadcast_to(1.0 / self.scale, K.shape).ravel(), jnp.ones(v.size, K.dtype)]
-            )
-            return r, J * column_scale[None, :]
-
-        def residuals_and_jacobian_reference(z, x0s):
-            fn = lambda zz: residuals_from_z(zz, x0s)
-            return fn(z), jax.jacfwd(fn)(z)
-
-        self._residuals_and_jacobian = jax.jit(residuals_and_jacobian)
-        self._residuals_and_jacobian_reference = jax.jit(residuals_and_jacobian_reference)
-        self._terms = jax.jit(terms)
-        self._value = jax.jit(total_from_z)
-        self._value_and_grad = jax.jit(jax.value_and_grad(total_from_z, has_aux=True))
+        self.scale = jnp.asarray(scale, jnp.float64)
         self.evaluations = 0
 
     def pack(self, K: jax.Array, v: jax.Array) -> jax.Array:
         return jnp.concatenate([(K * self.scale[None, None, :]).ravel(), v.ravel()])
 
     def unpack(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
-        K = z[: self.size_K].reshape(self.T1, self.m, self.n) / self.scale[None, None, :]
-        v = z[self.size_K :].reshape(self.T1, self.m)
-        return K, v
+        return _unpack(self.shape_key, z, self.scale)
+
+    def _args(self, z):
+        return (self.static_key, self.shape_key, self.arrays, z, self.scale, self.x0s)
 
     def value(self, z) -> tuple[float, AttentionTerms]:
         self.evaluations += 1
-        total, terms = self._value(z, self.x0s)
+        total, terms = _value_jit(*self._args(z))
         return float(total), terms
 
     def value_and_grad(self, z) -> tuple[float, AttentionTerms, jax.Array]:
         self.evaluations += 1
-        (total, terms), grad = self._value_and_grad(z, self.x0s)
+        (total, terms), grad = _value_and_grad_jit(*self._args(z))
         return float(total), terms, grad
 
-
-    def residuals_and_jacobian(self, z) -> tuple[np.ndarray, np.ndarray]:
-        """Residuals r [R] (‖r‖² = η) and their Jacobian ∂r/∂z [R, dim z] (forward mode)."""
+    def normal_equations(self, z) -> tuple[float, np.ndarray, np.ndarray]:
+        """(η, Jᵀr = ½∇η [Z], JᵀJ [Z, Z]) at z."""
         self.evaluations += 1
-        r, J = self._residuals_and_jacobian(z, self.x0s)
+        total, jtr, jtj = _normal_equations_jit(*self._args(z))
+        return float(total), np.asarray(jtr), np.asarray(jtj)
+
+    def residuals_and_jacobian(self, z, *, reference: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals r [R] (‖r‖² = η) and their Jacobian ∂r/∂z [R, Z]."""
+        r, J = _jacobian_jit(*self._args(z), reference)
         return np.asarray(r), np.asarray(J)
 
 
@@ -746,9 +769,7 @@ class _GaussNewtonRunner(_RunnerBase):
         return self.obj.value(self.z)
 
     def _linearize(self):
-        r, J = self.obj.residuals_and_jacobian(self.z)
-        self.grad_half = J.T @ r  # ½∇η
-        self.gn = J.T @ J
+        _, self.grad_half, self.gn = self.obj.normal_equations(self.z)  # ½∇η, JᵀJ
         diag = np.diag(self.gn).copy()
         self.damping_diag = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
 
