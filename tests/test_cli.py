@@ -238,7 +238,8 @@ def test_sweep_writes_json_table_and_figure(tmp_path, cache_dir):
         assert 0.15 <= r <= 0.58
         x = np.array(case["x_init"])
         start = np.asarray(arm.end_effector(x))[:2]
-        assert np.linalg.norm(start - np.array(case["goal"][:2])) >= 0.1
+        assert 0.15 <= np.hypot(*start) <= 0.58 and np.linalg.norm(start - np.array(case["goal"][:2])) >= 0.1
+        assert (x[1] > 0) == (case["elbow"] == "down")  # the start pose is on the case's elbow branch
     table = (out / "sweep.md").read_text()
     rows = [ln for ln in table.splitlines() if ln.startswith("| ") and not ln.startswith("| case")]
     assert [r.split("|")[2].strip() for r in rows] == ["down", "up"]

@@ -98,12 +98,17 @@ def fig1(law: dict, result: dict, cfg: dict, out_dir: Path, stem: str = "fig1",
     ax.legend(loc="best", fontsize=8)
 
     elbow, hand = _joints(x, L1, L2)
+    t = law["t"]
     T1 = x.shape[0]
     idx = np.unique(np.linspace(0, T1 - 1, 11).round().astype(int))
     shades = np.linspace(0.25, 1.0, idx.size)
     for j, k in enumerate(idx):
         c = (0.12 * shades[j] + (1 - shades[j]), 0.47 * shades[j] + (1 - shades[j]), 0.71 * shades[j] + (1 - shades[j]))
-        bx.plot([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]], "-o", color=c, lw=2, ms=3)
+        label = None
+        if j == idx.size - 1:
+            step = f" every {t[idx[1]] - t[idx[0]]:.3g} s" if idx.size > 1 else ""
+            label = f"arm poses{step} (light: early, dark: late)"
+        bx.plot([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]], "-o", color=c, lw=2, ms=3, label=label)
     _, hand0 = _joints(x0, L1, L2)
     bx.plot(hand0[:, 0], hand0[:, 1], "--", color=RED, lw=1.2, label="hand, initial law")
     bx.plot(hand[:, 0], hand[:, 1], "-", color=BLUE, lw=1.2, label="hand, converged law")

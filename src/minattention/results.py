@@ -369,8 +369,9 @@ def format_claims(result: dict[str, Any]) -> str:
         f"(initial law {g['initial_law_nominal_position_error_mm']:.3f} mm; particle mean "
         f"{g['particle_mean_position_error_mm']:.3f} mm), velocity error {vel['nominal']:.4f} m/s "
         f"-> within {g['threshold_mm']:g} mm: {g['within_threshold']}",
-        f"  claim: cost falls every accepted iteration: {d['every_accepted_iteration']} "
-        f"({d['decreasing_iterations']} of {d['accepted_iterations']})",
+        "  claim: cost falls every accepted iteration: "
+        + (f"{d['every_accepted_iteration']} ({d['decreasing_iterations']} of {d['accepted_iterations']})"
+           if d["accepted_iterations"] else "n/a (no iteration was accepted)"),
         f"  claim: feedforward dominates early / feedback late: first quarter |v| {f['first_quarter_mean_v_norm']:.3f} "
         f"vs |Kx| {f['first_quarter_mean_Kx_norm']:.3f} N m; last quarter |v| {f['last_quarter_mean_v_norm']:.3f} "
         f"vs |Kx| {f['last_quarter_mean_Kx_norm']:.3f} N m; crossing at "

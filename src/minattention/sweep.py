@@ -3,10 +3,11 @@
 Cases are drawn with ``numpy.random.default_rng(seed)``; case ``i`` uses the ``"down"`` elbow
 for even ``i`` and ``"up"`` for odd ``i``:
 
-* initial state ``x_init = (q1, q2, 0, 0)`` with q1, q2 ~ U(−0.6, 0.6) rad;
-* goal ``φ_f = (X, Y, 0, 0)`` with the hand distance r ~ U(0.15, 0.58) m from the shoulder
-  (inside the reachable annulus 0.03 < r < 0.63 m of the default arm, away from its edges) and
-  the angle ~ U(−π, π), redrawn until the goal is at least 0.1 m from the start hand position.
+* start hand position at distance r ~ U(0.15, 0.58) m from the shoulder (inside the reachable
+  annulus 0.03 < r < 0.63 m of the default arm, away from its edges) and angle ~ U(−π, π); the
+  initial state ``x_init = (q1, q2, 0, 0)`` is its inverse kinematics on the case's elbow;
+* goal ``φ_f = (X, Y, 0, 0)`` drawn the same way, redrawn until it is at least 0.1 m from the
+  start hand position.
 
 Every other setting is Experiment 1's (``experiment1.toml``), with fewer particles and an
 iteration cap so the sweep runs in minutes. Writes ``sweep.json`` (every case and a summary),
@@ -30,28 +31,39 @@ __all__ = ["draw_cases", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE"]
 
 SWEEP_FILE = "sweep.json"
 SWEEP_TABLE = "sweep.md"
-Q_RANGE = 0.6
 R_RANGE = (0.15, 0.58)
 MIN_HAND_TRAVEL = 0.1
 
 
+def _hand_in_annulus(rng: np.random.Generator) -> np.ndarray:
+    r, a = rng.uniform(*R_RANGE), rng.uniform(-np.pi, np.pi)
+    return np.array([r * np.cos(a), r * np.sin(a)])
+
+
+def _inverse_kinematics(hand: np.ndarray, elbow: str, L1: float, L2: float) -> np.ndarray:
+    c2 = (hand @ hand - L1**2 - L2**2) / (2 * L1 * L2)
+    q2 = np.arccos(np.clip(c2, -1.0, 1.0)) * (1.0 if elbow == "down" else -1.0)
+    q1 = np.arctan2(hand[1], hand[0]) - np.arctan2(L2 * np.sin(q2), L1 + L2 * np.cos(q2))
+    return np.array([q1, q2])
+
+
 def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[dict[str, Any]]:
-    """``num`` seeded random cases ``{"x_init", "goal", "elbow"}`` (see the module docstring)."""
+    """``num`` seeded random cases ``{"case", "x_init", "goal", "elbow"}`` (module docstring)."""
     rng = np.random.default_rng(seed)
     cases = []
     for i in range(num):
-        q = rng.uniform(-Q_RANGE, Q_RANGE, size=2)
-        start = np.array([L1 * np.cos(q[0]) + L2 * np.cos(q[0] + q[1]), L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1])])
+        elbow = "down" if i % 2 == 0 else "up"
+        start = _hand_in_annulus(rng)
+        q = _inverse_kinematics(start, elbow, L1, L2)
         while True:
-            r, a = rng.uniform(*R_RANGE), rng.uniform(-np.pi, np.pi)
-            goal = np.array([r * np.cos(a), r * np.sin(a)])
+            goal = _hand_in_annulus(rng)
             if np.linalg.norm(goal - start) >= MIN_HAND_TRAVEL:
                 break
         cases.append({
             "case": i,
             "x_init": [float(q[0]), float(q[1]), 0.0, 0.0],
             "goal": [float(goal[0]), float(goal[1]), 0.0, 0.0],
-            "elbow": "down" if i % 2 == 0 else "up",
+            "elbow": elbow,
         })
     return cases
 
@@ -186,7 +198,7 @@ def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path
         sc = ax.scatter([c["goal"][0] for c in ok], [c["goal"][1] for c in ok], c=errs, norm=norm, cmap="viridis",
                         marker="s", s=[60 if c["converged"] else 25 for c in ok],
                         edgecolors=["k" if c["converged"] else "r" for c in ok], zorder=3)
-        fig.colorbar(sc, ax=ax, label="nominal hand error at T (mm)")
+        fig.colorbar(sc, ax=ax, label="hand error (mm)", pad=0.01)
     ax.set_aspect("equal")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
