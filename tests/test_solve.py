@@ -245,3 +245,44 @@ def test_gauss_newton_and_lbfgs_reach_the_same_minimum():
     assert gn.eta == pytest.approx(lb.eta, rel=1e-7)
     assert gn.iterations < lb.iterations
     np.testing.assert_allclose(gn.law.v, lb.law.v, atol=1e-3)
+
+
+def test_spline_basis_is_a_partition_of_unity_and_reproduces_cubics():
+    from minattention.solve import spline_basis_matrix
+
+    ts = np.linspace(0.0, 0.5, 41)
+    basis = spline_basis_matrix(ts, 9)
+    assert basis.shape == (41, 9)
+    np.testing.assert_allclose(basis.sum(axis=1), 1.0, atol=1e-14)
+    cubic = 1 - 3 * ts + 8 * ts**2 - 20 * ts**3
+    coef, *_ = np.linalg.lstsq(basis, cubic, rcond=None)
+    np.testing.assert_allclose(basis @ coef, cubic, atol=1e-12)
+    with pytest.raises(ma.InputValueError, match="spline_basis must be None or an integer >= 4"):
+        spline_basis_matrix(ts, 3)
+    with pytest.raises(ma.InputValueError, match="must not exceed the number of grid points"):
+        spline_basis_matrix(ts, 42)
+
+
+def test_spline_jacobian_equals_forward_mode_autodiff():
+    from minattention.solve import _Objective, spline_basis_matrix
+
+    problem, law = _linear_problem()
+    obj = _Objective(problem, np.array([0.5, 2.0]), spline_basis_matrix(problem.ts, 5))
+    z = obj.pack(law.K, law.v) + 0.05
+    r_fast, J_fast = obj.residuals_and_jacobian(z)
+    r_ref, J_ref = obj.residuals_and_jacobian(z, reference=True)
+    assert J_fast.shape == (r_fast.shape[0], 5 * 3)
+    np.testing.assert_allclose(J_fast, J_ref, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(J_ref))))
+
+
+def test_spline_solve_gives_a_smooth_law_that_lowers_eta():
+    problem, law = _linear_problem()
+    sol = solve(problem, law, spline_basis=5, tolerance=1e-12, max_iterations=100)
+    assert np.all(np.diff(sol.eta_history) < 0)
+    assert sol.options["spline_basis"] == 5
+    assert float(grid_oscillation(sol.law.v)) < 0.05
+    # The spline space is a subspace: the grid optimum is at least as good.
+    grid = solve(problem, law, tolerance=1e-12, max_iterations=100)
+    assert grid.eta <= sol.eta * (1 + 1e-9)
+    with pytest.raises(ma.InputValueError, match="spline_basis applies to method='gradient' only"):
+        solve(problem, law, method="paper", spline_basis=5)

@@ -204,21 +204,23 @@ def grid_oscillation(values: jax.Array) -> jax.Array:
     return jnp.sum(d2**2) / (4 * jnp.sum(d1**2) + 1e-300)
 
 
-def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1) -> tuple[jax.Array, jax.Array]:
-    """States [N, T+1, n] and their sensitivities ∂x_{i,k}/∂z [N, T+1, n, Z] to the law's grid
-    values z = (K.ravel(), v.ravel()) (Z = (T+1)(mn + m)), by the forward recursion
+def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None) -> tuple[jax.Array, jax.Array]:
+    """States [N, T+1, n] and their sensitivities ∂x_{i,k}/∂z [N, T+1, n, Z] to the law's
+    parameters z = (C_K.ravel(), C_v.ravel()), where K = Φ C_K and v = Φ C_v for a time basis
+    Φ = ``basis`` [T+1, b] (default identity: z are the grid values, Z = (T+1)(mn + m)), by the
+    forward recursion
 
-        S_{k+1} = (F_k + G_k K_k) S_k + G_k ∂u_k/∂(K_k, v_k),   F_k = ∂x_{k+1}/∂x_k|_u,  G_k = ∂x_{k+1}/∂u_k,
+        S_{k+1} = (F_k + G_k K_k) S_k + G_k ∂u_k/∂z,   F_k = ∂x_{k+1}/∂x_k|_u,  G_k = ∂x_{k+1}/∂u_k,
 
-    which needs the 4×4 and 4×2 step Jacobians only (n + m tangents per step), instead of pushing
-    Z tangents through every Runge–Kutta stage as ``jax.jacfwd`` of the rollout would.
+    with ∂u_k/∂C_K[b, a, c] = Φ[k, b] δ_a x_k[c] and ∂u_k/∂C_v[b, a] = Φ[k, b] δ_a. It needs the
+    n×n and n×m step Jacobians only (n + m tangents per step), instead of pushing Z tangents
+    through every Runge–Kutta stage as ``jax.jacfwd`` of the rollout would.
     """
     from .simulate import rk4_step
 
     n_t = ts.shape[0]
     m, n = K.shape[1], K.shape[2]
-    size_K = n_t * m * n
-    size = size_K + n_t * m
+    basis = jnp.eye(n_t, dtype=K.dtype) if basis is None else basis
     dts = jnp.diff(ts)
 
     def held_step(x, u, t, dt):
@@ -235,17 +237,12 @@ def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1) -> tuple[jax.A
             u = K[k] @ x + v[k]
             x_next = held_step(x, u, ts[k], dts[k])
             F, G = jax.jacfwd(held_step, argnums=(0, 1))(x, u, ts[k], dts[k])
-            sens_next = (F + G @ K[k]) @ sens
-            block_K = jnp.einsum("ia,b->iab", G, x).reshape(n, m * n)
-            sens_next = jax.lax.dynamic_update_slice(
-                sens_next, jax.lax.dynamic_slice(sens_next, (0, k * m * n), (n, m * n)) + block_K, (0, k * m * n)
-            )
-            off_v = size_K + k * m
-            sens_next = jax.lax.dynamic_update_slice(
-                sens_next, jax.lax.dynamic_slice(sens_next, (0, off_v), (n, m)) + G, (0, off_v)
-            )
+            direct_K = jnp.einsum("ia,b,c->ibac", G, basis[k], x).reshape(n, -1)
+            direct_v = jnp.einsum("ia,b->iba", G, basis[k]).reshape(n, -1)
+            sens_next = (F + G @ K[k]) @ sens + jnp.concatenate([direct_K, direct_v], axis=1)
             return (x_next, sens_next), (x_next, sens_next)
 
+        size = basis.shape[1] * (m * n + m)
         init = (x0, jnp.zeros((n, size), x0.dtype))
         _, (xs, sens) = jax.lax.scan(body, init, jnp.arange(n_t - 1))
         states = jnp.concatenate([x0[None], xs])
@@ -255,25 +252,32 @@ def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1) -> tuple[jax.A
     return jax.vmap(one_particle)(x0s)
 
 
-def residual_jacobian(static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Residuals r [R] of η and their exact Jacobian ∂r/∂z [R, Z] (z = (K.ravel(), v.ravel())).
+def residual_jacobian(
+    static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array, basis: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array]:
+    """Residuals r [R] of η and their exact Jacobian ∂r/∂z [R, Z] (z as in :func:`state_sensitivities`).
 
-    J = ∂r/∂(K, v)|_states + ∂r/∂states · ∂states/∂z, with the state sensitivities of
-    :func:`state_sensitivities`; the residuals are cheap functions of (K, v, states), so their
+    J = ∂r/∂(K, v)|_states · ∂(K, v)/∂z + ∂r/∂states · ∂states/∂z, with the state sensitivities
+    of :func:`state_sensitivities`; the residuals are cheap functions of (K, v, states), so their
     Z directional derivatives are too. Equals ``jax.jacfwd`` of :func:`evaluate_residuals`
     (tested) at a fraction of its cost.
     """
-    states, sens = state_sensitivities(static["system"], arrays["ts"], K, v, x0s, static["substeps"])
-    size_K = K.size
+    n_t, m, n = K.shape
+    basis = jnp.eye(n_t, dtype=K.dtype) if basis is None else basis
+    nb = basis.shape[1]
+    states, sens = state_sensitivities(static["system"], arrays["ts"], K, v, x0s, static["substeps"], basis)
 
     def r_of(K_, v_, states_):
         return jnp.concatenate(residual_blocks(static, arrays, K_, v_, states_))
 
     r = r_of(K, v, states)
-    size = size_K + v.size
-    eye = jnp.eye(size, dtype=K.dtype)
-    tangents_K = eye[:, :size_K].reshape((size,) + K.shape)
-    tangents_v = eye[:, size_K:].reshape((size,) + v.shape)
+    size_K, size_v = nb * m * n, nb * m
+    eye_K = jnp.eye(size_K, dtype=K.dtype).reshape(size_K, nb, m, n)
+    eye_v = jnp.eye(size_v, dtype=K.dtype).reshape(size_v, nb, m)
+    tangents_K = jnp.concatenate(
+        [jnp.einsum("kb,zbmn->zkmn", basis, eye_K), jnp.zeros((size_v, n_t, m, n), K.dtype)]
+    )
+    tangents_v = jnp.concatenate([jnp.zeros((size_K, n_t, m), K.dtype), jnp.einsum("kb,zbm->zkm", basis, eye_v)])
     tangents_states = jnp.moveaxis(sens, -1, 0)  # [Z, N, T+1, n]
 
     def column(dK, dv, dstates):

@@ -153,25 +153,28 @@ class Solution:
 # Objective and gradient
 
 
-def _unpack(shape_key, z, scale):
-    """z = (K·s, v) flattened -> (K [T+1, m, n], v [T+1, m]); s [n] scales the gain columns."""
-    T1, m, n = shape_key
-    size_K = T1 * m * n
-    K = z[:size_K].reshape(T1, m, n) / scale[None, None, :]
-    v = z[size_K:].reshape(T1, m)
-    return K, v
+def _unpack(shape_key, z, scale, basis):
+    """z = (C_K·s, C_v) flattened -> K = Φ C_K [T+1, m, n], v = Φ C_v [T+1, m].
+
+    Φ = ``basis`` [T+1, b] (identity: z holds the grid values); s [n] scales the gain columns.
+    """
+    T1, m, n, nb = shape_key
+    size_K = nb * m * n
+    C_K = z[:size_K].reshape(nb, m, n) / scale[None, None, :]
+    C_v = z[size_K:].reshape(nb, m)
+    return jnp.einsum("kb,bmn->kmn", basis, C_K), basis @ C_v
 
 
 def _column_scale(shape_key, scale):
-    T1, m, n = shape_key
-    return jnp.concatenate([jnp.broadcast_to(1.0 / scale, (T1, m, n)).ravel(), jnp.ones(T1 * m, scale.dtype)])
+    T1, m, n, nb = shape_key
+    return jnp.concatenate([jnp.broadcast_to(1.0 / scale, (nb, m, n)).ravel(), jnp.ones(nb * m, scale.dtype)])
 
 
 # Compiled once per static configuration (system, output map, attention variant, sizes) and
 # reused across problems and solves: a new goal, γ, seed or particle set costs no compilation.
 @partial(jax.jit, static_argnames=("static_key", "shape_key"))
-def _value_jit(static_key, shape_key, arrays, z, scale, x0s):
-    K, v = _unpack(shape_key, z, scale)
+def _value_jit(static_key, shape_key, arrays, z, scale, basis, x0s):
+    K, v = _unpack(shape_key, z, scale, basis)
     terms = evaluate(dict(static_key), arrays, K, v, x0s)[0]
     return terms.total, terms
 
@@ -182,24 +185,40 @@ _value_and_grad_jit = jax.jit(
 
 
 @partial(jax.jit, static_argnames=("static_key", "shape_key"))
-def _normal_equations_jit(static_key, shape_key, arrays, z, scale, x0s):
+def _normal_equations_jit(static_key, shape_key, arrays, z, scale, basis, x0s):
     """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z, J from state sensitivities."""
-    K, v = _unpack(shape_key, z, scale)
-    r, J = residual_jacobian(dict(static_key), arrays, K, v, x0s)
+    K, v = _unpack(shape_key, z, scale, basis)
+    r, J = residual_jacobian(dict(static_key), arrays, K, v, x0s, basis)
     J = J * _column_scale(shape_key, scale)[None, :]
     return jnp.sum(r**2), J.T @ r, J.T @ J
 
 
 @partial(jax.jit, static_argnames=("static_key", "shape_key", "reference"))
-def _jacobian_jit(static_key, shape_key, arrays, z, scale, x0s, reference):
+def _jacobian_jit(static_key, shape_key, arrays, z, scale, basis, x0s, reference):
     """Residuals and their Jacobian w.r.t. z (``reference``: plain ``jax.jacfwd``, for tests)."""
     static = dict(static_key)
     if reference:
-        fn = lambda zz: evaluate_residuals(static, arrays, *_unpack(shape_key, zz, scale), x0s)
+        fn = lambda zz: evaluate_residuals(static, arrays, *_unpack(shape_key, zz, scale, basis), x0s)
         return fn(z), jax.jacfwd(fn)(z)
-    K, v = _unpack(shape_key, z, scale)
-    r, J = residual_jacobian(static, arrays, K, v, x0s)
+    K, v = _unpack(shape_key, z, scale, basis)
+    r, J = residual_jacobian(static, arrays, K, v, x0s, basis)
     return r, J * _column_scale(shape_key, scale)[None, :]
+
+
+def spline_basis_matrix(ts: Any, num_basis: int) -> np.ndarray:
+    """Clamped cubic B-spline basis Φ [T+1, b] on ``ts``: K(t) = Φ C is C² in t (the paper's
+    existence result is for C² laws) with ``num_basis`` = b coefficients per entry."""
+    from scipy.interpolate import BSpline
+
+    ts = np.asarray(ts, dtype=float)
+    degree = 3
+    if isinstance(num_basis, bool) or not isinstance(num_basis, (int, np.integer)) or num_basis < degree + 1:
+        raise InputValueError(f"spline_basis must be None or an integer >= {degree + 1} (B-spline coefficients); it needs an integer num_basis >= {degree + 1}, got {num_basis!r}")
+    if num_basis > ts.shape[0]:
+        raise InputValueError(f"spline_basis = {num_basis} must not exceed the number of grid points; num_basis = {num_basis} exceeds the {ts.shape[0]} grid points")
+    inner = np.linspace(ts[0], ts[-1], num_basis - degree + 1)
+    knots = np.concatenate([[ts[0]] * degree, inner, [ts[-1]] * degree])
+    return BSpline.design_matrix(ts, knots, degree).toarray()
 
 
 class _Objective:
@@ -208,22 +227,28 @@ class _Objective:
     The variable vector z holds (K·s, v) flattened, where s [n] scales the gain columns: K = z_K / s.
     """
 
-    def __init__(self, problem: AttentionProblem, scale: np.ndarray) -> None:
+    def __init__(self, problem: AttentionProblem, scale: np.ndarray, basis: np.ndarray | None = None) -> None:
         static, self.arrays = problem_parts(problem)
         self.static_key = tuple(static.items())
-        self.shape_key = (int(problem.ts.shape[0]), problem.control_dim, problem.state_dim)
+        T1 = int(problem.ts.shape[0])
+        self.basis = jnp.eye(T1) if basis is None else jnp.asarray(basis, jnp.float64)
+        self.shape_key = (T1, problem.control_dim, problem.state_dim, int(self.basis.shape[1]))
         self.x0s = problem.particles
         self.scale = jnp.asarray(scale, jnp.float64)
         self.evaluations = 0
 
     def pack(self, K: jax.Array, v: jax.Array) -> jax.Array:
-        return jnp.concatenate([(K * self.scale[None, None, :]).ravel(), v.ravel()])
+        """Coefficients of (K, v): exact on the grid basis, least squares on a spline basis."""
+        pinv = jnp.linalg.pinv(self.basis)
+        C_K = jnp.einsum("bk,kmn->bmn", pinv, K)
+        C_v = pinv @ v
+        return jnp.concatenate([(C_K * self.scale[None, None, :]).ravel(), C_v.ravel()])
 
     def unpack(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return _unpack(self.shape_key, z, self.scale)
+        return _unpack(self.shape_key, z, self.scale, self.basis)
 
     def _args(self, z):
-        return (self.static_key, self.shape_key, self.arrays, z, self.scale, self.x0s)
+        return (self.static_key, self.shape_key, self.arrays, z, self.scale, self.basis, self.x0s)
 
     def value(self, z) -> tuple[float, AttentionTerms]:
         self.evaluations += 1
@@ -439,6 +464,7 @@ def solve(
     max_iterations: int = 500,
     max_halvings: int = 30,
     rescale: bool = True,
+    spline_basis: int | None = None,
     history_size: int = 10,
     paper_update: str = "printed",
     line_search_exit: str = "accepted",
@@ -460,7 +486,12 @@ def solve(
             normalised so that the largest change of u is ε0·10³ N·m, then 1 on later iterations).
         tolerance: ε_tol of the stopping rule |Δη|/η ≤ ε_tol.
         max_iterations: cap on outer iterations; max_halvings: cap on halvings per line search.
-        rescale: scale gain columns by the state RMS (gradient method).
+        rescale: scale gain columns by the state RMS (L-BFGS and descent).
+        spline_basis: ``None`` (default) optimises every grid value of K and v; an integer b
+            optimises b clamped cubic B-spline coefficients per entry instead (K, v are C² in t;
+            fewer variables, a cheaper Gauss–Newton step). The start is the least-squares
+            projection of ``law`` on the spline space; ``initial_terms`` are those of the
+            projection (method ``"gradient"`` only).
         history_size: L-BFGS memory.
         paper_update, line_search_exit, density_solver: options of ``"paper"``.
         progress: True prints one line per iteration to stderr; a callable receives each
@@ -492,7 +523,7 @@ def solve(
     options = dict(
         method=method, optimizer=optimizer if method == "gradient" else None, step_size=step_size,
         tolerance=tolerance, max_iterations=max_iterations, max_halvings=max_halvings,
-        rescale=bool(rescale), history_size=history_size, paper_update=paper_update,
+        rescale=bool(rescale), spline_basis=spline_basis, history_size=history_size, paper_update=paper_update,
         line_search_exit=line_search_exit, density_solver=density_solver,
     )
     if not (np.all(np.isfinite(np.asarray(law.K))) and np.all(np.isfinite(np.asarray(law.v)))):
@@ -502,7 +533,10 @@ def solve(
     start = time.perf_counter()
     use_scale = rescale and method == "gradient" and optimizer != "gauss_newton"  # LM is scale-invariant
     scale = _gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)
-    obj = _Objective(problem, scale)
+    if spline_basis is not None and method != "gradient":
+        raise InputValueError("spline_basis applies to method='gradient' only; Algorithm 1 updates grid values")
+    basis = None if spline_basis is None else spline_basis_matrix(problem.ts, spline_basis)
+    obj = _Objective(problem, scale, basis)
     if method == "paper":
         runner = _PaperRunner
     else:
@@ -626,7 +660,7 @@ class _RunnerBase:
         meta = data["meta"]
         if meta.get("version") != _CHECKPOINT_VERSION:
             raise InputValueError(f"checkpoint version {meta.get('version')} is not {_CHECKPOINT_VERSION}")
-        for key in ("method", "optimizer", "paper_update"):
+        for key in ("method", "optimizer", "paper_update", "spline_basis"):
             if meta["options"].get(key) != self.options.get(key):
                 raise InputValueError(
                     f"checkpoint was written with {key} = {meta['options'].get(key)!r}, "
