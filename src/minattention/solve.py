@@ -464,7 +464,7 @@ def solve(
     max_iterations: int = 500,
     max_halvings: int = 30,
     rescale: bool = True,
-    spline_basis: int | None = None,
+    spline_basis: int | str | None = "auto",
     history_size: int = 10,
     paper_update: str = "printed",
     line_search_exit: str = "accepted",
@@ -487,11 +487,13 @@ def solve(
         tolerance: ε_tol of the stopping rule |Δη|/η ≤ ε_tol.
         max_iterations: cap on outer iterations; max_halvings: cap on halvings per line search.
         rescale: scale gain columns by the state RMS (L-BFGS and descent).
-        spline_basis: ``None`` (default) optimises every grid value of K and v; an integer b
-            optimises b clamped cubic B-spline coefficients per entry instead (K, v are C² in t;
-            fewer variables, a cheaper Gauss–Newton step). The start is the least-squares
-            projection of ``law`` on the spline space; ``initial_terms`` are those of the
-            projection (method ``"gradient"`` only).
+        spline_basis: an integer b optimises b clamped cubic B-spline coefficients per entry of
+            K(t) and v(t) (C² laws, as in the paper's existence result; fewer variables and a far
+            better conditioned problem: on Experiment 1 it reaches η ≈ 600 where the grid
+            parametrisation stalls near 1.2e4). ``"auto"`` (default) is b = min(16, T+1) for
+            ``method="gradient"`` and the grid for ``"paper"``; ``None`` optimises every grid value
+            of K and v. The start is the least-squares projection of ``law`` on the spline
+            space, and ``initial_terms`` are those of the projection.
         history_size: L-BFGS memory.
         paper_update, line_search_exit, density_solver: options of ``"paper"``.
         progress: True prints one line per iteration to stderr; a callable receives each
@@ -520,6 +522,10 @@ def solve(
     max_halvings = check_positive(max_halvings, "max_halvings", integer=True, minimum=0)
     history_size = check_positive(history_size, "history_size", integer=True)
     checkpoint_every = check_positive(checkpoint_every, "checkpoint_every", integer=True)
+    if isinstance(spline_basis, str):
+        if spline_basis != "auto":
+            raise InputValueError(f"spline_basis must be 'auto', None or an integer, got {spline_basis!r}")
+        spline_basis = min(16, int(problem.ts.shape[0])) if method == "gradient" else None
     options = dict(
         method=method, optimizer=optimizer if method == "gradient" else None, step_size=step_size,
         tolerance=tolerance, max_iterations=max_iterations, max_halvings=max_halvings,
