@@ -1,0 +1,274 @@
+"""Experiment 1 end to end: initial law (iLQR + TV-LQR) and ``solve`` to the paper's ε_tol.
+
+For each configuration (optimizer, number of particles N, optionally a spline basis) a fresh
+subprocess runs, in order:
+
+1. **cold**: ``import minattention``, ``initial_law``, ``AttentionProblem`` (particle draw) and
+   ``solve`` — everything compiles in this first call;
+2. **warm**: the same again in the same process (new objects, same shapes: no compilation);
+3. **re-solve**: the goal moved by 1 cm (X += 0.01 m), a new problem, ``solve`` started from the
+   previous solution's law (``ma.solve(new_problem, sol.law)``), twice (the second time from the
+   first re-solve's starting law again, to see it warm).
+
+Compile time ≈ cold − warm (per stage). Reported per run: wall and CPU time (all threads), the
+solver's iterations and evaluations, η initial/final and its terms, converged flag and status,
+and the terminal hand error of the nominal path (the centre of ρ0 rolled out under the law) in
+mm. Only runs that converged count for the convergence timings (``counts`` flags).
+
+Goals of issue 7 (reported as achieved vs goal, not asserted): Experiment 1 ≤ 10 s warm and
+≤ 30 s cold (initial law + solve), warm re-solve ≤ 100 ms.
+
+Run: ``.venv/bin/python benchmarks/end_to_end.py [--quick] [--particles 64,256,1024]
+[--configs gauss_newton,lbfgs,gauss_newton+spline12]``.
+Writes ``benchmarks/results/end_to_end.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from run_all import RESULTS, loadavg, machine_info, write_json  # noqa: E402
+
+X_INIT = [0.0, 0.0, 0.0, 0.0]
+GOAL = [-0.26, 0.40, 0.0, 0.0]
+SHIFT = [0.01, 0.0, 0.0, 0.0]  # the re-solve's goal: 1 cm along X
+GOALS = {"experiment1_warm_s": 10.0, "experiment1_cold_s": 30.0, "resolve_warm_s": 0.1}
+CONVERGED_KEY = {"experiment1_warm_s": "experiment1_warm_converged", "experiment1_cold_s": "experiment1_cold_converged",
+                 "resolve_warm_s": "resolve_converged"}
+MARKER = "RESULT-JSON "
+
+
+def parse_config(text: str) -> dict:
+    """``gauss_newton``, ``lbfgs``, ``descent``, optionally ``+splineB`` (B-spline basis of B)."""
+    name, _, extra = text.partition("+")
+    cfg = {"name": text, "optimizer": name, "spline_basis": None}
+    if extra:
+        if not extra.startswith("spline"):
+            raise SystemExit(f"unknown configuration suffix {extra!r} (use +spline12)")
+        cfg["spline_basis"] = int(extra[len("spline"):])
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------
+# worker (one fresh process per configuration)
+
+
+def worker(cfg: dict) -> dict:
+    out: dict = {"config": cfg, "loadavg_start": loadavg()}
+    c0, t0 = time.process_time(), time.perf_counter()
+    import jax  # noqa: F401
+    import jax.numpy as jnp
+    import numpy as np
+
+    import minattention as ma
+
+    out["import_s"] = time.perf_counter() - t0
+    out["import_cpu_s"] = time.process_time() - c0
+
+    arm = ma.TwoLinkArm()
+    x_init = np.array(X_INIT)
+    goal = np.array(GOAL)
+    N = cfg["particles"]
+    kwargs = {"optimizer": cfg["optimizer"]}
+    if cfg["spline_basis"] is not None:
+        kwargs["spline_basis"] = cfg["spline_basis"]
+
+    def nominal_error_mm(law, goal_):
+        end = ma.rollout(arm, law, jnp.asarray(x_init)).states[0, -1]
+        err = np.asarray(arm.end_effector(end)) - goal_
+        return 1e3 * float(np.linalg.norm(err[:2])), 1e3 * float(np.linalg.norm(err[2:]))
+
+    def timed(fn):
+        c, t = time.process_time(), time.perf_counter()
+        res = fn()
+        return res, time.perf_counter() - t, time.process_time() - c
+
+    def describe(sol, goal_):
+        pos, vel = nominal_error_mm(sol.law, goal_)
+        pos0, _ = nominal_error_mm(sol.initial_law, goal_)
+        return {
+            "converged": bool(sol.converged), "status": sol.status, "iterations": int(sol.iterations),
+            "evaluations": int(sol.evaluations), "eta_initial": float(sol.eta_history[0]),
+            "eta_final": float(sol.eta), "initial_terms": sol.initial_terms, "final_terms": sol.final_terms,
+            "solver_wall_s": float(sol.wall_time), "nonfinite_trials": int(sol.nonfinite_trials),
+            "nominal_hand_error_mm": pos, "nominal_hand_velocity_error_mmps": vel,
+            "initial_nominal_hand_error_mm": pos0,
+        }
+
+    def experiment1():
+        rec = {}
+        init, rec["initial_law_s"], rec["initial_law_cpu_s"] = timed(lambda: ma.initial_law(arm, x_init, goal))
+        rec["initial_law_hand_error_mm"] = 1e3 * float(init.position_error)
+
+        def make():
+            p = ma.AttentionProblem(arm, init.law.ts, ma.paper_arm_initial_density(x_init), goal,
+                                    num_particles=N, seed=0)
+            p.particles  # draw (and check) the particles here, not inside solve
+            return p
+
+        problem, rec["problem_s"], rec["problem_cpu_s"] = timed(make)
+        sol, rec["solve_s"], rec["solve_cpu_s"] = timed(lambda: ma.solve(problem, init.law, **kwargs))
+        rec["total_s"] = rec["initial_law_s"] + rec["problem_s"] + rec["solve_s"]
+        rec["total_cpu_s"] = rec["initial_law_cpu_s"] + rec["problem_cpu_s"] + rec["solve_cpu_s"]
+        rec.update(describe(sol, goal))
+        rec["per_iteration_s"] = rec["solve_s"] / max(sol.iterations, 1)
+        return rec, problem, sol
+
+    cold, _, _ = experiment1()
+    cold["total_with_import_s"] = cold["total_s"] + out["import_s"]
+    out["cold"] = cold
+    print(f"[{cfg['name']} N={N}] cold: {cold['total_with_import_s']:.1f} s "
+          f"(import {out['import_s']:.1f}, init {cold['initial_law_s']:.1f}, solve {cold['solve_s']:.1f}), "
+          f"{cold['iterations']} it, converged {cold['converged']}", file=sys.stderr, flush=True)
+    warm, problem, sol = experiment1()
+    out["warm"] = warm
+    print(f"[{cfg['name']} N={N}] warm: {warm['total_s']:.1f} s (init {warm['initial_law_s']:.2f}, "
+          f"solve {warm['solve_s']:.1f}), eta {warm['eta_final']:.6g}", file=sys.stderr, flush=True)
+    out["compile_estimate_s"] = {
+        "initial_law": cold["initial_law_s"] - warm["initial_law_s"],
+        "problem": cold["problem_s"] - warm["problem_s"],
+        "solve": cold["solve_s"] - warm["solve_s"],
+    }
+
+    # re-solve: goal moved by 1 cm, start from the solution's law
+    goal2 = goal + np.array(SHIFT)
+    resolves = []
+    for _ in range(2):
+        def make2():
+            p = problem.replace(goal=goal2)
+            p.particles
+            return p
+
+        p2, t_p, c_p = timed(make2)
+        sol2, t_s, c_s = timed(lambda: ma.solve(p2, sol.law, **kwargs))
+        rec = {"problem_s": t_p, "problem_cpu_s": c_p, "solve_s": t_s, "solve_cpu_s": c_s, "total_s": t_p + t_s}
+        rec.update(describe(sol2, goal2))
+        resolves.append(rec)
+    out["resolve"] = {"goal": goal2.tolist(), "shift_m": SHIFT, "runs": resolves}
+    print(f"[{cfg['name']} N={N}] re-solve: {resolves[-1]['solve_s'] * 1e3:.0f} ms, "
+          f"{resolves[-1]['iterations']} it, converged {resolves[-1]['converged']}", file=sys.stderr, flush=True)
+    out["loadavg_end"] = loadavg()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# driver
+
+
+def run_config(cfg: dict, timeout: float) -> dict:
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(cfg)],
+            capture_output=True, text=True, timeout=timeout, env=env,
+        )
+    except subprocess.TimeoutExpired as exc:
+        return {"config": cfg, "error": f"timed out after {timeout:.0f} s", "stderr_tail": (exc.stderr or "")[-2000:] if isinstance(exc.stderr, str) else ""}
+    wall = time.perf_counter() - t0
+    sys.stderr.write(proc.stderr[-4000:])
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith(MARKER):
+            res = json.loads(line[len(MARKER):])
+            res["process_wall_s"] = wall
+            return res
+    return {"config": cfg, "error": f"worker exited {proc.returncode} without a result", "stderr_tail": proc.stderr[-2000:]}
+
+
+def goals_report(results: list[dict]) -> dict:
+    """Achieved vs goal for the default configuration (gauss_newton, N = 256) and the best run."""
+    rows = {}
+    for res in results:
+        if "error" in res:
+            continue
+        cfg = res["config"]
+        key = f"{cfg['name']}/N={cfg['particles']}"
+        cold, warm, rs = res["cold"], res["warm"], res["resolve"]["runs"][-1]
+        rows[key] = {
+            "experiment1_cold_s": cold["total_with_import_s"], "experiment1_cold_converged": cold["converged"],
+            "experiment1_warm_s": warm["total_s"], "experiment1_warm_converged": warm["converged"],
+            "resolve_warm_s": rs["solve_s"], "resolve_converged": rs["converged"],
+        }
+        for g, limit in GOALS.items():
+            conv = rows[key][CONVERGED_KEY[g]]
+            rows[key][g[:-2] + "_met"] = bool(conv and rows[key][g] <= limit)
+    return {"limits_s": GOALS, "by_config": rows}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="N = 256 only")
+    parser.add_argument("--particles", default=None, help="comma-separated N (default 256 quick, 64,256,1024 full)")
+    parser.add_argument("--configs", default=None,
+                        help="comma-separated: gauss_newton, lbfgs, descent, gauss_newton+spline12 ... "
+                             "(default gauss_newton,lbfgs and, where solve takes spline_basis, gauss_newton+spline12)")
+    parser.add_argument("--skip-large-grid-gn", action="store_true", default=None,
+                        help="no full-grid Gauss–Newton above N = 256 (default in full mode: skipped, it takes many minutes)")
+    parser.add_argument("--timeout", type=float, default=3600.0, help="per configuration (s)")
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, default=RESULTS / "end_to_end.json")
+    args = parser.parse_args()
+
+    if args.worker is not None:
+        res = worker(json.loads(args.worker))
+        print(MARKER + json.dumps(res, default=float), flush=True)
+        return
+
+    import inspect
+
+    import minattention as ma
+
+    record: dict = {"machine": machine_info(), "loadavg_start": loadavg(), "quick": args.quick,
+                    "experiment": {"x_init": X_INIT, "goal": GOAL, "tolerance": 5e-5, "seed": 0}}
+    m = record["machine"]
+    print(f"# end_to_end: {m['cpu_model']}, {m['nproc']} CPUs, jax {m['jax']} ({m['backend']}), "
+          f"load {record['loadavg_start']}", file=sys.stderr, flush=True)
+    has_spline = "spline_basis" in inspect.signature(ma.solve).parameters
+    names = args.configs.split(",") if args.configs else (
+        ["gauss_newton", "lbfgs"] + (["gauss_newton+spline12"] if has_spline else []))
+    sizes = [int(s) for s in args.particles.split(",")] if args.particles else ([256] if args.quick else [64, 256, 1024])
+    skip_large = (not args.quick) if args.skip_large_grid_gn is None else args.skip_large_grid_gn
+    results = []
+    for N in sizes:
+        for name in names:
+            cfg = parse_config(name)
+            if cfg["spline_basis"] is not None and not has_spline:
+                continue
+            if skip_large and N > 256 and cfg["optimizer"] == "gauss_newton" and cfg["spline_basis"] is None and not args.particles:
+                continue
+            cfg["particles"] = N
+            res = run_config(cfg, args.timeout)
+            results.append(res)
+            if "error" in res:
+                print(f"{name} N={N}: {res['error']}", flush=True)
+    record["runs"] = results
+    record["goals"] = goals_report(results)
+    record["loadavg_end"] = loadavg()
+    write_json(args.out, record)
+
+    head = (f"{'config':24s} {'N':>5s} {'cold s':>8s} {'(comp)':>7s} {'warm s':>8s} {'init s':>7s} {'it':>4s} "
+            f"{'evals':>5s} {'s/it':>6s} {'eta0':>10s} {'eta':>10s} {'err mm':>7s} {'conv':>5s} {'resolve ms':>10s} {'it':>3s}")
+    print(head)
+    for res in results:
+        if "error" in res:
+            continue
+        c, w, rs = res["cold"], res["warm"], res["resolve"]["runs"][-1]
+        print(f"{res['config']['name']:24s} {res['config']['particles']:5d} {c['total_with_import_s']:8.1f} "
+              f"{res['compile_estimate_s']['solve'] + res['compile_estimate_s']['initial_law']:7.1f} {w['total_s']:8.2f} "
+              f"{w['initial_law_s']:7.2f} {w['iterations']:4d} {w['evaluations']:5d} {w['per_iteration_s']:6.3f} "
+              f"{w['eta_initial']:10.4g} {w['eta_final']:10.4g} {w['nominal_hand_error_mm']:7.2f} {str(w['converged']):>5s} "
+              f"{rs['solve_s'] * 1e3:10.0f} {rs['iterations']:3d}")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
