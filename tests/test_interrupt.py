@@ -107,7 +107,9 @@ def test_checkpoint_is_intact_after_the_signal(runs, sig):
         z = data["z"]
     assert 2 <= meta["iteration"] < MAX_ITERATIONS
     assert meta["particles"] == 16 and len(meta["terms_hist"]) == meta["iteration"] + 1
-    assert z.ndim == 1 and z.size == 41 * 2 * 4 + 41 * 2 and np.all(np.isfinite(z))
+    with np.load(runs["tmp"] / "reference" / "checkpoint.npz") as ref:
+        assert z.shape == ref["z"].shape  # the same variables as the uninterrupted run's checkpoint
+    assert z.ndim == 1 and z.size > 0 and np.all(np.isfinite(z))
     assert not s["finished"]  # the run was stopped before writing its results
 
 
