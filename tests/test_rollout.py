@@ -201,6 +201,27 @@ def test_substeps_converge_at_fourth_order(rng):
     np.testing.assert_allclose(np.asarray(res2.states[0, 1]), np.asarray(y), rtol=1e-13, atol=1e-13)
 
 
+class _Clock:
+    """ẋ = (t³, u): explicitly time-dependent (a plain, non-pytree class)."""
+
+    state_dim, control_dim = 2, 1
+
+    def dynamics(self, x, u, t):
+        return jnp.stack([t**3, u[0]])
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_rollout_passes_stage_times(substeps):
+    """RK4 integrates a cubic in t exactly (Simpson), so x1(t_k) = x1(t_0) + (t_k⁴ − t_0⁴)/4 holds
+    to rounding only if every stage and substep sees its own time t_k + c·h."""
+    ts = np.array([0.3, 0.35, 0.5, 0.9, 1.0, 1.6])
+    law = AffineLaw(ts, np.zeros((6, 1, 2)), np.full((6, 1), 2.0))
+    res = rollout(_Clock(), law, np.array([[1.0, -1.0]]), substeps=substeps)
+    x = np.asarray(res.states[0])
+    np.testing.assert_allclose(x[:, 0], 1.0 + (ts**4 - ts[0] ** 4) / 4, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(x[:, 1], -1.0 + 2.0 * (ts - ts[0]), rtol=0, atol=1e-14)
+
+
 def test_rollout_under_jit_with_law_built_from_tracers(rng):
     arm = TwoLinkArm()
     ts = np.linspace(0.0, 0.2, 5)
@@ -210,13 +231,13 @@ def test_rollout_under_jit_with_law_built_from_tracers(rng):
 
     @jax.jit
     def final_states(K, v, x0s):
-        res = rollout(arm, AffineLaw(ts, K, v), x0s, with_log_density=True)
-        return res.states[:, -1], res.log_density_change[:, -1]
+        res = rollout(arm, AffineLaw(ts, K, v), x0s)
+        return res.states[:, -1], res.controls[:, -1]
 
     got = final_states(K, v, x0s)
-    ref = rollout(arm, AffineLaw(ts, K, v), x0s, with_log_density=True)
+    ref = rollout(arm, AffineLaw(ts, K, v), x0s)
     np.testing.assert_allclose(np.asarray(got[0]), np.asarray(ref.states[:, -1]), rtol=1e-12, atol=1e-13)
-    np.testing.assert_allclose(np.asarray(got[1]), np.asarray(ref.log_density_change[:, -1]), rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(got[1]), np.asarray(ref.controls[:, -1]), rtol=1e-12, atol=1e-13)
     # a different law gives a different answer from the same compiled function
     got2 = final_states(K, v + 1.0, x0s)
     assert not np.allclose(np.asarray(got2[0]), np.asarray(got[0]))
@@ -250,18 +271,17 @@ def test_grad_through_rollout_wrt_feedforward(rng):
     g = np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(v)))
     assert g.shape == (6, 2)
     np.testing.assert_array_equal(g[-1], 0.0)  # v_T acts on no interval
-    loss_j = jax.jit(loss)
     eps = 1e-6
     for k, j in [(0, 0), (0, 1), (2, 1), (4, 0)]:
         e = np.zeros_like(v)
         e[k, j] = eps
-        fd = (float(loss_j(v + e)) - float(loss_j(v - e))) / (2 * eps)
+        fd = (float(loss(v + e)) - float(loss(v - e))) / (2 * eps)
         assert g[k, j] == pytest.approx(fd, rel=1e-6, abs=1e-9)
     assert np.max(np.abs(g[:-1])) > 1e-3
 
 
 def test_grad_of_linear_log_density_wrt_gain(linear_case):
-    """∂/∂K_k [−Σ log|det(E + G K_j)|] = −Gᵀ M_k⁻ᵀ (closed form)."""
+    """∂/∂K_k [−Σ log|det(E + G K_j)|] = −Gᵀ M_k⁻ᵀ (closed form); the law is built from tracers."""
     A, B, ts, K, v, x0s = linear_case
     sys = LinearSystem(A, B)
     gK = jax.grad(
