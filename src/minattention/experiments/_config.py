@@ -20,7 +20,8 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
     [cost]         gamma (1e6), attention_domain, time_derivative, time_stencil,
                    attention_weight, state_attention_weight, time_attention_weight, substeps
     [solver]       method ("gradient" | "paper"), optimizer, epsilon0 (2e-3), epsilon_tol
-                   (5e-5), max_iterations (500), max_halvings, rescale, history_size,
+                   (5e-5), max_iterations (500), max_halvings, rescale, spline_basis ("auto" |
+                   "none" = K, v at the grid points | integer), history_size,
                    paper_update, line_search_exit, density_solver
 
 Every problem is reported as a :class:`~minattention.errors.ConfigError` whose message names the
@@ -199,6 +200,20 @@ def _p_f() -> Callable:
     return check
 
 
+def _spline() -> Callable:
+    desc = "'auto', 'none' or an integer >= 4 (clamped cubic B-spline coefficients per entry of K, v)"
+
+    def check(x):
+        if isinstance(x, str) and x in ("auto", "none"):
+            return x
+        if isinstance(x, int) and not isinstance(x, bool) and x >= 4:
+            return int(x)
+        raise _Bad(desc)
+
+    check.desc = desc
+    return check
+
+
 def _optional(inner: Callable) -> Callable:
     def check(x):
         return None if x is None else inner(x)
@@ -295,6 +310,7 @@ class SolverConfig:
     max_iterations: int = 500
     max_halvings: int = 30
     rescale: bool = True
+    spline_basis: Any = "auto"
     history_size: int = 10
     paper_update: str = "printed"
     line_search_exit: str = "accepted"
@@ -358,7 +374,7 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
     "solver": (SolverConfig, {
         "method": _choice("gradient", "paper"), "optimizer": _choice("lbfgs", "descent"),
         "epsilon0": _float(0.0, open_lo=True), "epsilon_tol": _float(0.0, open_lo=True),
-        "max_iterations": _int(0), "max_halvings": _int(0), "rescale": _bool(),
+        "max_iterations": _int(0), "max_halvings": _int(0), "rescale": _bool(), "spline_basis": _spline(),
         "history_size": _int(1), "paper_update": _choice("printed", "corrected"),
         "line_search_exit": _choice("accepted", "printed"),
         "density_solver": _choice("characteristic", "monte_carlo"),
@@ -463,6 +479,17 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             f"{src}: [task] goal = {list(cfg.task.goal)}: the hand position is {r:.4g} m from the "
             f"shoulder; the arm reaches only {abs(L1 - L2):.4g} m < r < {L1 + L2:.4g} m"
         )
+    sb = cfg.solver.spline_basis
+    if isinstance(sb, int):
+        if cfg.solver.method != "gradient":
+            raise ConfigError(
+                f"{src}: [solver] spline_basis = {sb}: B-spline coefficients apply to method = 'gradient' only "
+                f"(method is {cfg.solver.method!r}); use 'auto' or 'none'"
+            )
+        if sb > cfg.task.intervals + 1:
+            raise ConfigError(
+                f"{src}: [solver] spline_basis = {sb}: at most intervals + 1 = {cfg.task.intervals + 1} coefficients"
+            )
     try:
         _arm_params(cfg)
     except Exception as exc:  # InputValueError from ArmParams
@@ -638,6 +665,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     solve_kwargs = dict(
         method=s.method, optimizer=s.optimizer, step_size=s.epsilon0, tolerance=s.epsilon_tol,
         max_iterations=s.max_iterations, max_halvings=s.max_halvings, rescale=s.rescale,
+        spline_basis=None if s.spline_basis == "none" else s.spline_basis,
         history_size=s.history_size, paper_update=s.paper_update,
         line_search_exit=s.line_search_exit, density_solver=s.density_solver,
     )
