@@ -204,7 +204,10 @@ class StateGrid:
         xp = _xp(x)
         f = xp.floor((x - self._lower) / self._spacing)
         finite = xp.isfinite(f)
-        ok = finite & (f >= 0) & (f < self._cells)
+        # Inside is decided on the coordinates (cells are half-open [lower, upper)); a state just
+        # below the upper face can round to index == cells, which belongs to the last cell.
+        ok = finite & (x >= self._lower) & (x < self._upper)
+        f = xp.where(ok, xp.clip(f, 0, self._cells - 1), f)
         inside = xp.all(ok, axis=-1)
         # Clamp only the representation (to stay inside int64), never the reported inside mask.
         f = xp.where(finite, xp.clip(f, -float(_MAX_CELLS), float(_MAX_CELLS)), -float(_MAX_CELLS))
