@@ -304,7 +304,7 @@ class SolverConfig:
     """``[solver]``: :func:`~minattention.solve` options (ε0 = step_size, ε_tol = tolerance)."""
 
     method: str = "gradient"
-    optimizer: str = "lbfgs"
+    optimizer: str = "gauss_newton"
     epsilon0: float = 2e-3
     epsilon_tol: float = 5e-5
     max_iterations: int = 500
@@ -372,7 +372,7 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "time_attention_weight": _float(0.0), "substeps": _int(1),
     }),
     "solver": (SolverConfig, {
-        "method": _choice("gradient", "paper"), "optimizer": _choice("lbfgs", "descent"),
+        "method": _choice("gradient", "paper"), "optimizer": _choice("gauss_newton", "lbfgs", "descent"),
         "epsilon0": _float(0.0, open_lo=True), "epsilon_tol": _float(0.0, open_lo=True),
         "max_iterations": _int(0), "max_halvings": _int(0), "rescale": _bool(), "spline_basis": _spline(),
         "history_size": _int(1), "paper_update": _choice("printed", "corrected"),
