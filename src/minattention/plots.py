@@ -161,12 +161,14 @@ def fig2(law: dict, result: dict, out_dir: Path, stem: str = "fig2", formats: tu
 
 
 def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ...] = _FORMATS) -> list[Path]:
-    """(a) η against the iteration number; (b) the terms of η (log scale)."""
+    """(a) η against the iteration number (log scale when it spans > 20×); (b) its terms (log)."""
     eta = np.asarray(result["cost_history"], float)
     it = np.arange(eta.size)
     fig = _new_figure(10.0, 4.0)
     ax, bx = fig.subplots(1, 2)
     ax.plot(it, eta, "-o", color=BLUE, ms=3, lw=2)
+    if np.all(eta > 0) and eta.max() > 20 * eta.min():
+        ax.set_yscale("log")  # η falls by orders of magnitude: show the late iterations too
     ax.set_xlabel("iteration")
     ax.set_ylabel("attention cost η")
     ax.set_title(f"(a) η: {eta[0]:.5g} → {eta[-1]:.5g}")
