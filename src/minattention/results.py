@@ -13,7 +13,8 @@ Shapes: T intervals (T+1 grid points), n = 4 states, m = 2 controls, N particles
 ``result.json``
     ``experiment``, ``method``, ``converged``, ``status``, ``iterations``, ``cost_history`` (η of
     the initial law, then after each accepted iteration), ``cost_terms`` (``initial``/``final``
-    by term), ``terminal_error_position_m`` and ``terminal_error_velocity_mps`` (``nominal``: the
+    by term; ``initial_law_as_given``: the TV-LQR law before its projection on the solver's
+    spline basis), ``terminal_error_position_m`` and ``terminal_error_velocity_mps`` (``nominal``: the
     path from x_init; ``particle_mean``: the mean over the particle cloud; both for the
     converged law and, under ``initial_law_*``, for the initial one), ``feedforward_feedback``
     (‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path at the grid points, and where they cross),
@@ -294,7 +295,8 @@ def build_outputs(built, init, solution, *, runtime: dict[str, float], config_di
         "status": solution.status,
         "iterations": int(solution.iterations),
         "cost_history": np.asarray(solution.eta_history),
-        "cost_terms": {"initial": dict(solution.initial_terms), "final": dict(solution.final_terms)},
+        "cost_terms": {"initial": dict(solution.initial_terms), "final": dict(solution.final_terms),
+                       "initial_law_as_given": dict(getattr(solution, "start_law_terms", {}) or solution.initial_terms)},
         "cost_terms_history": {k: np.asarray(v) for k, v in solution.terms_history.items()},
         "terminal_error_position_m": {
             "nominal": float(pos_n), "particle_mean": float(pos_c.mean()),

@@ -63,7 +63,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check_positive
-from .cost import AttentionTerms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
+from .cost import AttentionTerms, attention_terms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
 from .errors import InputValueError, ShapeError, SolveError
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
@@ -143,6 +143,7 @@ class Solution:
     wall_time: float
     num_particles: int
     options: dict[str, Any] = field(default_factory=dict)
+    start_law_terms: dict[str, float] = field(default_factory=dict)
 
     @property
     def eta(self) -> float:
@@ -587,6 +588,8 @@ def solve(
             signal.signal(sig, handler)
     save()
     solution = state.solution(status, time.perf_counter() - start, law)
+    start_terms = solution.initial_terms if basis is None else attention_terms(problem, law).as_dict()
+    solution = dataclasses.replace(solution, start_law_terms=dict(start_terms))
     if throw and not solution.converged:
         raise SolveError(f"solve did not converge: {solution.status}")
     return solution
