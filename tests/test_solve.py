@@ -286,3 +286,35 @@ def test_spline_solve_gives_a_smooth_law_that_lowers_eta():
     assert grid.eta <= sol.eta * (1 + 1e-9)
     with pytest.raises(ma.InputValueError, match="spline_basis applies to method='gradient' only"):
         solve(problem, law, method="paper", spline_basis=5)
+
+
+def test_resuming_a_converged_checkpoint_does_no_more_work(tmp_path):
+    problem, law = _linear_problem()
+    ckpt = tmp_path / "ckpt.npz"
+    done = solve(problem, law, checkpoint=ckpt, max_iterations=100)
+    assert done.converged
+    again = solve(problem, law, resume=ckpt, max_iterations=100)
+    assert again.iterations == done.iterations and again.status == done.status
+    assert np.array_equal(np.asarray(again.law.K), np.asarray(done.law.K))
+
+
+def test_sigint_is_deferred_to_the_end_of_the_iteration(tmp_path):
+    import os
+    import signal
+
+    problem, law = _linear_problem()
+    ckpt = tmp_path / "ckpt.npz"
+    seen = []
+
+    def interrupt_on_third(record):
+        seen.append(record.iteration)
+        if record.iteration == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(KeyboardInterrupt, match="interrupted by SIGINT"):
+        solve(problem, law, optimizer="lbfgs", checkpoint=ckpt, checkpoint_every=100, progress=interrupt_on_third,
+              tolerance=1e-14, max_iterations=50)
+    assert seen[-1] == 3  # the iteration in progress finished, no further one started
+    resumed = solve(problem, law, optimizer="lbfgs", resume=ckpt, tolerance=1e-14, max_iterations=50)
+    full = solve(problem, law, optimizer="lbfgs", tolerance=1e-14, max_iterations=50)
+    assert np.array_equal(resumed.eta_history, full.eta_history)

@@ -556,36 +556,44 @@ def solve(
         if checkpoint is not None:
             _write_checkpoint(Path(checkpoint), state.dump())
 
+    # SIGINT/SIGTERM are deferred to the end of the iteration in progress, so the checkpoint is
+    # always written from a consistent state; a second signal stops at once (the checkpoint on
+    # disk, written atomically, stays as it was).
     previous = {}
+    pending: list[str] = []
 
     def on_signal(signum, frame):
-        raise _Interrupted(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if pending:
+            raise _Interrupted(f"{name} (second signal; last checkpoint kept)")
+        pending.append(name)
 
     in_main = __import__("threading").current_thread() is __import__("threading").main_thread()
     if in_main:
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-    status = None
+    status = state.status if state.converged else None  # a converged checkpoint: nothing to do
     try:
         while status is None:
+            if pending:
+                save()
+                raise _Interrupted(pending[0])
             if state.iteration >= max_iterations:
                 status = f"reached max_iterations = {max_iterations}"
                 break
             status = state.iterate()
-            if state.iteration % checkpoint_every == 0:
+            if state.iteration % checkpoint_every == 0 and status is None:
                 save()
     except _Interrupted as exc:
-        status = f"interrupted by {exc}"
-        state.converged = False
-        save()
         if in_main:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             previous.clear()
-            raise KeyboardInterrupt(status) from None
+        raise KeyboardInterrupt(f"interrupted by {exc}") from None
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    state.status = status
     save()
     solution = state.solution(status, time.perf_counter() - start, law)
     start_terms = solution.initial_terms if basis is None else attention_terms(problem, law).as_dict()
@@ -615,6 +623,7 @@ class _RunnerBase:
         self.iteration = 0
         self.eps = options["step_size"]
         self.converged = False
+        self.status: str | None = None
         self.nonfinite = 0
         self.records: list[IterationRecord] = []
         eta, terms = self._initial_eval()
@@ -658,6 +667,7 @@ class _RunnerBase:
         meta = {
             "version": _CHECKPOINT_VERSION, "options": self.options, "iteration": self.iteration,
             "eps": self.eps, "eta": self.eta, "converged": self.converged, "nonfinite": self.nonfinite,
+            "status": self.status,
             "evaluations": self.obj.evaluations, "terms_hist": self.terms_hist,
             "records": [dataclasses.asdict(r) for r in self.records],
             "initial_terms": self.initial_terms, "particles": self.problem.num_particles,
@@ -683,6 +693,7 @@ class _RunnerBase:
         self.obj.scale = jnp.asarray(data["scale"])
         self.iteration, self.eps, self.eta = meta["iteration"], meta["eps"], meta["eta"]
         self.converged, self.nonfinite = meta["converged"], meta["nonfinite"]
+        self.status = meta.get("status")
         self.obj.evaluations = meta["evaluations"]
         self.terms_hist, self.initial_terms = meta["terms_hist"], meta["initial_terms"]
         self.records = [IterationRecord(**r) for r in meta["records"]]
