@@ -19,7 +19,8 @@ Goals of issue 7 (reported as achieved vs goal, not asserted): Experiment 1 ≤ 
 ≤ 30 s cold (initial law + solve), warm re-solve ≤ 100 ms.
 
 Run: ``.venv/bin/python benchmarks/end_to_end.py [--quick] [--particles 64,256,1024]
-[--configs gauss_newton,lbfgs,gauss_newton+spline12]``.
+[--configs gauss_newton,lbfgs,gauss_newton+grid,lbfgs+grid,gauss_newton+spline12]``
+(no suffix: the library's default parametrisation of K, v; ``+grid``: every grid value).
 Writes ``benchmarks/results/end_to_end.json``.
 """
 
@@ -47,13 +48,24 @@ MARKER = "RESULT-JSON "
 
 
 def parse_config(text: str) -> dict:
-    """``gauss_newton``, ``lbfgs``, ``descent``, optionally ``+splineB`` (B-spline basis of B)."""
-    name, _, extra = text.partition("+")
-    cfg = {"name": text, "optimizer": name, "spline_basis": None}
-    if extra:
-        if not extra.startswith("spline"):
-            raise SystemExit(f"unknown configuration suffix {extra!r} (use +spline12)")
+    """``gauss_newton``, ``lbfgs`` or ``descent`` with the library's default parametrisation, or
+    with a suffix: ``+grid`` (every grid value of K and v, ``spline_basis=None``) or ``+splineB``
+    (B cubic B-spline coefficients per entry, ``spline_basis=B``); and optionally ``@blas1``: the
+    worker runs with OPENBLAS_NUM_THREADS=1 (NumPy's LAPACK single-threaded; the solver's damped
+    Z×Z solve runs in NumPy)."""
+    text_cfg, _, env = text.partition("@")
+    name, _, extra = text_cfg.partition("+")
+    cfg = {"name": text, "optimizer": name, "spline_basis": "default", "env": {}}
+    if env == "blas1":
+        cfg["env"] = {"OPENBLAS_NUM_THREADS": "1"}
+    elif env:
+        raise SystemExit(f"unknown configuration environment {env!r} (use @blas1)")
+    if extra == "grid":
+        cfg["spline_basis"] = None
+    elif extra.startswith("spline"):
         cfg["spline_basis"] = int(extra[len("spline"):])
+    elif extra:
+        raise SystemExit(f"unknown configuration suffix {extra!r} (use +grid or +spline12)")
     return cfg
 
 
@@ -78,7 +90,7 @@ def worker(cfg: dict) -> dict:
     goal = np.array(GOAL)
     N = cfg["particles"]
     kwargs = {"optimizer": cfg["optimizer"]}
-    if cfg["spline_basis"] is not None:
+    if cfg["spline_basis"] != "default":
         kwargs["spline_basis"] = cfg["spline_basis"]
 
     def nominal_error_mm(law, goal_):
@@ -95,6 +107,8 @@ def worker(cfg: dict) -> dict:
         pos, vel = nominal_error_mm(sol.law, goal_)
         pos0, _ = nominal_error_mm(sol.initial_law, goal_)
         return {
+            "spline_basis": sol.options.get("spline_basis"),
+            "variables": int((sol.options.get("spline_basis") or sol.law.ts.shape[0]) * (sol.law.K[0].size + sol.law.v[0].size)),
             "converged": bool(sol.converged), "status": sol.status, "iterations": int(sol.iterations),
             "evaluations": int(sol.evaluations), "eta_initial": float(sol.eta_history[0]),
             "eta_final": float(sol.eta), "initial_terms": sol.initial_terms, "final_terms": sol.final_terms,
@@ -156,6 +170,11 @@ def worker(cfg: dict) -> dict:
     print(f"[{cfg['name']} N={N}] re-solve: {resolves[-1]['solve_s'] * 1e3:.0f} ms, "
           f"{resolves[-1]['iterations']} it, converged {resolves[-1]['converged']}", file=sys.stderr, flush=True)
     out["loadavg_end"] = loadavg()
+    try:
+        hwm = next(l for l in Path("/proc/self/status").read_text().splitlines() if l.startswith("VmHWM:"))
+        out["peak_rss_mb"] = int(hwm.split()[1]) / 1024
+    except (OSError, StopIteration):
+        pass
     return out
 
 
@@ -166,6 +185,7 @@ def worker(cfg: dict) -> dict:
 def run_config(cfg: dict, timeout: float) -> dict:
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
+    env.update(cfg.get("env", {}))
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(
@@ -209,10 +229,11 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="N = 256 only")
     parser.add_argument("--particles", default=None, help="comma-separated N (default 256 quick, 64,256,1024 full)")
     parser.add_argument("--configs", default=None,
-                        help="comma-separated: gauss_newton, lbfgs, descent, gauss_newton+spline12 ... "
-                             "(default gauss_newton,lbfgs and, where solve takes spline_basis, gauss_newton+spline12)")
-    parser.add_argument("--skip-large-grid-gn", action="store_true", default=None,
-                        help="no full-grid Gauss–Newton above N = 256 (default in full mode: skipped, it takes many minutes)")
+                        help="comma-separated: gauss_newton, lbfgs, descent, each optionally +grid or +splineB "
+                             "and @blas1 (default gauss_newton,lbfgs,gauss_newton@blas1; full mode adds "
+                             "gauss_newton+grid, gauss_newton+grid@blas1, lbfgs+grid)")
+    parser.add_argument("--skip-large-grid", action="store_true", default=None,
+                        help="no +grid configuration above N = 256 (default unless --particles is given: they take many minutes)")
     parser.add_argument("--timeout", type=float, default=3600.0, help="per configuration (s)")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=RESULTS / "end_to_end.json")
@@ -233,17 +254,22 @@ def main() -> None:
     print(f"# end_to_end: {m['cpu_model']}, {m['nproc']} CPUs, jax {m['jax']} ({m['backend']}), "
           f"load {record['loadavg_start']}", file=sys.stderr, flush=True)
     has_spline = "spline_basis" in inspect.signature(ma.solve).parameters
-    names = args.configs.split(",") if args.configs else (
-        ["gauss_newton", "lbfgs"] + (["gauss_newton+spline12"] if has_spline else []))
+    if args.configs:
+        names = args.configs.split(",")
+    elif args.quick:
+        names = ["gauss_newton", "lbfgs", "gauss_newton@blas1"]
+    else:
+        names = ["gauss_newton", "lbfgs", "gauss_newton@blas1"] + (
+            ["gauss_newton+grid", "gauss_newton+grid@blas1", "lbfgs+grid"] if has_spline else [])
     sizes = [int(s) for s in args.particles.split(",")] if args.particles else ([256] if args.quick else [64, 256, 1024])
-    skip_large = (not args.quick) if args.skip_large_grid_gn is None else args.skip_large_grid_gn
+    skip_large = (not args.quick) if args.skip_large_grid is None else args.skip_large_grid
     results = []
     for N in sizes:
         for name in names:
             cfg = parse_config(name)
-            if cfg["spline_basis"] is not None and not has_spline:
+            if cfg["spline_basis"] != "default" and not has_spline:
                 continue
-            if skip_large and N > 256 and cfg["optimizer"] == "gauss_newton" and cfg["spline_basis"] is None and not args.particles:
+            if skip_large and N > 256 and cfg["spline_basis"] is None and not args.particles:
                 continue
             cfg["particles"] = N
             res = run_config(cfg, args.timeout)

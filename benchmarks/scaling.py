@@ -1,0 +1,367 @@
+"""Time and memory of one η + gradient and of one Gauss–Newton normal-equations evaluation
+against the number of particles N and of time steps T, and a profile of one GN iteration.
+
+Every point runs in a fresh subprocess (so that its memory is its own): the initial law of
+Experiment 1 on ``np.linspace(0, 0.5, T+1)`` (built once per T by the driver and passed in a
+file), ``AttentionProblem`` with N particles, then the jitted ``_Objective`` call of the point's
+kind, timed warm (first call = compile + run, then the median of repeated calls):
+
+* ``value_and_grad``: η and its exact gradient (reverse mode through the particle rollouts);
+* ``normal_equations``: (η, Jᵀr, JᵀJ), J from the state sensitivities — for the grid
+  parametrisation (Z = (T+1)(mn+m) variables: every grid value of K and v) and for the
+  library's default spline basis (16 cubic B-spline coefficients per entry, Z = 160).
+
+Memory: the peak resident set (VmHWM) of the process at the end (includes compilation), and the peak of the
+resident set sampled every millisecond during the warm calls minus the resident set just
+before them (the working memory of one evaluation; XLA frees its buffers afterwards). The
+growth exponents are least-squares slopes of log(time) and log(memory) against log N and
+log T (1 = linear).
+
+The profile (``--profile``, on by default) times the jitted pieces of one normal-equations
+evaluation at N = 256, T = 40: the rollout alone, ``cost.state_sensitivities``,
+``cost.residual_jacobian`` (sensitivities + one jvp of the residuals per column of J), JᵀJ and
+Jᵀr on a J of the same size, and the whole ``normal_equations``; and one Gauss–Newton iteration
+as the solver runs it (normal equations, the damped solve in NumPy, one trial η), and the
+damped Z×Z solve alone in NumPy (as the solver does it) and jitted in XLA.
+
+Run: ``.venv/bin/python benchmarks/scaling.py [--quick] [--no-profile]``.
+Writes ``benchmarks/results/scaling.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from run_all import RESULTS, fit_exponent, loadavg, machine_info, timed_call, write_json  # noqa: E402
+
+X_INIT = np.zeros(4)
+GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+MARKER = "RESULT-JSON "
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * PAGE
+
+
+class PeakRSS:
+    """Samples the resident set every ``interval`` s in a thread while the block runs."""
+
+    def __init__(self, interval: float = 1e-3) -> None:
+        self.interval = interval
+
+    def __enter__(self):
+        self.before = rss_bytes()
+        self.peak = self.before
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self):
+        while not self._stop.is_set():
+            self.peak = max(self.peak, rss_bytes())
+            time.sleep(self.interval)
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, rss_bytes())
+        return False
+
+
+def maxrss_bytes() -> int:
+    """Peak resident set of this process image (VmHWM). Not ``ru_maxrss``: on Linux that carries
+    the parent's peak over fork + exec, so every child would report at least the driver's."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+# ---------------------------------------------------------------------------------------------
+# worker: one point
+
+
+def _setup(point: dict):
+    import jax.numpy as jnp
+
+    import minattention as ma
+    from minattention.solve import _Objective, spline_basis_matrix
+
+    data = np.load(point["law_file"])
+    ts = data["ts"]
+    law = ma.AffineLaw(jnp.asarray(ts), jnp.asarray(data["K"]), jnp.asarray(data["v"]))
+    problem = ma.AttentionProblem(ma.TwoLinkArm(), law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
+                                  num_particles=point["N"], seed=0)
+    problem.particles
+    basis = None if point.get("basis") in (None, "grid") else spline_basis_matrix(law.ts, int(point["basis"]))
+    obj = _Objective(problem, np.ones(4), basis) if basis is not None else _Objective(problem, np.ones(4))
+    return ma, problem, law, obj, obj.pack(law.K, law.v)
+
+
+def worker_point(point: dict) -> dict:
+    import jax
+
+    out = {"point": point, "rss_start": rss_bytes()}
+    ma, problem, law, obj, z = _setup(point)
+    if point["kind"] == "value_and_grad":
+        fn = lambda: jax.block_until_ready(obj.value_and_grad(z))
+        reps = 5
+    elif point["kind"] == "normal_equations":
+        fn = lambda: obj.normal_equations(z)
+        reps = 3
+    else:
+        raise SystemExit(f"unknown kind {point['kind']!r}")
+    out["rss_setup"] = rss_bytes()
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()  # compile + first run
+    out["first_s"], out["first_cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
+    out["maxrss_after_compile"] = maxrss_bytes()
+    with PeakRSS() as peak:
+        t = timed_call(fn, reps=reps, min_time=0.5)
+    out.update({k: t[k] for k in ("median_s", "min_s", "cpu_s", "reps")})
+    out["compile_s"] = max(out["first_s"] - out["median_s"], 0.0)
+    out["rss_before_run"] = peak.before
+    out["run_peak_rss"] = peak.peak
+    out["run_working_bytes"] = peak.peak - peak.before
+    out["maxrss"] = maxrss_bytes()
+    T = int(law.ts.shape[0]) - 1
+    nb = T + 1 if point.get("basis") in (None, "grid") else int(point["basis"])
+    Z = nb * (2 * 4 + 2)
+    R = point["N"] * 4 + (T + 1) * 8 + point["N"] * T * 2  # terminal, state attention, time attention
+    out.update({"T": T, "Z": Z, "R": R,
+                "bytes_jacobian": R * Z * 8, "bytes_sensitivities": point["N"] * (T + 1) * 4 * Z * 8})
+    return out
+
+
+def worker_profile(point: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from minattention.cost import problem_parts, residual_jacobian, state_sensitivities
+    from minattention.simulate import _rollout
+
+    ma, problem, law, obj, z = _setup(point)
+    static, arrays = problem_parts(problem)
+    K, v = obj.unpack(z)
+    x0s = problem.particles
+    system, ts, sub = problem.system, problem.ts, problem.substeps
+    basis = obj.basis
+    out: dict = {"point": point}
+
+    rollout = jax.jit(lambda K, v, x0s: _rollout(system, ma.AffineLaw(ts, K, v), x0s, sub, False).states)
+    sens = jax.jit(lambda K, v, x0s: state_sensitivities(system, ts, K, v, x0s, sub, basis))
+    rjac = jax.jit(lambda K, v, x0s: residual_jacobian(static, arrays, K, v, x0s, basis))
+    r, J = rjac(K, v, x0s)
+    jtj = jax.jit(lambda J: J.T @ J)
+    jtr = jax.jit(lambda J, r: J.T @ r)
+    pieces = {
+        "rollout": lambda: jax.block_until_ready(rollout(K, v, x0s)),
+        "value": lambda: obj.value(z),
+        "value_and_grad": lambda: jax.block_until_ready(obj.value_and_grad(z)),
+        "state_sensitivities": lambda: jax.block_until_ready(sens(K, v, x0s)),
+        "residual_jacobian": lambda: jax.block_until_ready(rjac(K, v, x0s)),
+        "JtJ": lambda: jax.block_until_ready(jtj(J)),
+        "Jtr": lambda: jax.block_until_ready(jtr(J, r)),
+        "normal_equations": lambda: obj.normal_equations(z),
+    }
+    times = {name: timed_call(fn, reps=3, min_time=0.3) for name, fn in pieces.items()}
+    # one GN iteration as _GaussNewtonRunner runs it: linearise, damped solve, one trial eta
+    _, g, H = obj.normal_equations(z)
+    d = np.maximum(np.diag(H), 1e-12 * np.diag(H).max())
+
+    def gn_iteration():
+        _, g_, H_ = obj.normal_equations(z)
+        delta = -np.linalg.solve(H_ + 1e-3 * np.diag(d), g_)
+        obj.value(z + jnp.asarray(delta))
+
+    times["damped_solve_numpy"] = timed_call(lambda: np.linalg.solve(H + 1e-3 * np.diag(d), g), reps=5)
+    solve_xla = jax.jit(lambda H, d, g: jnp.linalg.solve(H + 1e-3 * jnp.diag(d), g))
+    Hj, dj, gj = jnp.asarray(H), jnp.asarray(d), jnp.asarray(g)
+    times["damped_solve_xla"] = timed_call(lambda: jax.block_until_ready(solve_xla(Hj, dj, gj)), reps=5)
+    out["openblas_num_threads"] = os.environ.get("OPENBLAS_NUM_THREADS")
+    times["gn_iteration"] = timed_call(gn_iteration, reps=3)
+    R_, Z_ = (int(s) for s in J.shape)
+    ne = times["normal_equations"]["median_s"]
+    s_ = times["state_sensitivities"]["median_s"]
+    rj = times["residual_jacobian"]["median_s"]
+    out.update({
+        "times": times, "R": R_, "Z": Z_,
+        "jacobian_zero_fraction": float(jnp.mean(J == 0)),
+        "jtj_gflop": 2 * R_ * Z_ * Z_ / 1e9,
+        "jtj_gflops_per_s": 2 * R_ * Z_ * Z_ / 1e9 / times["JtJ"]["median_s"],
+        "share_of_normal_equations": {
+            "state_sensitivities": s_ / ne,
+            "jvp_columns": max(rj - s_, 0.0) / ne,
+            "JtJ": times["JtJ"]["median_s"] / ne,
+            "rest": max(ne - rj - times["JtJ"]["median_s"] - times["Jtr"]["median_s"], 0.0) / ne,
+        },
+        "maxrss": maxrss_bytes(),
+    })
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# driver
+
+
+def run_worker(mode: str, point: dict, timeout: float) -> dict:
+    cmd = [sys.executable, str(Path(__file__).resolve()), f"--worker-{mode}", json.dumps(point)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"point": point, "error": f"timed out after {timeout:.0f} s"}
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith(MARKER):
+            return json.loads(line[len(MARKER):])
+    return {"point": point, "error": f"exit {proc.returncode}", "stderr_tail": proc.stderr[-2000:]}
+
+
+def build_laws(Ts, folder: Path) -> dict[int, str]:
+    import minattention as ma
+
+    files = {}
+    for T in Ts:
+        ts = np.linspace(0.0, 0.5, T + 1)
+        init = ma.initial_law(ma.TwoLinkArm(), X_INIT, GOAL, ts)
+        path = folder / f"law_T{T}.npz"
+        np.savez(path, ts=np.asarray(init.law.ts), K=np.asarray(init.law.K), v=np.asarray(init.law.v))
+        files[T] = str(path)
+    return files
+
+
+def fits(points: list[dict], var: str, kind: str, basis, fixed: dict, min_x: int = 0) -> dict:
+    sel = [p for p in points if "error" not in p and p["point"]["kind"] == kind and p["point"].get("basis") == basis
+           and all(p["point"][k] == v for k, v in fixed.items()) and p["point"][var] >= min_x]
+    sel.sort(key=lambda p: p["point"][var])
+    xs = [p["point"][var] for p in sel]
+    return {
+        "x": xs,
+        "time_exponent": fit_exponent(xs, [p["median_s"] for p in sel]),
+        "cpu_exponent": fit_exponent(xs, [p["cpu_s"] for p in sel]),
+        "working_memory_exponent": fit_exponent(xs, [max(p["run_working_bytes"], 1) for p in sel]),
+        "maxrss_exponent": fit_exponent(xs, [p["maxrss"] for p in sel]),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="N = 64, 256, 1024; T = 20, 40, 80; spline basis only")
+    parser.add_argument("--sizes", default=None, help="N values (default 64..4096; quick 64,256,1024)")
+    parser.add_argument("--steps", default="20,40,80", help="T values (at N = 256)")
+    parser.add_argument("--bases", default=None,
+                        help="normal-equations parametrisations: grid and/or B-spline sizes (default grid,16; quick 16)")
+    parser.add_argument("--profile-bases", default="grid,16", help="parametrisations profiled")
+    parser.add_argument("--no-profile", action="store_true")
+    parser.add_argument("--timeout", type=float, default=1200.0)
+    parser.add_argument("--worker-point", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--worker-profile", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, default=RESULTS / "scaling.json")
+    args = parser.parse_args()
+    if args.worker_point or args.worker_profile:
+        res = worker_point(json.loads(args.worker_point)) if args.worker_point else worker_profile(json.loads(args.worker_profile))
+        print(MARKER + json.dumps(res, default=float), flush=True)
+        return
+
+    record: dict = {"machine": machine_info(), "loadavg_start": loadavg(), "quick": args.quick}
+    m = record["machine"]
+    print(f"# scaling: {m['cpu_model']}, {m['nproc']} CPUs, jax {m['jax']} ({m['backend']}), load {record['loadavg_start']}",
+          flush=True)
+    sizes = [int(s) for s in args.sizes.split(",")] if args.sizes else (
+        [64, 256, 1024] if args.quick else [64, 128, 256, 512, 1024, 2048, 4096])
+    steps = [int(s) for s in args.steps.split(",")]
+    parse_bases = lambda text: [b if b == "grid" else int(b) for b in text.split(",")]
+    bases = parse_bases(args.bases or ("16" if args.quick else "grid,16"))
+    profile_bases = parse_bases(args.profile_bases)
+    tmp = Path(tempfile.mkdtemp(prefix="ma-scaling-"))
+    laws = build_laws(sorted(set(steps) | {40}), tmp)
+
+    specs = []
+    for N in sizes:
+        specs.append({"N": N, "T": 40, "kind": "value_and_grad", "basis": None})
+        for b in bases:
+            specs.append({"N": N, "T": 40, "kind": "normal_equations", "basis": b})
+    for T in steps:
+        if T == 40 and 256 in sizes:
+            continue
+        specs.append({"N": 256, "T": T, "kind": "value_and_grad", "basis": None})
+        for b in bases:
+            if b != "grid" and b > T + 1:
+                continue
+            specs.append({"N": 256, "T": T, "kind": "normal_equations", "basis": b})
+    head = f"{'kind':18s} {'basis':>5s} {'N':>5s} {'T':>3s} {'Z':>4s} {'compile s':>9s} {'warm s':>8s} {'cpu s':>7s} {'work MB':>8s} {'maxrss MB':>9s}"
+    print(head, flush=True)
+    points = []
+    for spec in specs:
+        spec = dict(spec, law_file=laws[spec["T"]])
+        res = run_worker("point", spec, args.timeout)
+        points.append(res)
+        if "error" in res:
+            print(f"{spec['kind']:18s} {str(spec['basis']):>5s} {spec['N']:5d} {spec['T']:3d}  error: {res['error']}", flush=True)
+            continue
+        print(f"{spec['kind']:18s} {str(spec['basis']):>5s} {spec['N']:5d} {spec['T']:3d} {res['Z']:4d} {res['compile_s']:9.2f} "
+              f"{res['median_s']:8.4f} {res['cpu_s']:7.4f} {res['run_working_bytes'] / 1e6:8.1f} {res['maxrss'] / 1e6:9.1f}",
+              flush=True)
+    for p in points:
+        p.get("point", {}).pop("law_file", None)
+    record["points"] = points
+    exps = {}
+    for basis_kind in [("value_and_grad", None)] + [("normal_equations", b) for b in bases]:
+        kind, b = basis_kind
+        label = kind if b is None else f"{kind}/{b}"
+        exps[label] = {
+            "vs_N": fits(points, "N", kind, b, {"T": 40}),
+            "vs_N_from_256": fits(points, "N", kind, b, {"T": 40}, min_x=256),
+            "vs_T": fits(points, "T", kind, b, {"N": 256}),
+        }
+    record["exponents"] = exps
+    print("growth exponents (slope of log time / log memory):")
+    for label, e in exps.items():
+        f = lambda x: "  n/a" if x is None else f"{x:5.2f}"
+        print(f"  {label:24s} time~N^{f(e['vs_N']['time_exponent'])} (N>=256: N^{f(e['vs_N_from_256']['time_exponent'])}) "
+              f"work mem~N^{f(e['vs_N']['working_memory_exponent'])}  time~T^{f(e['vs_T']['time_exponent'])} "
+              f"work mem~T^{f(e['vs_T']['working_memory_exponent'])}")
+
+    if not args.no_profile:
+        prof = {}
+        for b in profile_bases:
+            res = run_worker("profile", {"N": 256, "T": 40, "basis": b, "law_file": laws[40]}, args.timeout)
+            res.get("point", {}).pop("law_file", None)
+            prof[str(b)] = res
+            if "error" in res:
+                print(f"profile {b}: {res['error']}")
+                continue
+            t = res["times"]
+            print(f"profile (N = 256, T = 40, basis {b}, Z = {res['Z']}, R = {res['R']}):")
+            for name, v in t.items():
+                print(f"  {name:22s} {v['median_s'] * 1e3:9.2f} ms  (cpu {v['cpu_s'] * 1e3:8.2f} ms, compile {v['compile_s']:6.2f} s)")
+            sh = res["share_of_normal_equations"]
+            print(f"  share of normal_equations: sensitivities {sh['state_sensitivities']:.0%}, jvp columns "
+                  f"{sh['jvp_columns']:.0%}, JtJ {sh['JtJ']:.0%} ({res['jtj_gflop']:.2f} GFLOP at "
+                  f"{res['jtj_gflops_per_s']:.1f} GFLOP/s), J zeros {res['jacobian_zero_fraction']:.0%}")
+        record["profile"] = prof
+    record["loadavg_end"] = loadavg()
+    write_json(args.out, record)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
