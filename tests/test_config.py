@@ -94,8 +94,8 @@ def test_a_minimal_user_file_gets_the_defaults(tmp_path):
     assert cfg.name == "mine"  # default: the file's stem
     for table in ("arm", "grid", "density", "initial_law", "cost"):
         assert getattr(cfg, table) == getattr(ref, table), table
-    # the shipped files pin spline_basis = "none"; left out it is the solver's own default
-    assert cfg.solver == dataclasses.replace(ref.solver, spline_basis="auto")
+    # left out, every [solver] key is the solver's own default, as in the shipped files
+    assert cfg.solver == ref.solver
     assert cfg.task.x_init == (0.0, 0.0, 0.0, 0.0)  # integers accepted as floats
 
 
@@ -145,10 +145,10 @@ def test_overrides_change_only_their_key():
         (r"^goal = .*$", "goal = [0.7, 0.0, 0.0, 0.0]", r"\[task\] goal = \[0.7, 0.0, 0.0, 0.0\]: .* the arm reaches only 0.03 m < r < 0.63 m"),
         (r"^state_upper = .*$", "state_upper = [5.0, -5.0, 300.0, 300.0]", r"\[grid\] state_upper = .* must exceed state_lower"),
         (r"^rescale = true", 'rescale = "yes"', r"\[solver\] rescale = 'yes' \(str\): expected true or false"),
-        (r'^spline_basis = "none"', "spline_basis = 2",
+        (r'^spline_basis = "auto"', "spline_basis = 2",
          r"\[solver\] spline_basis = 2 \(int\): expected 'auto', 'none' or an integer >= 4"),
-        (r'^spline_basis = "none"', "spline_basis = 50", r"\[solver\] spline_basis = 50: at most intervals \+ 1 = 41"),
-        (r'^spline_basis = "none"', 'spline_basis = 16\nmethod = "paper"', r"invalid TOML: Cannot overwrite a value \(at line \d+"),
+        (r'^spline_basis = "auto"', "spline_basis = 50", r"\[solver\] spline_basis = 50: at most intervals \+ 1 = 41"),
+        (r'^spline_basis = "auto"', 'spline_basis = 16\nmethod = "paper"', r"invalid TOML: Cannot overwrite a value \(at line \d+"),
         (r"^\[arm\]", "arm = 3\n[arm_]", r"unknown key 'arm_' at the top level|arm = 3: expected a table"),
     ],
 )
@@ -160,12 +160,14 @@ def test_bad_values_name_file_key_value_and_what_is_accepted(tmp_path, old, new,
 
 
 def test_spline_basis_is_for_the_gradient_method_only(tmp_path):
-    text = edited(r'^spline_basis = "none"', "spline_basis = 16").replace('method = "gradient"', 'method = "paper"')
+    text = edited(r'^spline_basis = "auto"', "spline_basis = 16").replace('method = "gradient"', 'method = "paper"')
     with pytest.raises(ConfigError, match=r"\[solver\] spline_basis = 16: B-spline coefficients apply to method = 'gradient' only"):
         load_config(write(tmp_path, text))
-    cfg = load_config(write(tmp_path, edited(r'^spline_basis = "none"', "spline_basis = 16")))
+    cfg = load_config(write(tmp_path, edited(r'^spline_basis = "auto"', "spline_basis = 16")))
     assert build_experiment(cfg).solve_kwargs["spline_basis"] == 16
-    assert build_experiment(experiment_config(1)).solve_kwargs["spline_basis"] is None  # "none": grid values
+    assert build_experiment(experiment_config(1)).solve_kwargs["spline_basis"] == "auto"  # 16 coefficients
+    none = load_config(write(tmp_path, edited(r'^spline_basis = "auto"', 'spline_basis = "none"')))
+    assert build_experiment(none).solve_kwargs["spline_basis"] is None  # "none": grid values
 
 
 def test_table_given_as_a_value(tmp_path):
