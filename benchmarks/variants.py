@@ -1,0 +1,128 @@
+"""Measure the open choices of NOTES.md on Experiment 1 and write benchmarks/results/variants.json.
+
+1. Algorithm 1 as printed vs the corrected sign (and Monte Carlo vs characteristic ρ): does η fall?
+   The cosine between the printed step and the negative exact gradient.
+2. Attention domain (box as printed vs density-weighted) and time derivative (partial vs total):
+   the solved law's terminal hand error and terms.
+3. Particle count: spread over seeds of η and of its gradient at the initial law, vs N.
+
+Run: ``.venv/bin/python benchmarks/variants.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import minattention as ma
+
+X_INIT = np.zeros(4)
+GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+
+
+def hand_errors(arm, law, problem):
+    nominal = ma.rollout(arm, law, jnp.asarray(X_INIT)).states[0, -1]
+    err = np.asarray(arm.end_effector(nominal)) - GOAL
+    cloud = np.asarray(arm.end_effector(ma.rollout(arm, law, problem.particles).states[:, -1])) - GOAL
+    return {
+        "nominal_position_mm": 1e3 * float(np.linalg.norm(err[:2])),
+        "nominal_velocity_mmps": 1e3 * float(np.linalg.norm(err[2:])),
+        "cloud_rms_position_mm": 1e3 * float(np.sqrt(np.mean(np.sum(cloud[:, :2] ** 2, 1)))),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer seeds and iterations")
+    args = parser.parse_args()
+    arm = ma.TwoLinkArm()
+    init = ma.initial_law(arm, X_INIT, GOAL)
+    rho0 = ma.paper_arm_initial_density(X_INIT)
+    base = ma.AttentionProblem(arm, init.law.ts, rho0, GOAL, num_particles=256, seed=0)
+    out: dict = {"machine": {"cpus": __import__("os").cpu_count(), "processor": platform.processor(),
+                             "jax": jax.__version__, "backend": jax.default_backend()}}
+
+    # 1. Algorithm 1 as printed
+    _, gK, gv = ma.exact_gradient(base, init.law)
+    g = np.concatenate([np.ravel(gK), np.ravel(gv)])
+    paper = {}
+    for solver in ("characteristic", "monte_carlo"):
+        dK, dv, q = ma.paper_direction(base, init.law, density_solver=solver)
+        d = np.concatenate([np.ravel(dK), np.ravel(dv)])
+        paper[f"cos_printed_step_vs_neg_gradient_{solver}"] = float(np.dot(-d, -g) / (np.linalg.norm(d) * np.linalg.norm(g)))
+        paper[f"rho_nominal_end_{solver}"] = float(q["rho"][-1])
+        for update in ("printed", "corrected"):
+            for exit_rule in ("accepted", "printed"):
+                sol = ma.solve(base, init.law, method="paper", paper_update=update, density_solver=solver,
+                               line_search_exit=exit_rule, max_iterations=20 if args.quick else 40, max_halvings=60)
+                paper[f"{update}/{solver}/exit={exit_rule}"] = {
+                    "iterations": sol.iterations, "eta_initial": sol.initial_terms["total"],
+                    "eta_final": sol.final_terms["total"],
+                    "accepted_increases": int(np.sum(np.diff(sol.eta_history) > 0)),
+                    "status": sol.status,
+                }
+    out["paper_algorithm"] = paper
+
+    # 2a. parametrisation and optimiser on the default η (density-weighted, total derivative)
+    optimisers = {}
+    for label, kwargs in (
+        ("spline16/gauss_newton (default)", dict()),
+        ("grid/gauss_newton", dict(spline_basis=None)),
+        ("grid/lbfgs", dict(spline_basis=None, optimizer="lbfgs")),
+        ("spline16/lbfgs", dict(optimizer="lbfgs")),
+    ):
+        t0 = time.perf_counter()
+        sol = ma.solve(base, init.law, max_iterations=150 if args.quick else 400, **kwargs)
+        optimisers[label] = {
+            "iterations": sol.iterations, "evaluations": sol.evaluations, "converged": sol.converged,
+            "status": sol.status, "wall_s": time.perf_counter() - t0,
+            "eta_start": sol.initial_terms["total"], "final_terms": sol.final_terms,
+            **hand_errors(arm, sol.law, base),
+        }
+    out["parametrisation_and_optimiser"] = optimisers
+    out["eta_tvlqr_law"] = float(ma.attention_terms(base, init.law).total)
+
+    # 2b. attention variants, solved with the exact gradient (default parametrisation)
+    variants = {}
+    for domain, deriv in (("density", "total"), ("density", "partial"), ("box", "partial")):
+        problem = base.replace(attention_domain=domain, time_derivative=deriv)
+        t0 = time.perf_counter()
+        sol = ma.solve(problem, init.law, max_iterations=100 if args.quick else 300)
+        variants[f"{domain}/{deriv}"] = {
+            "iterations": sol.iterations, "converged": sol.converged, "wall_s": time.perf_counter() - t0,
+            "initial_terms": sol.initial_terms, "final_terms": sol.final_terms,
+            **hand_errors(arm, sol.law, problem),
+        }
+    out["attention_variants"] = variants
+
+    # 3. particle count
+    seeds = range(3 if args.quick else 5)
+    counts = {}
+    for n in (32, 64, 128, 256, 512, 1024, 4096):
+        etas, grads = [], []
+        for seed in seeds:
+            problem = base.replace(num_particles=n, seed=seed)
+            terms, gK, gv = ma.exact_gradient(problem, init.law)
+            etas.append(float(terms.total))
+            grads.append(np.concatenate([np.ravel(gK), np.ravel(gv)]))
+        grads = np.array(grads)
+        mean_g = grads.mean(0)
+        counts[str(n)] = {
+            "eta_rel_std": float(np.std(etas) / np.mean(etas)),
+            "grad_rel_spread": float(np.mean(np.linalg.norm(grads - mean_g, axis=1)) / np.linalg.norm(mean_g)),
+        }
+    out["particle_count"] = counts
+    path = Path(__file__).parent / "results" / "variants.json"
+    path.write_text(json.dumps(out, indent=2))
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
