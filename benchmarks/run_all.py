@@ -277,7 +277,7 @@ def summary_markdown(summary: dict) -> str:
             mark = lambda b: "met" if b else "not met"
             lines.append(f"- {key}: warm {g['experiment1_warm_s']:.1f} s ({mark(g['experiment1_warm_met'])}), "
                          f"cold {g['experiment1_cold_s']:.1f} s ({mark(g['experiment1_cold_met'])}), "
-                         f"re-solve {g['resolve_warm_s'] * 1e3:.0f} ms ({mark(g['resolve_met'])})")
+                         f"re-solve {g['resolve_warm_s'] * 1e3:.0f} ms ({mark(g['resolve_warm_met'])})")
         lines.append("")
     base = runs.get("baseline_numpy", {}).get("result")
     if base:
@@ -300,8 +300,11 @@ def summary_markdown(summary: dict) -> str:
             gn = n256["gauss_newton_solve_projected"]
             lines.append(f"| η at N = 256 | {n256['eta_numpy_s']:.2f} s | {n256['library']['value']['median_s'] * 1e3:.2f} ms | {n256['ratio_eta']:.0f}× |")
             lines.append(f"| GN solve, N = 256, {gn['iterations']} iterations (projected) | {gn['numpy_s'] / 3600:.1f} h | {gn['library_s']:.0f} s | {gn['ratio']:.0f}× |")
-        lines += ["", f"Goal ≥ 100×: {'met' if min(ra['eta'], ra['eta_and_gradient']) >= 100 else 'not met'} "
-                      f"(η alone {ra['eta']:.0f}×, η + gradient {ra['eta_and_gradient']:.0f}×).", ""]
+        met = lambda x: "met" if x >= 100 else "not met"
+        lines += ["", f"Goal ≥ 100×: η + gradient {ra['eta_and_gradient']:.0f}× ({met(ra['eta_and_gradient'])}), "
+                      f"normal equations {ra['normal_equations']:.0f}× ({met(ra['normal_equations'])}), "
+                      f"η alone {ra['eta']:.0f}× ({met(ra['eta'])}; at N = {n} the library's η is a ~0.3 ms call, "
+                      "mostly dispatch)" + (f", η at N = 256 {n256['ratio_eta']:.0f}× ({met(n256['ratio_eta'])})" if n256 else "") + ".", ""]
     sc = runs.get("scaling", {}).get("result")
     if sc:
         lines += ["**Scaling** (warm; growth exponent = slope of log time against log N or log T; 1 = linear):", "",

@@ -13,7 +13,9 @@ kind, timed warm (first call = compile + run, then the median of repeated calls)
 
 Memory: the peak resident set (VmHWM) of the process at the end (includes compilation), and the peak of the
 resident set sampled every millisecond during the warm calls minus the resident set just
-before them (the working memory of one evaluation; XLA frees its buffers afterwards). The
+before them (the working memory of one evaluation; XLA frees its buffers afterwards; the point
+workers run with ``MALLOC_MMAP_THRESHOLD_=65536 MALLOC_TRIM_THRESHOLD_=0`` so that freed memory
+leaves the resident set — without it glibc keeps it and the working set reads ≈ 0). The
 growth exponents are least-squares slopes of log(time) and log(memory) against log N and
 log T (1 = linear).
 
@@ -223,10 +225,17 @@ def worker_profile(point: dict) -> dict:
 # driver
 
 
+#: glibc keeps freed heap memory resident and raises its mmap threshold after large frees, so the
+#: resident set would not fall between evaluations; with a fixed threshold and trimming, freed
+#: buffers go back to the system and the sampled peak − baseline is the evaluation's working set.
+MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": "65536", "MALLOC_TRIM_THRESHOLD_": "0"}
+
+
 def run_worker(mode: str, point: dict, timeout: float) -> dict:
     cmd = [sys.executable, str(Path(__file__).resolve()), f"--worker-{mode}", json.dumps(point)]
+    env = dict(os.environ, **(MALLOC_ENV if mode == "point" else {}))
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     except subprocess.TimeoutExpired:
         return {"point": point, "error": f"timed out after {timeout:.0f} s"}
     for line in reversed(proc.stdout.splitlines()):
