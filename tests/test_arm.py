@@ -210,7 +210,7 @@ def test_energy_conserved_to_rk4_order(rng, g):
     x0 = np.concatenate([rng.uniform(-1.0, 1.0, (6, 2)), rng.uniform(-4.0, 4.0, (6, 2))], axis=1)
     E0 = np.asarray(jax.vmap(arm.energy)(jnp.asarray(x0)))
     dts, errs = [], []
-    for sub in (2, 4, 8, 16):
+    for sub in (4, 8, 16, 32):
         states = rollout(arm, law, x0, substeps=sub).states
         E = np.asarray(jax.vmap(jax.vmap(arm.energy))(states))
         dts.append(0.05 / sub)
