@@ -30,11 +30,12 @@ from __future__ import annotations
 import json
 import os
 import platform
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ._io import atomic_write
 
 __all__ = [
     "RESULT_FILE",
@@ -67,28 +68,6 @@ LAW_KEYS = ("t", "K", "v", "x", "u", "K0", "v0", "x0", "u0", "x_star", "u_star",
 
 
 # ------------------------------------------------------------------------------------ file I/O
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _atomic(path: Path, write) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual file mode
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _jsonable(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
@@ -109,12 +88,12 @@ def _jsonable(value: Any) -> Any:
 def write_json(path: str | Path, data: dict) -> None:
     """Write ``data`` as indented JSON, atomically (NaN/inf become null)."""
     text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
-    _atomic(Path(path), lambda fh: fh.write(text.encode()))
+    atomic_write(Path(path), lambda fh: fh.write(text.encode()))
 
 
 def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
     """Write ``arrays`` to an ``.npz`` atomically."""
-    _atomic(Path(path), lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
+    atomic_write(Path(path), lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
 
 
 def read_json(path: str | Path) -> dict:

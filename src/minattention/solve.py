@@ -50,7 +50,6 @@ import logging
 import os
 import signal
 import sys
-import tempfile
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -63,6 +62,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._checks import check_positive
+from ._io import atomic_write
 from .cost import AttentionTerms, attention_terms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
 from .errors import InputValueError, ShapeError, SolveError
 from .law import AffineLaw, time_derivative
@@ -418,22 +418,12 @@ def _gain_scale(problem: AttentionProblem, law: AffineLaw) -> np.ndarray:
 
 
 def _write_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """Write ``payload`` atomically (temp file in the same folder, fsync, then rename)."""
+    """Write ``payload`` atomically (see :func:`minattention._io.atomic_write`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(v) for k, v in payload.items() if k != "meta"}
     arrays["meta"] = np.frombuffer(json.dumps(payload["meta"]).encode(), dtype=np.uint8)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda fh: np.savez(fh, **arrays))
 
 
 def _read_checkpoint(path: Path) -> dict[str, Any]:
@@ -652,6 +642,12 @@ class _RunnerBase:
         self.records.append(rec)
         self.emit(rec)
 
+    def _fail(self, step_size, halvings, nonfinite, what: str) -> str:
+        """Record a line search that found no acceptable step; return the stop reason."""
+        self.nonfinite += nonfinite
+        self._record(self.eta, self.terms_hist[-1], step_size, halvings, False, nonfinite)
+        return f"line search failed: no decrease of eta after {halvings} {what} ({nonfinite} non-finite trial(s))"
+
     def _accept(self, z_new, eta_new, terms_new):
         """Accept a step; return the stop reason if the stopping rule holds."""
         rel = abs(self.eta - eta_new) / max(abs(self.eta), 1e-300)
@@ -768,12 +764,7 @@ class _GradientRunner(_RunnerBase):
             if finite and eta_new < self.eta + armijo:
                 break
             if halvings >= self.options["max_halvings"]:
-                self.nonfinite += nonfinite
-                self._record(self.eta, self.terms_hist[-1], alpha, halvings, False, nonfinite)
-                return (
-                    f"line search failed: no decrease of eta after {halvings} halvings "
-                    f"(step {alpha:.3e}; {nonfinite} non-finite trial(s))"
-                )
+                return self._fail(alpha, halvings, nonfinite, f"halvings (step {alpha:.3e})")
             alpha *= 0.5
             halvings += 1
         self.nonfinite += nonfinite
@@ -847,12 +838,7 @@ class _GaussNewtonRunner(_RunnerBase):
             if finite and eta_new < self.eta:
                 break
             if halvings >= self.options["max_halvings"]:
-                self.nonfinite += nonfinite
-                self._record(self.eta, self.terms_hist[-1], self.mu, halvings, False, nonfinite)
-                return (
-                    f"line search failed: no decrease of eta after {halvings} increases of the "
-                    f"damping (mu {self.mu:.3e}; {nonfinite} non-finite trial(s))"
-                )
+                return self._fail(self.mu, halvings, nonfinite, f"increases of the damping (mu {self.mu:.3e})")
             self.mu *= 4.0
             halvings += 1
         self.nonfinite += nonfinite
@@ -897,12 +883,7 @@ class _PaperRunner(_RunnerBase):
             if finite:
                 previous_trial = eta_new
             if halvings >= self.options["max_halvings"]:
-                self.nonfinite += nonfinite
-                self._record(self.eta, self.terms_hist[-1], eps, halvings, False, nonfinite)
-                return (
-                    f"line search failed: no acceptable step after {halvings} halvings "
-                    f"(eps {eps:.3e}; {nonfinite} non-finite trial(s))"
-                )
+                return self._fail(eps, halvings, nonfinite, f"halvings (eps {eps:.3e})")
             eps *= 0.5
             halvings += 1
         self.nonfinite += nonfinite
