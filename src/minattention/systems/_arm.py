@@ -107,10 +107,11 @@ class TwoLinkArm:
         return cls(params)
 
     def __hash__(self) -> int:
-        return hash(self.params)
+        return hash((type(self), self.params))
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, TwoLinkArm) and other.params == self.params
+        # Exact type: a subclass with other dynamics must not share this arm's compiled code.
+        return type(other) is type(self) and other.params == self.params
 
     # -- dynamics
     def mass_matrix(self, q: jax.Array) -> jax.Array:
