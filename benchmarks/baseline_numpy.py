@@ -191,7 +191,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="time a subset of finite-difference columns and extrapolate")
     parser.add_argument("--particles", type=int, default=16)
     parser.add_argument("--columns", type=int, default=None, help="finite-difference columns timed (default all; 12 with --quick)")
-    parser.add_argument("--gn-iterations", type=int, default=87, help="iterations of the projected Gauss–Newton solve")
+    parser.add_argument("--gn-iterations", type=int, default=87,
+                        help="iterations of the projected Gauss–Newton solve (87: Experiment 1, grid parametrisation)")
     parser.add_argument("--out", type=Path, default=RESULTS / "baseline_numpy.json")
     args = parser.parse_args()
 

@@ -299,7 +299,7 @@ def summary_markdown(summary: dict) -> str:
         if n256:
             gn = n256["gauss_newton_solve_projected"]
             lines.append(f"| η at N = 256 | {n256['eta_numpy_s']:.2f} s | {n256['library']['value']['median_s'] * 1e3:.2f} ms | {n256['ratio_eta']:.0f}× |")
-            lines.append(f"| GN solve, N = 256, {gn['iterations']} iterations (projected) | {gn['numpy_s'] / 3600:.1f} h | {gn['library_s']:.0f} s | {gn['ratio']:.0f}× |")
+            lines.append(f"| Gauss–Newton solve, N = 256, grid (Z = 410), {gn['iterations']} iterations (projected from the above) | {gn['numpy_s'] / 3600:.1f} h | {gn['library_s']:.0f} s | {gn['ratio']:.0f}× |")
         met = lambda x: "met" if x >= 100 else "not met"
         lines += ["", f"Goal ≥ 100×: η + gradient {ra['eta_and_gradient']:.0f}× ({met(ra['eta_and_gradient'])}), "
                       f"normal equations {ra['normal_equations']:.0f}× ({met(ra['normal_equations'])}), "
@@ -307,21 +307,26 @@ def summary_markdown(summary: dict) -> str:
                       "mostly dispatch)" + (f", η at N = 256 {n256['ratio_eta']:.0f}× ({met(n256['ratio_eta'])})" if n256 else "") + ".", ""]
     sc = runs.get("scaling", {}).get("result")
     if sc:
-        lines += ["**Scaling** (warm; growth exponent = slope of log time against log N or log T; 1 = linear):", "",
-                  "| evaluation | time ~ N^a (all N) | (N ≥ 256) | working memory ~ N^b | time ~ T^c | memory ~ T^d |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["**Scaling** (warm, one fresh process per point; growth exponent = slope of log time (or memory) against "
+                  "log N or log T, 1 = linear; memory = peak RSS of the process over its RSS after setup, i.e. compilation + "
+                  "evaluation):", "",
+                  "| evaluation | time ~ N^a | (N ≥ 256) | memory ~ N^b (N ≥ 256) | MB per particle | time ~ T^c | memory ~ T^d |",
+                  "|---|---|---|---|---|---|---|"]
         for label, e in sc.get("exponents", {}).items():
+            per = e["vs_N_from_256"].get("peak_over_setup_bytes_per_unit")
             lines.append(f"| {label} | {_f(e['vs_N']['time_exponent'], '.2f')} | {_f(e['vs_N_from_256']['time_exponent'], '.2f')} | "
-                         f"{_f(e['vs_N']['working_memory_exponent'], '.2f')} | {_f(e['vs_T']['time_exponent'], '.2f')} | "
-                         f"{_f(e['vs_T']['working_memory_exponent'], '.2f')} |")
+                         f"{_f(e['vs_N_from_256'].get('peak_over_setup_exponent'), '.2f')} | {_f(None if per is None else per / 1e6, '.2f')} | "
+                         f"{_f(e['vs_T']['time_exponent'], '.2f')} | {_f(e['vs_T'].get('peak_over_setup_exponent'), '.2f')} |")
         pts = [p for p in sc.get("points", []) if "error" not in p]
         if pts:
-            lines += ["", "| evaluation | N | T | Z | warm ms | CPU ms | compile s | working MB | peak RSS MB |", "|---|---|---|---|---|---|---|---|---|"]
+            lines += ["", "| evaluation | N | T | Z | warm ms | CPU ms | compile s | peak − setup MB | peak RSS MB | J + sensitivities MB |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
             for p in pts:
                 q = p["point"]
                 label = q["kind"] if q["kind"] == "value_and_grad" else f"{q['kind']}/{q['basis']}"
+                an = f"{(p['bytes_jacobian'] + p['bytes_sensitivities']) / 1e6:.0f}" if q["kind"] == "normal_equations" else "–"
                 lines.append(f"| {label} | {q['N']} | {p['T']} | {p['Z']} | {p['median_s'] * 1e3:.1f} | {p['cpu_s'] * 1e3:.1f} | "
-                             f"{p['compile_s']:.1f} | {p['run_working_bytes'] / 1e6:.0f} | {p['maxrss'] / 1e6:.0f} |")
+                             f"{p['compile_s']:.1f} | {(p['maxrss'] - p['rss_setup']) / 1e6:.0f} | {p['maxrss'] / 1e6:.0f} | {an} |")
         for b, pr in sc.get("profile", {}).items():
             if "error" in pr:
                 continue

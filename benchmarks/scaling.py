@@ -262,13 +262,41 @@ def fits(points: list[dict], var: str, kind: str, basis, fixed: dict, min_x: int
            and all(p["point"][k] == v for k, v in fixed.items()) and p["point"][var] >= min_x]
     sel.sort(key=lambda p: p["point"][var])
     xs = [p["point"][var] for p in sel]
+    added = [p["maxrss"] - p["rss_setup"] for p in sel]  # peak over the setup: compilation + evaluation
+    slope = float(np.polyfit(xs, added, 1)[0]) if len(xs) >= 2 else None
     return {
         "x": xs,
         "time_exponent": fit_exponent(xs, [p["median_s"] for p in sel]),
         "cpu_exponent": fit_exponent(xs, [p["cpu_s"] for p in sel]),
         "working_memory_exponent": fit_exponent(xs, [max(p["run_working_bytes"], 1) for p in sel]),
+        "peak_over_setup_exponent": fit_exponent(xs, added),
+        "peak_over_setup_bytes_per_unit": slope,
         "maxrss_exponent": fit_exponent(xs, [p["maxrss"] for p in sel]),
+        "analytic_bytes_exponent": fit_exponent(xs, [p["bytes_jacobian"] + p["bytes_sensitivities"] for p in sel])
+        if kind == "normal_equations" else None,
     }
+
+
+def all_fits(points: list[dict], bases) -> dict:
+    exps = {}
+    for kind, b in [("value_and_grad", None)] + [("normal_equations", b) for b in bases]:
+        label = kind if b is None else f"{kind}/{b}"
+        exps[label] = {
+            "vs_N": fits(points, "N", kind, b, {"T": 40}),
+            "vs_N_from_256": fits(points, "N", kind, b, {"T": 40}, min_x=256),
+            "vs_T": fits(points, "T", kind, b, {"N": 256}),
+        }
+    return exps
+
+
+def print_fits(exps: dict) -> None:
+    print("growth exponents (slope of log time / log memory; memory = peak RSS over the RSS after setup):")
+    f = lambda x: "  n/a" if x is None else f"{x:5.2f}"
+    for label, e in exps.items():
+        per = e["vs_N_from_256"]["peak_over_setup_bytes_per_unit"]
+        print(f"  {label:24s} time~N^{f(e['vs_N']['time_exponent'])} (N>=256: N^{f(e['vs_N_from_256']['time_exponent'])}) "
+              f"mem~N^{f(e['vs_N_from_256']['peak_over_setup_exponent'])} (N>=256, {0 if per is None else per / 1e6:.2f} MB/particle)  "
+              f"time~T^{f(e['vs_T']['time_exponent'])} mem~T^{f(e['vs_T']['peak_over_setup_exponent'])}")
 
 
 def main() -> None:
@@ -283,8 +311,16 @@ def main() -> None:
     parser.add_argument("--timeout", type=float, default=1200.0)
     parser.add_argument("--worker-point", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--worker-profile", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--refit", type=Path, default=None, help="recompute the exponents of an existing JSON and rewrite it")
     parser.add_argument("--out", type=Path, default=RESULTS / "scaling.json")
     args = parser.parse_args()
+    if args.refit:
+        record = json.loads(args.refit.read_text())
+        kinds = {p["point"].get("basis") for p in record["points"] if p.get("point", {}).get("kind") == "normal_equations"}
+        record["exponents"] = all_fits(record["points"], [b for b in ("grid", 16, 8, 12, 24, 32) if b in kinds])
+        print_fits(record["exponents"])
+        write_json(args.refit, record)
+        return
     if args.worker_point or args.worker_profile:
         res = worker_point(json.loads(args.worker_point)) if args.worker_point else worker_profile(json.loads(args.worker_profile))
         print(MARKER + json.dumps(res, default=float), flush=True)
@@ -332,22 +368,9 @@ def main() -> None:
     for p in points:
         p.get("point", {}).pop("law_file", None)
     record["points"] = points
-    exps = {}
-    for basis_kind in [("value_and_grad", None)] + [("normal_equations", b) for b in bases]:
-        kind, b = basis_kind
-        label = kind if b is None else f"{kind}/{b}"
-        exps[label] = {
-            "vs_N": fits(points, "N", kind, b, {"T": 40}),
-            "vs_N_from_256": fits(points, "N", kind, b, {"T": 40}, min_x=256),
-            "vs_T": fits(points, "T", kind, b, {"N": 256}),
-        }
+    exps = all_fits(points, bases)
     record["exponents"] = exps
-    print("growth exponents (slope of log time / log memory):")
-    for label, e in exps.items():
-        f = lambda x: "  n/a" if x is None else f"{x:5.2f}"
-        print(f"  {label:24s} time~N^{f(e['vs_N']['time_exponent'])} (N>=256: N^{f(e['vs_N_from_256']['time_exponent'])}) "
-              f"work mem~N^{f(e['vs_N']['working_memory_exponent'])}  time~T^{f(e['vs_T']['time_exponent'])} "
-              f"work mem~T^{f(e['vs_T']['working_memory_exponent'])}")
+    print_fits(exps)
 
     if not args.no_profile:
         prof = {}
