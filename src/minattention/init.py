@@ -60,6 +60,7 @@ import numpy as np
 from jax.tree_util import Partial
 
 from ._checks import as_float_array, check_positive, check_shape, check_spd
+from ._threads import single_threaded_blas
 from .errors import InputValueError
 from .ilqr import ILQRResult, _SystemBox, ilqr
 from .law import AffineLaw, check_time_grid
@@ -288,14 +289,15 @@ def initial_law(
 
     # The system rides in a _SystemBox: a pytree arm is traced, a plain (hashable) class static.
     terminal = Partial(_boxed_hand_error_cost, _SystemBox(system), jnp.asarray(goal), W)
-    ref = ilqr(
-        system, ts, x_init,
-        terminal_cost=terminal, control_cost_weight=R_ilqr, controls_init=u_init,
-        max_iterations=max_iterations, tolerance=tolerance, substeps=substeps, throw=throw,
-    )
-    X, U = ref.states, ref.controls
-    P_f_mat = _resolve_P_f(P_f, system, X[-1])
-    lqr = tvlqr(system, ts, X, U, P_f=P_f_mat, R=R, Q=Q, method=lqr_method, substeps=substeps)
+    with single_threaded_blas():  # small LAPACK solves inside XLA: see minattention._threads
+        ref = ilqr(
+            system, ts, x_init,
+            terminal_cost=terminal, control_cost_weight=R_ilqr, controls_init=u_init,
+            max_iterations=max_iterations, tolerance=tolerance, substeps=substeps, throw=throw,
+        )
+        X, U = ref.states, ref.controls
+        P_f_mat = _resolve_P_f(P_f, system, X[-1])
+        lqr = tvlqr(system, ts, X, U, P_f=P_f_mat, R=R, Q=Q, method=lqr_method, substeps=substeps)
 
     err = np.asarray(system.end_effector(X[-1])) - goal
     excursion, travel = joint_excursion(X, x_goal)

@@ -63,6 +63,7 @@ import numpy as np
 
 from ._checks import check_positive
 from ._io import atomic_write
+from ._threads import single_threaded_blas
 from .cost import AttentionTerms, attention_terms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
 from .errors import InputValueError, ShapeError, SolveError
 from .law import AffineLaw, time_derivative
@@ -563,6 +564,8 @@ def solve(
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
     status = state.status if state.converged else None  # a converged checkpoint: nothing to do
+    blas_limit = single_threaded_blas()  # see minattention._threads: 700× faster small solves
+    blas_limit.__enter__()
     try:
         while status is None:
             if pending:
@@ -581,6 +584,7 @@ def solve(
             previous.clear()
         raise KeyboardInterrupt(f"interrupted by {exc}") from None
     finally:
+        blas_limit.__exit__(None, None, None)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     state.status = status
