@@ -253,31 +253,47 @@ def summary_markdown(summary: dict) -> str:
     if e2e:
         lines += [
             "**Experiment 1 end to end** (initial law + solve to ε_tol = 5e-5; cold = fresh process incl. import "
-            "and compilation; warm = second run in the process; re-solve = goal moved 1 cm, started from the solution):",
+            "and compilation; warm = second run in the process; re-solve = goal moved 1 cm, started from the solution; "
+            "Z = optimised variables; hand error = terminal hand position error of the nominal path):",
             "",
-            "| configuration | N | Z | cold s | warm s (init + solve) | iterations | evaluations | s / iteration | η initial → final | hand error mm | converged | re-solve ms (iterations) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| run (load at start) | configuration | N | Z | cold s | warm s (init + solve) | iterations | evaluations | s / iteration | η initial → final | hand error mm | converged | re-solve ms (iterations) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for r in e2e.get("runs", []):
-            if "error" in r:
-                lines.append(f"| {r['config']['name']} | {r['config']['particles']} | | {r['error']} | | | | | | | | |")
-                continue
-            c, w, rs = r["cold"], r["warm"], r["resolve"]["runs"][-1]
-            lines.append(
-                f"| {r['config']['name']} | {r['config']['particles']} | {w.get('variables')} | {c['total_with_import_s']:.1f} | "
-                f"{w['total_s']:.1f} ({w['initial_law_s']:.2f} + {w['solve_s']:.1f}) | {w['iterations']} | {w['evaluations']} | "
-                f"{w['per_iteration_s']:.3f} | {w['eta_initial']:.4g} → {w['eta_final']:.4g} | {w['nominal_hand_error_mm']:.2f} | "
-                f"{'yes' if w['converged'] else 'NO'} | {rs['solve_s'] * 1e3:.0f} ({rs['iterations']}{'' if rs['converged'] else ', not converged'}) |"
-            )
+        sources = [("end_to_end.json", e2e)] + sorted(summary.get("extra_end_to_end", {}).items())
+        for label, res in sources:
+            load = res.get("loadavg_start")
+            tag = f"{label} ({load[0]:.1f})" if load else label
+            for r in res.get("runs", []):
+                if "error" in r:
+                    lines.append(f"| {tag} | {r['config']['name']} | {r['config']['particles']} | | {r['error']} | | | | | | | | |")
+                    continue
+                c, w, rs = r["cold"], r["warm"], r["resolve"]["runs"][-1]
+                lines.append(
+                    f"| {tag} | {r['config']['name']} | {r['config']['particles']} | {w.get('variables')} | {c['total_with_import_s']:.1f} | "
+                    f"{w['total_s']:.1f} ({w['initial_law_s']:.2f} + {w['solve_s']:.1f}) | {w['iterations']} | {w['evaluations']} | "
+                    f"{w['per_iteration_s']:.3f} | {w['eta_initial']:.4g} → {w['eta_final']:.4g} | {w['nominal_hand_error_mm']:.2f} | "
+                    f"{'yes' if w['converged'] else 'NO'} | {rs['solve_s'] * 1e3:.0f} ({rs['iterations']}{'' if rs['converged'] else ', not converged'}) |"
+                )
         goals = e2e.get("goals", {})
         lim = goals.get("limits_s", {})
         lines += ["", f"Goals (issue 7): warm ≤ {lim.get('experiment1_warm_s')} s, cold ≤ {lim.get('experiment1_cold_s')} s, "
                       f"warm re-solve ≤ {_f(lim.get('resolve_warm_s', 0) * 1e3, '.0f')} ms (met only if the run converged):", ""]
+        best = {}
+        for r in e2e.get("runs", []):
+            if "error" not in r and r["warm"]["converged"]:
+                n = r["config"]["particles"]
+                best[n] = min(best.get(n, float("inf")), r["warm"]["eta_final"])
+        eta_of = {f"{r['config']['name']}/N={r['config']['particles']}": (r["warm"]["eta_final"], r["config"]["particles"])
+                  for r in e2e.get("runs", []) if "error" not in r}
         for key, g in goals.get("by_config", {}).items():
             mark = lambda b: "met" if b else "not met"
+            eta, n = eta_of.get(key, (None, None))
+            quality = f"; η = {eta / best[n]:.3g} × the lowest η at this N" if eta is not None and n in best else ""
             lines.append(f"- {key}: warm {g['experiment1_warm_s']:.1f} s ({mark(g['experiment1_warm_met'])}), "
                          f"cold {g['experiment1_cold_s']:.1f} s ({mark(g['experiment1_cold_met'])}), "
-                         f"re-solve {g['resolve_warm_s'] * 1e3:.0f} ms ({mark(g['resolve_warm_met'])})")
+                         f"re-solve {g['resolve_warm_s'] * 1e3:.0f} ms ({mark(g['resolve_warm_met'])}){quality}")
+        lines += ["", "\"Converged\" is the paper's rule |Δη|/η ≤ ε_tol, which also fires when an optimiser stalls: "
+                      "compare the final η (a time goal met at 100× the lowest η is not a solution of the same quality)."]
         lines.append("")
     base = runs.get("baseline_numpy", {}).get("result")
     if base:
@@ -382,6 +398,14 @@ def main() -> None:
             continue
         summary["benchmarks"].append(run_one(name, args.quick, timeout))
     summary["wall_s"] = time.perf_counter() - t0
+    extra = {}
+    for path in sorted(RESULTS.glob("end_to_end_*.json")):  # further end_to_end runs (e.g. an A/B on an idle machine)
+        try:
+            extra[path.name] = json.loads(path.read_text())
+        except ValueError:
+            pass
+    if extra and ("end_to_end" in names):
+        summary["extra_end_to_end"] = extra
     summary["loadavg_end"] = loadavg()
     write_json(RESULTS / "summary.json", summary)
     md = summary_markdown(summary)
