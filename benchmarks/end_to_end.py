@@ -230,7 +230,7 @@ def main() -> None:
     parser.add_argument("--particles", default=None, help="comma-separated N (default 256 quick, 64,256,1024 full)")
     parser.add_argument("--configs", default=None,
                         help="comma-separated: gauss_newton, lbfgs, descent, each optionally +grid or +splineB "
-                             "and @blas1 (default gauss_newton,lbfgs,gauss_newton@blas1; full mode adds "
+                             "and @blas1 (default gauss_newton,lbfgs; full mode adds gauss_newton@blas1, "
                              "gauss_newton+grid, gauss_newton+grid@blas1, lbfgs+grid)")
     parser.add_argument("--skip-large-grid", action="store_true", default=None,
                         help="no +grid configuration above N = 256 (default unless --particles is given: they take many minutes)")
@@ -257,7 +257,7 @@ def main() -> None:
     if args.configs:
         names = args.configs.split(",")
     elif args.quick:
-        names = ["gauss_newton", "lbfgs", "gauss_newton@blas1"]
+        names = ["gauss_newton", "lbfgs"]
     else:
         names = ["gauss_newton", "lbfgs", "gauss_newton@blas1"] + (
             ["gauss_newton+grid", "gauss_newton+grid@blas1", "lbfgs+grid"] if has_spline else [])

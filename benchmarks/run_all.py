@@ -398,6 +398,13 @@ def main() -> None:
             continue
         summary["benchmarks"].append(run_one(name, args.quick, timeout))
     summary["wall_s"] = time.perf_counter() - t0
+    if args.collect:  # describe the machine the results were measured on, not the one collecting them
+        for info in summary["benchmarks"]:
+            mach = (info.get("result") or {}).get("machine")
+            if isinstance(mach, dict) and mach.get("cpu_model"):
+                summary["machine"] = dict(mach, loadavg=info["result"].get("loadavg_start", mach.get("loadavg")))
+                summary["machine_from"] = info["name"]
+                break
     extra = {}
     for path in sorted(RESULTS.glob("end_to_end_*.json")):  # further end_to_end runs (e.g. an A/B on an idle machine)
         try:

@@ -306,7 +306,7 @@ def main() -> None:
     parser.add_argument("--steps", default="20,40,80", help="T values (at N = 256)")
     parser.add_argument("--bases", default=None,
                         help="normal-equations parametrisations: grid and/or B-spline sizes (default grid,16; quick 16)")
-    parser.add_argument("--profile-bases", default="grid,16", help="parametrisations profiled")
+    parser.add_argument("--profile-bases", default=None, help="parametrisations profiled (default grid,16; quick 16)")
     parser.add_argument("--no-profile", action="store_true")
     parser.add_argument("--timeout", type=float, default=1200.0)
     parser.add_argument("--worker-point", default=None, help=argparse.SUPPRESS)
@@ -335,7 +335,7 @@ def main() -> None:
     steps = [int(s) for s in args.steps.split(",")]
     parse_bases = lambda text: [b if b == "grid" else int(b) for b in text.split(",")]
     bases = parse_bases(args.bases or ("16" if args.quick else "grid,16"))
-    profile_bases = parse_bases(args.profile_bases)
+    profile_bases = parse_bases(args.profile_bases or ("16" if args.quick else "grid,16"))
     tmp = Path(tempfile.mkdtemp(prefix="ma-scaling-"))
     laws = build_laws(sorted(set(steps) | {40}), tmp)
 
