@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from rollout import numpy_dynamics  # noqa: E402
 from run_all import RESULTS, loadavg, machine_info, timed_call, write_json  # noqa: E402
 
 X_INIT = np.zeros(4)
@@ -52,26 +53,7 @@ class NumpyArm:
         self.p = p
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        p = self.p
-        q, dq = x[:2], x[2:]
-        c2 = np.cos(q[1])
-        m11 = p.I1 + p.I2 + 2.0 * p.M2 * p.L1 * p.S2 * c2 + p.M2 * p.L1**2
-        m12 = p.I2 + p.M2 * p.L1 * p.S2 * c2
-        M = np.array([[m11, m12], [m12, p.I2]])
-        h = p.M2 * p.L1 * p.S2
-        s2, s12 = np.sin(q[1]), np.sin(q[0] + q[1])
-        (b11, b12), (b21, b22) = p.viscosity
-        b1 = (
-            -h * (2.0 * dq[0] + dq[1]) * dq[1] * s2
-            + b11 * dq[0]
-            + b12 * dq[1]
-            + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * np.sin(q[0]) + p.M2 * p.S2 * s12)
-        )
-        b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
-        rhs = u - np.array([b1, b2])
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-        ddq = np.array([M[1, 1] * rhs[0] - M[0, 1] * rhs[1], -M[1, 0] * rhs[0] + M[0, 0] * rhs[1]]) / det
-        return np.concatenate([dq, ddq])
+        return numpy_dynamics(self.p, x, u)  # the one NumPy reference arm (benchmarks/rollout.py)
 
     def end_effector(self, x: np.ndarray) -> np.ndarray:
         p = self.p
@@ -197,7 +179,6 @@ def main() -> None:
     args = parser.parse_args()
 
     import jax
-    import jax.numpy as jnp
 
     import minattention as ma
     from minattention.solve import _Objective

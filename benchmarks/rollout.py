@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
+import sys
 import time
 from pathlib import Path
 
@@ -30,6 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run_all import loadavg  # noqa: E402
+from run_all import machine_info as _run_all_machine_info  # noqa: E402
 
 T_END, INTERVALS = 0.5, 40
 GAIN = -np.array([[2.0, 0.0, 0.2, 0.0], [0.0, 1.0, 0.0, 0.1]])
@@ -42,14 +45,7 @@ RESULTS = Path(__file__).resolve().parent / "results" / "rollout.json"
 
 
 def machine_info() -> dict:
-    model = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """run_all's machine record plus the SIMD flags that matter for the trig cost."""
     flags = ""
     try:
         text = Path("/proc/cpuinfo").read_text()
@@ -57,26 +53,7 @@ def machine_info() -> dict:
         flags = " ".join(x for x in ("avx2", "avx512f", "fma") if f" {x}" in f)
     except (OSError, StopIteration):
         pass
-    return {
-        "nproc": os.cpu_count(),
-        "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "cpu_model": model,
-        "cpu_flags": flags,
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jaxlib": getattr(__import__("jaxlib"), "__version__", "?"),
-        "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-    }
-
-
-def loadavg() -> list[float] | None:
-    try:
-        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
-    except OSError:
-        return None
+    return {**_run_all_machine_info(), "cpu_flags": flags}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -205,7 +182,7 @@ def numpy_rollout(p: ma.ArmParams, ts: np.ndarray, K: np.ndarray, v: np.ndarray,
     for i, x in enumerate(x0s):  # per particle
         out[i, 0] = x
         for k in range(ts.size - 1):  # per step
-            t, dt = ts[k], ts[k + 1] - ts[k]
+            dt = ts[k + 1] - ts[k]
             u = K[k] @ x + v[k]
             k1 = numpy_dynamics(p, x, u)
             k2 = numpy_dynamics(p, x + 0.5 * dt * k1, u)

@@ -195,7 +195,6 @@ def run_config(cfg, opts: RunOptions) -> dict:
 
     Raises :class:`RunFailed` (after writing every file) when the solve did not converge.
     """
-    import jax  # noqa: F401
 
     from . import initial_law, solve
     from .experiments import build_experiment, config_from_dict, config_hash, config_to_dict

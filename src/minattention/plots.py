@@ -19,7 +19,6 @@ Only matplotlib's object API (``Figure`` + Agg canvas) is used: no pyplot state,
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg

@@ -28,7 +28,6 @@ interrupted run never leaves a half-written file.
 from __future__ import annotations
 
 import json
-import os
 import platform
 from pathlib import Path
 from typing import Any

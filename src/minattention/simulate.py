@@ -16,7 +16,6 @@ equation; the characteristic density solver builds on it). As Δt → 0 it tends
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax

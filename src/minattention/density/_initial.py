@@ -169,7 +169,6 @@ def rejection_sample(
     if np.any(upper <= lower):
         raise InputValueError(f"the proposal box must have lower < upper, got {lower.tolist()} and {upper.tolist()}")
     pdf_max = check_positive(pdf_max, "pdf_max")
-    n = lower.shape[0]
     rate = min(1.0, 1.0 / (pdf_max * float(np.prod(upper - lower))))
     if batch_size is None:
         # A power of two, so that nearby sample counts share one compiled proposal step.
