@@ -90,3 +90,10 @@ def check_positive(value: Any, name: str, *, integer: bool = False, minimum: flo
     elif val < minimum:
         raise InputValueError(f"{name} must be >= {minimum}, got {val}")
     return val
+
+
+def check_choice(value: Any, name: str, allowed: tuple[str, ...]) -> str:
+    """Raise :class:`InputValueError` unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise InputValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
+    return value

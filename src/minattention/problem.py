@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import as_float_array, check_positive, check_shape
+from ._checks import as_float_array, check_choice, check_positive, check_shape
 from .errors import InputValueError, ShapeError
 from .law import check_time_grid
 from .systems import validate_system
@@ -34,12 +34,6 @@ __all__ = ["AttentionProblem", "ATTENTION_DOMAINS", "TIME_DERIVATIVES", "TIME_ST
 ATTENTION_DOMAINS = ("density", "box")
 TIME_DERIVATIVES = ("total", "partial")
 TIME_STENCILS = ("difference", "centred")
-
-
-def _choice(value: str, name: str, allowed: tuple[str, ...]) -> str:
-    if value not in allowed:
-        raise InputValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
-    return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,9 +131,9 @@ class AttentionProblem:
         set_("state_upper", upper)
         for name in ("attention_weight", "state_attention_weight", "time_attention_weight"):
             set_(name, check_positive(getattr(self, name), name, minimum=0.0))
-        _choice(self.attention_domain, "attention_domain", ATTENTION_DOMAINS)
-        _choice(self.time_derivative, "time_derivative", TIME_DERIVATIVES)
-        _choice(self.time_stencil, "time_stencil", TIME_STENCILS)
+        check_choice(self.attention_domain, "attention_domain", ATTENTION_DOMAINS)
+        check_choice(self.time_derivative, "time_derivative", TIME_DERIVATIVES)
+        check_choice(self.time_stencil, "time_stencil", TIME_STENCILS)
         set_("num_particles", check_positive(self.num_particles, "num_particles", integer=True))
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise InputValueError(f"seed must be an integer, got {self.seed!r}")

@@ -61,7 +61,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import check_positive
+from ._checks import check_choice, check_positive
 from ._io import atomic_write
 from ._threads import single_threaded_blas
 from .cost import AttentionTerms, attention_terms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
@@ -350,7 +350,7 @@ def paper_direction(
     """Algorithm 1's (ΔK [T+1, m, n], Δv [T+1, m]) at ``law`` and the quantities behind them
     (nominal states, costates ∂λ/∂x, ρ along the nominal path, f, A, B, stencil derivatives)."""
     _check_law(problem, law)
-    _choice(density_solver, "density_solver", DENSITY_SOLVERS)
+    check_choice(density_solver, "density_solver", DENSITY_SOLVERS)
     return _jitted_paper_direction(problem, density_solver)(law.K, law.v)
 
 
@@ -401,11 +401,6 @@ def _check_law(problem: AttentionProblem, law: AffineLaw) -> None:
             f"differs from the problem's ({problem.ts.shape[0]} points on [{float(problem.ts[0])}, "
             f"{float(problem.ts[-1])}]); build the law on problem.ts"
         )
-
-
-def _choice(value, name, allowed):
-    if value not in allowed:
-        raise InputValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
 
 
 def _gain_scale(problem: AttentionProblem, law: AffineLaw) -> np.ndarray:
@@ -503,11 +498,11 @@ def solve(
     if not isinstance(problem, AttentionProblem):
         raise TypeError(f"problem must be an AttentionProblem, got {type(problem).__name__}")
     _check_law(problem, law)
-    _choice(method, "method", METHODS)
-    _choice(optimizer, "optimizer", OPTIMIZERS)
-    _choice(paper_update, "paper_update", PAPER_UPDATES)
-    _choice(line_search_exit, "line_search_exit", LINE_SEARCH_EXITS)
-    _choice(density_solver, "density_solver", DENSITY_SOLVERS)
+    check_choice(method, "method", METHODS)
+    check_choice(optimizer, "optimizer", OPTIMIZERS)
+    check_choice(paper_update, "paper_update", PAPER_UPDATES)
+    check_choice(line_search_exit, "line_search_exit", LINE_SEARCH_EXITS)
+    check_choice(density_solver, "density_solver", DENSITY_SOLVERS)
     step_size = check_positive(step_size, "step_size")
     tolerance = check_positive(tolerance, "tolerance")
     max_iterations = check_positive(max_iterations, "max_iterations", integer=True, minimum=0)
