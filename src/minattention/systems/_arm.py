@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import as_float_array, check_shape
+from .._fastmath import cos, sincos
 from ..errors import InputValueError, UnreachableGoalError
 
 __all__ = ["ArmParams", "TwoLinkArm"]
@@ -114,41 +115,56 @@ class TwoLinkArm:
         return type(other) is type(self) and other.params == self.params
 
     # -- dynamics
+    # One component-wise implementation serves mass_matrix, bias, dynamics and the rollout's
+    # structure-of-arrays fast path (simulate._rollout_soa), so they agree to the last bit. It
+    # uses minattention._fastmath's vectorisable sin/cos (jnp.sin/cos are scalar libm calls on
+    # XLA's CPU backend), evaluates sin q2 and cos q2 once, and leaves the gravity terms (and
+    # their sin q1, cos q1) out of the traced program when the static gravity is 0.
+    def _mass_terms(self, c2):
+        """(m11, m12, m22) of M(q) (kg·m²) from cos q2 (any shape)."""
+        p = self.params
+        h = p.M2 * p.L1 * p.S2
+        return p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2, p.I2 + h * c2, p.I2
+
+    def _bias_terms(self, q1, q2, dq1, dq2, s2, c2):
+        """(b1, b2) of b(q, q̇) (N·m); s2, c2 = sin q2, cos q2 (all the same shape)."""
+        p = self.params
+        h = p.M2 * p.L1 * p.S2
+        (b11, b12), (b21, b22) = p.viscosity
+        b1 = -h * (2.0 * dq1 + dq2) * dq2 * s2 + b11 * dq1 + b12 * dq2
+        b2 = h * dq1 * dq1 * s2 + b22 * dq2 + b21 * dq1
+        if p.gravity != 0.0:  # static: g = 0 traces no gravity trig at all
+            s1, c1 = sincos(q1)
+            s12 = s1 * c2 + c1 * s2  # sin(q1 + q2) from the sines and cosines already at hand
+            b1 = b1 + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * s1 + p.M2 * p.S2 * s12)
+            b2 = b2 + p.gravity * p.M2 * p.S2 * s12
+        return b1, b2
+
+    def _dynamics_components(self, x, u):
+        """ẋ as a tuple of 4 arrays from x = (q1, q2, q̇1, q̇2), u = (τ1, τ2), tuples of arrays
+        of one common shape (rad, rad/s, N·m); the structure-of-arrays form of :meth:`dynamics`."""
+        q1, q2, dq1, dq2 = x
+        s2, c2 = sincos(q2)
+        m11, m12, m22 = self._mass_terms(c2)
+        b1, b2 = self._bias_terms(q1, q2, dq1, dq2, s2, c2)
+        r1, r2 = u[0] - b1, u[1] - b2
+        # Closed-form 2x2 solve M q̈ = r: cheaper than a general LU inside vmap'd RK4 stages.
+        det = m11 * m22 - m12 * m12
+        return dq1, dq2, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
     def mass_matrix(self, q: jax.Array) -> jax.Array:
         """M(q) [2, 2] (kg·m²) for joint angles q [2]."""
-        p = self.params
-        c2 = jnp.cos(q[1])
-        m11 = p.I1 + p.I2 + 2.0 * p.M2 * p.L1 * p.S2 * c2 + p.M2 * p.L1**2
-        m12 = p.I2 + p.M2 * p.L1 * p.S2 * c2
-        return jnp.array([[m11, m12], [m12, p.I2 + 0.0 * c2]])
+        m11, m12, m22 = self._mass_terms(cos(q[1]))
+        return jnp.array([[m11, m12], [m12, m22 + 0.0 * m12]])
 
     def bias(self, q: jax.Array, dq: jax.Array) -> jax.Array:
         """b(q, q̇) [2] (N·m): Coriolis/centrifugal, viscous and gravity torques."""
-        p = self.params
-        h = p.M2 * p.L1 * p.S2
-        s2 = jnp.sin(q[1])
-        s12 = jnp.sin(q[0] + q[1])
-        (b11, b12), (b21, b22) = p.viscosity
-        b1 = (
-            -h * (2.0 * dq[0] + dq[1]) * dq[1] * s2
-            + b11 * dq[0]
-            + b12 * dq[1]
-            + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q[0]) + p.M2 * p.S2 * s12)
-        )
-        b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
-        return jnp.stack([b1, b2])
+        s2, c2 = sincos(q[1])
+        return jnp.stack(self._bias_terms(q[0], q[1], dq[0], dq[1], s2, c2))
 
     def dynamics(self, x: jax.Array, u: jax.Array, t: jax.Array | float = 0.0) -> jax.Array:
-        """ẋ = (q̇, M(q)⁻¹ (u − b(q, q̇))) for x [4], u [2]."""
-        q, dq = x[:2], x[2:]
-        M = self.mass_matrix(q)
-        rhs = u - self.bias(q, dq)
-        # Closed-form 2x2 solve: cheaper than a general LU inside vmap'd RK4 stages.
-        det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-        ddq = jnp.stack(
-            [M[1, 1] * rhs[0] - M[0, 1] * rhs[1], -M[1, 0] * rhs[0] + M[0, 0] * rhs[1]]
-        ) / det
-        return jnp.concatenate([dq, ddq])
+        """ẋ = (q̇, M(q)⁻¹ (u − b(q, q̇))) [4] (rad/s, rad/s²) for x [4], u [2] (N·m)."""
+        return jnp.stack(self._dynamics_components((x[0], x[1], x[2], x[3]), (u[0], u[1])))
 
     def energy(self, x: jax.Array) -> jax.Array:
         """Total mechanical energy ½ q̇ᵀ M q̇ + V(q) (J); V uses the same gravity convention."""
