@@ -180,6 +180,7 @@ def test_throw_raises_solve_error_when_not_converged():
         (dict(step_size=0.0), "step_size must be > 0"),
         (dict(max_iterations=-1), "max_iterations must be >= 0"),
         (dict(tolerance=float("nan")), "tolerance must be finite"),
+        (dict(jacobian="numeric"), "jacobian must be one of 'sensitivity', 'autodiff'; got 'numeric'"),
     ],
 )
 def test_solve_argument_validation(kwargs, match):

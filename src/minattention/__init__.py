@@ -30,7 +30,7 @@ from .init import InitialLawResult, initial_law
 from .law import AffineLaw, time_derivative
 from .lqr import TVLQRResult, tvlqr
 from .problem import AttentionProblem
-from .solve import IterationRecord, Solution, exact_gradient, paper_direction, solve
+from .solve import GaussNewtonModel, IterationRecord, Solution, exact_gradient, paper_direction, solve
 from .simulate import RolloutResult, rollout
 from .systems import (
     ArmParams,
@@ -49,6 +49,7 @@ __all__ = [
     "AttentionProblem",
     "solve",
     "Solution",
+    "GaussNewtonModel",
     "IterationRecord",
     "exact_gradient",
     "paper_direction",

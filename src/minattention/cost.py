@@ -287,3 +287,112 @@ def residual_jacobian(
     # at N = 256, Z = 160), and it keeps only one column's intermediates alive.
     J = jax.lax.map(lambda args: column(*args), (tangents_K, tangents_v, tangents_states))
     return r, J.T
+
+
+def _fused_applies(static: dict) -> bool:
+    """The fused normal equations cover the default η (density domain, total derivative,
+    difference stencil); the other variants take the generic Jacobian path."""
+    return (
+        static["attention_domain"] == "density"
+        and static["time_derivative"] == "total"
+        and static["time_stencil"] == "difference"
+    )
+
+
+def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis):
+    """(η, Jᵀr, JᵀJ) for the default η without forming J: one time-major scan carries the state
+    sensitivities S_k = ∂x_k/∂z [n, N, Z] and adds each interval's time-attention rows
+    D_k = (∂u_{k+1}/∂z − ∂u_k/∂z)·w_k [m·N, Z] into JᵀJ and Jᵀr as it goes; the terminal and
+    state-attention blocks are added at the end.
+
+    Why: the generic path stores S for every step ([N, T+1, n, Z], 52 MB at N = 256) and pushes
+    Z tangents through the residuals one column at a time; here every operation is an
+    element-wise multiply-add over [N, Z] arrays (vectorised) or one [m·N, Z]ᵀ[m·N, Z] product
+    per step (measured 57 vs 137–176 ms at N = 256, Z = 160). Same formulas as
+    :func:`state_sensitivities` and :func:`residual_blocks`; equal to the generic path and to
+    ``jax.jacfwd`` to rounding (tested).
+    """
+    from .simulate import rk4_step
+
+    system, ts = static["system"], arrays["ts"]
+    substeps = static["substeps"]
+    n_t, m, n = K.shape
+    nb, num = basis.shape[1], x0s.shape[0]
+    size = nb * (m * n + m)
+    dts = jnp.diff(ts)
+    weight_time = jnp.sqrt(arrays["a_t"]) / jnp.sqrt(num * dts)  # [T]
+    eye_m = jnp.eye(m, dtype=K.dtype)
+
+    def held_step(x, u, t, dt):
+        h = dt / substeps
+
+        def body(i, y):
+            return rk4_step(system, y, u, t + i * h, h)
+
+        return body(0, x) if substeps == 1 else jax.lax.fori_loop(0, substeps, body, x)
+
+    step_all = jax.vmap(held_step, in_axes=(0, 0, None, None))
+    step_jacobians = jax.vmap(jax.jacfwd(held_step, argnums=(0, 1)), in_axes=(0, 0, None, None))
+
+    def control_sensitivity(k, x, S):
+        """u_k [N, m] and ∂u_k/∂z [m, N, Z] = K_k S_k + ∂u_k/∂z|_x (basis Φ[k] times x or 1)."""
+        phi = basis[k]
+        rows = []
+        for a in range(m):
+            through_state = sum(K[k, a, j] * S[j] for j in range(n))
+            direct_K = phi[None, :, None, None] * eye_m[a][None, None, :, None] * x[:, None, None, :]
+            direct_v = jnp.broadcast_to(phi[:, None] * eye_m[a][None, :], (num, nb, m))
+            rows.append(through_state + jnp.concatenate([direct_K.reshape(num, -1), direct_v.reshape(num, -1)], axis=1))
+        return x @ K[k].T + v[k], jnp.stack(rows)
+
+    def body(carry, k):
+        x, S, u, du, jtj, jtr = carry
+        x_next = step_all(x, u, ts[k], dts[k])
+        F, G = step_jacobians(x, u, ts[k], dts[k])  # [N, n, n], [N, n, m]
+        closed_loop = F + jnp.einsum("Nia,aj->Nij", G, K[k])
+        phi = basis[k]
+        direct_K = phi[None, None, :, None, None] * G[:, :, None, :, None] * x[:, None, None, None, :]
+        direct_v = phi[None, None, :, None] * G[:, :, None, :]
+        direct = jnp.concatenate([direct_K.reshape(num, n, -1), direct_v.reshape(num, n, -1)], axis=2)
+        S_next = jnp.stack([sum(closed_loop[:, i, j, None] * S[j] for j in range(n)) for i in range(n)])
+        S_next = S_next + jnp.moveaxis(direct, 1, 0)
+        u_next, du_next = control_sensitivity(k + 1, x_next, S_next)
+        rows = ((du_next - du) * weight_time[k]).reshape(m * num, size)
+        r = (jnp.moveaxis(u_next - u, 1, 0) * weight_time[k]).reshape(m * num)
+        return (x_next, S_next, u_next, du_next, jtj + rows.T @ rows, jtr + rows.T @ r), jnp.sum(r**2)
+
+    S0 = jnp.zeros((n, num, size), x0s.dtype)
+    u0, du0 = control_sensitivity(0, x0s, S0)
+    init = (x0s, S0, u0, du0, jnp.zeros((size, size), x0s.dtype), jnp.zeros(size, x0s.dtype))
+    (x_T, S_T, _, _, jtj, jtr), time_squares = jax.lax.scan(body, init, jnp.arange(n_t - 1))
+
+    # terminal block: r = sqrt(γ/N) W^{1/2} (φ(x_T) − φ_f) per particle
+    output = static["output"]
+    coeff = jnp.sqrt(arrays["gamma"] / num)
+    r_terminal = (coeff * (jax.vmap(output)(x_T) - arrays["goal"][None]) @ arrays["W_sqrt"]).ravel()
+    output_jac = jax.vmap(jax.jacfwd(output))(x_T)  # [N, p, n]
+    J_terminal = coeff * jnp.einsum("ipn,niz,pq->iqz", output_jac, S_T, arrays["W_sqrt"]).reshape(-1, size)
+    # state-attention block: r = sqrt(ω_k a_x) K_k, linear in the K coefficients
+    state_scale = jnp.sqrt(trapezoid_weights(ts) * arrays["a_x"])
+    r_state = (K * state_scale[:, None, None]).ravel()
+    basis_K = jnp.einsum("kb,am,cn->kmnbac", basis, eye_m, jnp.eye(n, dtype=K.dtype)).reshape(n_t * m * n, nb * m * n)
+    J_state = jnp.concatenate(
+        [basis_K * jnp.repeat(state_scale, m * n)[:, None], jnp.zeros((n_t * m * n, nb * m), K.dtype)], axis=1
+    )
+    jtj = jtj + J_terminal.T @ J_terminal + J_state.T @ J_state
+    jtr = jtr + J_terminal.T @ r_terminal + J_state.T @ r_state
+    eta = jnp.sum(r_terminal**2) + jnp.sum(r_state**2) + jnp.sum(time_squares)
+    return eta, jtr, jtj
+
+
+def normal_equations(
+    static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array, basis: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(η = ‖r‖², Jᵀr [Z], JᵀJ [Z, Z]) of the residuals of η with respect to z (as in
+    :func:`state_sensitivities`). The default η takes a fused scan that never forms J
+    (:func:`_fused_normal_equations`); other variants form J by :func:`residual_jacobian`."""
+    basis = jnp.eye(K.shape[0], dtype=K.dtype) if basis is None else basis
+    if _fused_applies(static):
+        return _fused_normal_equations(static, arrays, K, v, x0s, basis)
+    r, J = residual_jacobian(static, arrays, K, v, x0s, basis)
+    return jnp.sum(r**2), J.T @ r, J.T @ J

@@ -64,13 +64,21 @@ import numpy as np
 from ._checks import check_choice, check_positive
 from ._io import atomic_write
 from ._threads import single_threaded_blas
-from .cost import AttentionTerms, attention_terms, evaluate, evaluate_residuals, problem_parts, residual_jacobian
+from .cost import (
+    AttentionTerms,
+    attention_terms,
+    evaluate,
+    evaluate_residuals,
+    normal_equations,
+    problem_parts,
+    residual_jacobian,
+)
 from .errors import InputValueError, ShapeError, SolveError
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
 from .simulate import step
 
-__all__ = ["solve", "Solution", "IterationRecord", "METHODS", "paper_direction", "exact_gradient"]
+__all__ = ["solve", "Solution", "GaussNewtonModel", "IterationRecord", "METHODS", "paper_direction", "exact_gradient"]
 
 logger = logging.getLogger("minattention.solve")
 
@@ -79,6 +87,7 @@ OPTIMIZERS = ("gauss_newton", "lbfgs", "descent")
 PAPER_UPDATES = ("printed", "corrected")
 LINE_SEARCH_EXITS = ("accepted", "printed")
 DENSITY_SOLVERS = ("characteristic", "monte_carlo")
+JACOBIANS = ("sensitivity", "autodiff")
 _CHECKPOINT_VERSION = 1
 
 
@@ -145,10 +154,54 @@ class Solution:
     num_particles: int
     options: dict[str, Any] = field(default_factory=dict)
     start_law_terms: dict[str, float] = field(default_factory=dict)
+    model: "GaussNewtonModel | None" = None
 
     @property
     def eta(self) -> float:
         return float(self.eta_history[-1])
+
+
+class GaussNewtonModel:
+    """The Gauss–Newton model at a solve's final law, for warm re-solves (``solve(..., warm_start=)``).
+
+    Attributes:
+        matrix: JᵀJ [Z, Z] of the residuals of η with respect to the solver's Z variables (spline
+            or grid coefficients of K and v, Marquardt-scaled as the solver uses them) at the final
+            law. Computed on first access (one linearisation, ~60 ms at N = 256 on 2 cores), so a
+            solve that is never warm-started from does not pay for it; :meth:`prepare` computes it
+            ahead of time (e.g. while the arm moves, before the goal changes).
+        spline_basis: the parametrisation it belongs to (b coefficients per entry, or None: grid).
+        shape: (T+1, m, n) of the law.
+
+    For a new goal the Jacobian J of the residuals does not change (the goal only shifts the
+    terminal residuals), so this matrix is the exact Gauss–Newton matrix at the old law for the
+    new problem; after other changes (weights, particles) it is an approximation that the line
+    search guards.
+    """
+
+    def __init__(self, compute_matrix: Callable[[], Any], *, spline_basis: int | None,
+                 shape: tuple[int, int, int], matrix: np.ndarray | None = None) -> None:
+        self._compute = compute_matrix
+        self._matrix = None if matrix is None else np.asarray(matrix)
+        self.spline_basis = spline_basis
+        self.shape = tuple(shape)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        if self._matrix is None:
+            with single_threaded_blas():
+                self._matrix = np.asarray(self._compute())
+            self._compute = None  # drop the closure (it holds the problem's arrays)
+        return self._matrix
+
+    def prepare(self) -> "GaussNewtonModel":
+        """Compute :attr:`matrix` now (if not yet); returns ``self``."""
+        self.matrix
+        return self
+
+    def __repr__(self) -> str:
+        state = "computed" if self._matrix is not None else "not computed yet"
+        return f"GaussNewtonModel(shape={self.shape}, spline_basis={self.spline_basis}, matrix {state})"
 
 
 # --------------------------------------------------------------------------------------------
@@ -186,18 +239,9 @@ _value_and_grad_jit = jax.jit(
 )
 
 
-@partial(jax.jit, static_argnames=("static_key", "shape_key"))
-def _normal_equations_jit(static_key, shape_key, arrays, z, scale, basis, x0s):
-    """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z, J from state sensitivities."""
-    K, v = _unpack(shape_key, z, scale, basis)
-    r, J = residual_jacobian(dict(static_key), arrays, K, v, x0s, basis)
-    J = J * _column_scale(shape_key, scale)[None, :]
-    return jnp.sum(r**2), J.T @ r, J.T @ J
-
-
-@partial(jax.jit, static_argnames=("static_key", "shape_key", "reference"))
-def _jacobian_jit(static_key, shape_key, arrays, z, scale, basis, x0s, reference):
-    """Residuals and their Jacobian w.r.t. z (``reference``: plain ``jax.jacfwd``, for tests)."""
+def _residuals_and_jacobian(static_key, shape_key, arrays, z, scale, basis, x0s, reference):
+    """Residuals r [R] and J = ∂r/∂z [R, Z]: from state sensitivities (fast), or with
+    ``reference`` by plain ``jax.jacfwd`` through the rollout (the straightforward way)."""
     static = dict(static_key)
     if reference:
         fn = lambda zz: evaluate_residuals(static, arrays, *_unpack(shape_key, zz, scale, basis), x0s)
@@ -205,6 +249,21 @@ def _jacobian_jit(static_key, shape_key, arrays, z, scale, basis, x0s, reference
     K, v = _unpack(shape_key, z, scale, basis)
     r, J = residual_jacobian(static, arrays, K, v, x0s, basis)
     return r, J * _column_scale(shape_key, scale)[None, :]
+
+
+@partial(jax.jit, static_argnames=("static_key", "shape_key", "reference"))
+def _normal_equations_jit(static_key, shape_key, arrays, z, scale, basis, x0s, reference=False):
+    """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z (``reference``: J by ``jax.jacfwd``)."""
+    if reference:
+        r, J = _residuals_and_jacobian(static_key, shape_key, arrays, z, scale, basis, x0s, True)
+        return jnp.sum(r**2), J.T @ r, J.T @ J
+    K, v = _unpack(shape_key, z, scale, basis)
+    eta, jtr, jtj = normal_equations(dict(static_key), arrays, K, v, x0s, basis)
+    col = _column_scale(shape_key, scale)
+    return eta, jtr * col, jtj * col[:, None] * col[None, :]
+
+
+_jacobian_jit = jax.jit(_residuals_and_jacobian, static_argnames=("static_key", "shape_key", "reference"))
 
 
 def spline_basis_matrix(ts: Any, num_basis: int) -> np.ndarray:
@@ -262,10 +321,10 @@ class _Objective:
         (total, terms), grad = _value_and_grad_jit(*self._args(z))
         return float(total), terms, grad
 
-    def normal_equations(self, z) -> tuple[float, np.ndarray, np.ndarray]:
-        """(η, Jᵀr = ½∇η [Z], JᵀJ [Z, Z]) at z."""
+    def normal_equations(self, z, *, reference: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+        """(η, Jᵀr = ½∇η [Z], JᵀJ [Z, Z]) at z (``reference``: J by plain ``jax.jacfwd``)."""
         self.evaluations += 1
-        total, jtr, jtj = _normal_equations_jit(*self._args(z))
+        total, jtr, jtj = _normal_equations_jit(*self._args(z), reference)
         return float(total), np.asarray(jtr), np.asarray(jtj)
 
     def residuals_and_jacobian(self, z, *, reference: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -432,6 +491,35 @@ def _read_checkpoint(path: Path) -> dict[str, Any]:
     return out
 
 
+def _check_warm_start(warm_start, problem: AttentionProblem, method, optimizer, spline_basis) -> GaussNewtonModel:
+    """The Gauss–Newton model of ``warm_start`` if it fits this solve, else a clear error."""
+    if isinstance(warm_start, Solution):
+        model = warm_start.model
+        if model is None:
+            raise InputValueError(
+                f"warm_start is a Solution of method={warm_start.method!r}, optimizer="
+                f"{warm_start.optimizer!r}, which carries no Gauss-Newton model; warm starts need a "
+                "solution of method='gradient', optimizer='gauss_newton'"
+            )
+    elif isinstance(warm_start, GaussNewtonModel):
+        model = warm_start
+    else:
+        raise TypeError(f"warm_start must be a Solution, a GaussNewtonModel or None, got {type(warm_start).__name__}")
+    if method != "gradient" or optimizer != "gauss_newton":
+        raise InputValueError(
+            f"warm_start applies to method='gradient', optimizer='gauss_newton' only, got "
+            f"method={method!r}, optimizer={optimizer!r}"
+        )
+    shape = (int(problem.ts.shape[0]), problem.control_dim, problem.state_dim)
+    if tuple(model.shape) != shape or model.spline_basis != spline_basis:
+        raise InputValueError(
+            f"warm_start belongs to a law of shape (T+1, m, n) = {tuple(model.shape)} with spline_basis = "
+            f"{model.spline_basis!r}; this solve has {shape} and spline_basis = {spline_basis!r}; "
+            "warm-start only from a solve on the same grid and parametrisation"
+        )
+    return model
+
+
 class _Interrupted(Exception):
     pass
 
@@ -456,6 +544,8 @@ def solve(
     paper_update: str = "printed",
     line_search_exit: str = "accepted",
     density_solver: str = "characteristic",
+    jacobian: str = "sensitivity",
+    warm_start: "Solution | GaussNewtonModel | None" = None,
     progress: bool | Callable[[IterationRecord], None] = False,
     checkpoint: str | os.PathLike | None = None,
     checkpoint_every: int = 10,
@@ -483,6 +573,15 @@ def solve(
             space, and ``initial_terms`` are those of the projection.
         history_size: L-BFGS memory.
         paper_update, line_search_exit, density_solver: options of ``"paper"``.
+        jacobian: how Gauss–Newton gets the Jacobian of the residuals: ``"sensitivity"``
+            (default: forward state sensitivities from the n×n and n×m step Jacobians) or
+            ``"autodiff"`` (plain ``jax.jacfwd`` through the rollout; the same matrix to rounding,
+            slower: the reference the fast path is tested against).
+        warm_start: a previous :class:`Solution` (or its :attr:`Solution.model`) of a problem with
+            the same grid, sizes and parametrisation, e.g. before the goal moved; pass its
+            ``solution.law`` as ``law``. Gauss–Newton then takes its first step with that solve's
+            Gauss–Newton matrix at its final law (exact for a moved goal: the goal does not enter J)
+            and the exact gradient, instead of a first linearisation. Gauss–Newton only.
         progress: True prints one line per iteration to stderr; a callable receives each
             :class:`IterationRecord`; False (default) is silent. Lines also go to the
             ``minattention.solve`` logger at INFO.
@@ -503,6 +602,7 @@ def solve(
     check_choice(paper_update, "paper_update", PAPER_UPDATES)
     check_choice(line_search_exit, "line_search_exit", LINE_SEARCH_EXITS)
     check_choice(density_solver, "density_solver", DENSITY_SOLVERS)
+    check_choice(jacobian, "jacobian", JACOBIANS)
     step_size = check_positive(step_size, "step_size")
     tolerance = check_positive(tolerance, "tolerance")
     max_iterations = check_positive(max_iterations, "max_iterations", integer=True, minimum=0)
@@ -517,8 +617,10 @@ def solve(
         method=method, optimizer=optimizer if method == "gradient" else None, step_size=step_size,
         tolerance=tolerance, max_iterations=max_iterations, max_halvings=max_halvings,
         rescale=bool(rescale), spline_basis=spline_basis, history_size=history_size, paper_update=paper_update,
-        line_search_exit=line_search_exit, density_solver=density_solver,
+        line_search_exit=line_search_exit, density_solver=density_solver, jacobian=jacobian,
     )
+    if warm_start is not None:
+        options["_warm_model"] = _check_warm_start(warm_start, problem, method, optimizer, spline_basis)
     if not (np.all(np.isfinite(np.asarray(law.K))) and np.all(np.isfinite(np.asarray(law.v)))):
         raise InputValueError("law contains NaN/inf in K or v; start from a finite law")
 
@@ -660,7 +762,8 @@ class _RunnerBase:
 
     def dump(self) -> dict[str, Any]:
         meta = {
-            "version": _CHECKPOINT_VERSION, "options": self.options, "iteration": self.iteration,
+            "version": _CHECKPOINT_VERSION,
+            "options": {k: v for k, v in self.options.items() if not k.startswith("_")}, "iteration": self.iteration,
             "eps": self.eps, "eta": self.eta, "converged": self.converged, "nonfinite": self.nonfinite,
             "status": self.status,
             "evaluations": self.obj.evaluations, "terms_hist": self.terms_hist,
@@ -693,6 +796,9 @@ class _RunnerBase:
         self.terms_hist, self.initial_terms = meta["terms_hist"], meta["initial_terms"]
         self.records = [IterationRecord(**r) for r in meta["records"]]
 
+    def model(self) -> GaussNewtonModel | None:
+        return None
+
     def solution(self, status, wall_time, initial_law) -> Solution:
         K, v = self.obj.unpack(self.z)
         keys = ("total", "terminal", "state_attention", "time_attention")
@@ -705,7 +811,9 @@ class _RunnerBase:
             records=tuple(self.records), initial_terms=dict(self.initial_terms),
             final_terms=dict(self.terms_hist[-1]), evaluations=self.obj.evaluations,
             nonfinite_trials=self.nonfinite, wall_time=float(wall_time),
-            num_particles=self.problem.num_particles, options=dict(self.options),
+            num_particles=self.problem.num_particles,
+            options={k: val for k, val in self.options.items() if not k.startswith("_")},
+            model=self.model(),
         )
 
 
@@ -818,18 +926,37 @@ class _GaussNewtonRunner(_RunnerBase):
     Marquardt's scaling (damping μ·diag(JᵀJ)) makes the step invariant to the units of K and v.
     A trial that does not decrease η, or is non-finite, is rejected and μ grows ×4 (a
     "halving" in the records); an accepted step shrinks μ ÷3. ``step_size`` in the records is μ.
+
+    Warm start (a :class:`GaussNewtonModel`): the first linearisation is replaced by the model's
+    JᵀJ and the exact gradient at the start (reverse mode, about 1/15 of a linearisation's cost);
+    every later iteration linearises as usual, so for a moved goal the iterates are those of a
+    cold start to rounding, one linearisation cheaper. A chord variant that kept JᵀJ frozen for later
+    iterations was measured and dropped: on Experiment 1 JᵀJ changes by ~9 % per step and the
+    frozen steps needed 3–8 damping increases each.
     """
 
     def _initial_eval(self):
-        self.mu = 1e-3
+        model = self.options.get("_warm_model")
+        self.mu = 1e-3  # as a cold start (the final μ of the previous solve, ~1e-6, overshoots)
+        if model is not None:
+            self._set_matrix(jnp.asarray(model.matrix))
+            eta, terms, grad = self.obj.value_and_grad(self.z)
+            self.grad_half = 0.5 * grad
+            self.linearized_at_z = False
+            return eta, terms
         self._linearize()
         return self.obj.value(self.z)
 
+    def _set_matrix(self, gn):
+        diag = np.diag(np.asarray(gn)).copy()
+        self.damping_diag = jnp.asarray(np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300)))
+        self.gn = jnp.asarray(gn)
+
     def _linearize(self):
-        _, self.grad_half, self.gn = self.obj.normal_equations(self.z)  # ½∇η, JᵀJ
-        diag = np.diag(self.gn).copy()
-        self.damping_diag = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
-        self.grad_half, self.gn = jnp.asarray(self.grad_half), jnp.asarray(self.gn)
+        _, grad_half, gn = self.obj.normal_equations(self.z, reference=self.options["jacobian"] == "autodiff")
+        self.grad_half = jnp.asarray(grad_half)  # ½∇η = Jᵀr
+        self._set_matrix(gn)
+        self.linearized_at_z = True
 
     def iterate(self) -> str | None:
         halvings = nonfinite = 0
@@ -853,9 +980,19 @@ class _GaussNewtonRunner(_RunnerBase):
         self.mu = max(self.mu / 3.0, 1e-12)
         reason = self._accept(z_new, eta_new, terms_new)
         self._record(eta_new, self.terms_hist[-1], mu_used, halvings, True, nonfinite)
+        self.linearized_at_z = False
         if reason is None:
             self._linearize()
         return reason
+
+    def model(self) -> "GaussNewtonModel":
+        T1, m, n, nb = self.obj.shape_key
+        matrix = np.asarray(self.gn) if self.linearized_at_z else None
+        jacobian = self.options["jacobian"]
+        return GaussNewtonModel(
+            (lambda obj=self.obj, z=self.z: obj.normal_equations(z, reference=jacobian == "autodiff")[2]),
+            spline_basis=self.options["spline_basis"], shape=(T1, m, n), matrix=matrix,
+        )
 
     def dump(self):
         out = super().dump()
