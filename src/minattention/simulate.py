@@ -80,6 +80,13 @@ def step(
 
 
 def _rollout_impl(system, law, x0s, substeps, with_log_density):
+    if _has_components(system):
+        return _rollout_components(system, law, x0s, substeps, with_log_density)
+    return _rollout_vmap(system, law, x0s, substeps, with_log_density)
+
+
+def _rollout_vmap(system, law, x0s, substeps, with_log_density):
+    """The generic rollout: vmap over particles of a scan over time of :func:`step`."""
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)
 
@@ -106,6 +113,102 @@ def _rollout_impl(system, law, x0s, substeps, with_log_density):
 
     states, controls, logs = jax.vmap(one_particle)(x0s)
     return RolloutResult(states, controls, logs if with_log_density else None)
+
+
+# ---------------------------------------------------------------------------------------------
+# Structure-of-arrays fast path, for systems that offer ``_dynamics_components(x, u, t)``: ẋ as
+# a tuple of n arrays from tuples x (n arrays) and u (m arrays) of one common shape (TwoLinkArm).
+#
+# Why: in _rollout_impl the vmapped dynamics returns a stacked [N, n] array; XLA builds each
+# stage as a concatenate fusion whose output rows are computed separately (the shared sin/cos
+# and determinant once per row) in a scalar loop that LLVM does not vectorise (the loop picks
+# the operand per element). Here every state component is its own [N] array, so each stage is
+# a few elementwise fusions that XLA vectorises, and the feedback u = K x + v is written as
+# broadcast multiply-adds instead of a per-particle matmul. Same arithmetic, same results up
+# to rounding (tests/test_rollout_soa.py).
+
+
+def _has_components(system) -> bool:
+    return callable(getattr(system, "_dynamics_components", None))
+
+
+def _rk4_components(f, x, u, t, dt):
+    """One RK4 step on tuples of arrays (the arithmetic of :func:`rk4_step`)."""
+    axpy = lambda a, b, c: tuple(ai + c * bi for ai, bi in zip(a, b))
+    k1 = f(x, u, t)
+    k2 = f(axpy(x, k1, 0.5 * dt), u, t + 0.5 * dt)
+    k3 = f(axpy(x, k2, 0.5 * dt), u, t + 0.5 * dt)
+    k4 = f(axpy(x, k3, dt), u, t + dt)
+    return tuple(xi + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4))
+
+
+def _step_components(f, x, u, t, dt, substeps):
+    """:func:`step` on tuples of arrays with the held control tuple ``u``."""
+    h = dt / substeps
+    if substeps == 1:
+        return _rk4_components(f, x, u, t, dt)
+    return jax.lax.fori_loop(0, substeps, lambda i, y: _rk4_components(f, y, u, t + i * h, h), x)
+
+
+def _log_abs_det_components(cols):
+    """log|det J| for J given as columns ``cols[j][i]`` = J_ij, each an array (any common shape).
+
+    Gaussian elimination with partial pivoting, unrolled for the static n, elementwise over the
+    arrays: the pivots (hence log|det| = Σ log|pivot|) are those of LAPACK's getrf up to
+    rounding and ties, without a LAPACK call per matrix. A zero pivot gives −inf, as slogdet.
+    """
+    n = len(cols)
+    a = [[cols[j][i] for j in range(n)] for i in range(n)]  # rows
+    total = None
+    for k in range(n):
+        for i in range(k + 1, n):  # bring the largest |a[i][k]|, i >= k, to row k
+            swap = jnp.abs(a[i][k]) > jnp.abs(a[k][k])
+            for j in range(k, n):
+                a[k][j], a[i][j] = jnp.where(swap, a[i][j], a[k][j]), jnp.where(swap, a[k][j], a[i][j])
+        piv = a[k][k]
+        term = jnp.log(jnp.abs(piv))
+        total = term if total is None else total + term
+        safe = jnp.where(piv == 0.0, 1.0, piv)
+        for i in range(k + 1, n):
+            l = a[i][k] / safe
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - l * a[k][j]
+    return total
+
+
+def _rollout_components(system, law, x0s, substeps, with_log_density):
+    ts, K, v = law.ts, law.K, law.v
+    n, m = K.shape[2], K.shape[1]
+    f = system._dynamics_components
+    x0 = tuple(x0s[:, j] for j in range(n))
+
+    def feedback(y, gain, ff):  # u = K y + v as broadcast multiply-adds
+        return tuple(sum(gain[i, j] * y[j] for j in range(n)) + ff[i] for i in range(m))
+
+    def body(carry, inputs):
+        x, logdet = carry
+        gain, ff, t, dt = inputs
+        u = feedback(x, gain, ff)
+        # u is recomputed from y inside the flow so that its Jacobian includes the feedback.
+        flow = lambda y: _step_components(f, y, feedback(y, gain, ff), t, dt, substeps)
+        if with_log_density:
+            # columns of ∂S/∂x_k (with the feedback through u = K x_k + v): one jvp per basis
+            # direction; XLA merges the identical primal computations.
+            zeros, ones = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
+            cols = []
+            for j in range(n):
+                x_next, col = jax.jvp(flow, (x,), (tuple(ones if i == j else zeros for i in range(n)),))
+                cols.append(col)
+            logdet = logdet - _log_abs_det_components(cols)
+        else:
+            x_next = flow(x)
+        return (x_next, logdet), (jnp.stack(x_next, -1), jnp.stack(u, -1), logdet)
+
+    init = (x0, jnp.zeros(x0s.shape[:1], x0s.dtype))
+    _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], jnp.diff(ts)))
+    states = jnp.concatenate([x0s[None], xs], axis=0).transpose(1, 0, 2)
+    logs = jnp.concatenate([jnp.zeros((1,) + x0s.shape[:1], x0s.dtype), logs], axis=0).T
+    return RolloutResult(states, us.transpose(1, 0, 2), logs if with_log_density else None)
 
 
 # A registered pytree system (LinearSystem, TwoLinkArm) is traced: new instances of the same

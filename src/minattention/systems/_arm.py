@@ -140,9 +140,10 @@ class TwoLinkArm:
             b2 = b2 + p.gravity * p.M2 * p.S2 * s12
         return b1, b2
 
-    def _dynamics_components(self, x, u):
+    def _dynamics_components(self, x, u, t=0.0):
         """ẋ as a tuple of 4 arrays from x = (q1, q2, q̇1, q̇2), u = (τ1, τ2), tuples of arrays
-        of one common shape (rad, rad/s, N·m); the structure-of-arrays form of :meth:`dynamics`."""
+        of one common shape (rad, rad/s, N·m); the structure-of-arrays form of :meth:`dynamics`
+        (the arm is time-invariant: ``t`` is unused)."""
         q1, q2, dq1, dq2 = x
         s2, c2 = sincos(q2)
         m11, m12, m22 = self._mass_terms(c2)

@@ -1,0 +1,89 @@
+"""The structure-of-arrays rollout (simulate._rollout_components, used for systems with
+``_dynamics_components`` such as TwoLinkArm) against the generic vmap-of-scan rollout and against
+the arm written with jnp.sin/cos; its pivoted log|det| against NumPy's slogdet."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_fastmath import reference_dynamics
+
+from minattention import AffineLaw, TwoLinkArm, rollout
+from minattention.simulate import _has_components, _log_abs_det_components, _rollout_components, _rollout_vmap
+
+
+class JnpTrigArm(TwoLinkArm):
+    """The arm before the fast path: jnp.sin/cos dynamics, generic rollout only."""
+
+    _dynamics_components = None
+
+    def __hash__(self):
+        return hash(("JnpTrigArm", self.params))
+
+    def __eq__(self, other):
+        return type(other) is JnpTrigArm and other.params == self.params
+
+    def dynamics(self, x, u, t=0.0):
+        return reference_dynamics(self.params, x, u)
+
+
+def arm_case(rng, T=15, N=37):
+    ts = np.concatenate([[0.0], np.cumsum(rng.uniform(0.005, 0.02, T))])  # non-uniform grid
+    K = -np.abs(rng.normal(scale=2.0, size=(T + 1, 2, 4)))
+    v = rng.normal(scale=0.5, size=(T + 1, 2))
+    x0s = np.concatenate([rng.uniform(-3, 3, (N, 2)), rng.normal(scale=2.0, size=(N, 2))], 1)
+    return AffineLaw(ts, K, v), jnp.asarray(x0s)
+
+
+@pytest.mark.parametrize("gravity", [0.0, 9.81])
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_fast_rollout_equals_generic_and_jnp_trig_rollouts(rng, gravity, substeps):
+    arm = TwoLinkArm(gravity=gravity)
+    assert _has_components(arm) and not _has_components(JnpTrigArm(arm.params))
+    law, x0s = arm_case(rng)
+    fast = jax.jit(_rollout_components, static_argnums=(3, 4))(arm, law, x0s, substeps, True)
+    generic = jax.jit(_rollout_vmap, static_argnums=(3, 4))(arm, law, x0s, substeps, True)
+    old = rollout(JnpTrigArm(arm.params), law, x0s, substeps=substeps, with_log_density=True)
+    public = rollout(arm, law, x0s, substeps=substeps, with_log_density=True)
+    for other in (generic, old):
+        for a, b in zip(fast, other):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+    for a, b in zip(fast, public):  # the public rollout takes the fast path
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert fast.states.shape == (37, 16, 4) and fast.controls.shape == (37, 15, 2)
+    assert fast.log_density_change.shape == (37, 16)
+    assert np.ptp(np.asarray(fast.log_density_change[:, -1])) > 1e-3  # the volumes really differ
+    no_ld = rollout(arm, law, x0s, substeps=substeps)
+    assert no_ld.log_density_change is None
+    np.testing.assert_array_equal(np.asarray(no_ld.states), np.asarray(fast.states))
+
+
+def test_grad_through_fast_rollout_equals_generic(rng):
+    arm = TwoLinkArm(gravity=9.81)
+    law, x0s = arm_case(rng, T=8, N=5)
+
+    def loss(impl, v):  # the solver's use: states only (reverse mode through the log density
+        # compiles for minutes and is not used)
+        res = impl(arm, AffineLaw(law.ts, law.K, v), x0s, 1, False)
+        return jnp.sum(res.states[:, -1] ** 2) + jnp.sum(jnp.sin(res.controls))
+
+    g_fast = jax.grad(lambda v: loss(_rollout_components, v))(law.v)
+    g_gen = jax.grad(lambda v: loss(_rollout_vmap, v))(law.v)
+    np.testing.assert_allclose(np.asarray(g_fast), np.asarray(g_gen), rtol=1e-11, atol=1e-11)
+    assert np.max(np.abs(np.asarray(g_fast))) > 1e-3
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 6])
+def test_log_abs_det_components_equals_slogdet(n):
+    rng = np.random.default_rng(100 + n)
+    J = rng.normal(size=(500, n, n))
+    J[:50] += 10.0 * np.eye(n)  # near the step maps' I + O(dt)
+    J[50:100, 0, :] *= 1e-9  # a tiny leading row: pivoting is needed
+    cols = [[jnp.asarray(J[:, i, j]) for i in range(n)] for j in range(n)]
+    got = np.asarray(jax.jit(_log_abs_det_components)(cols))
+    _, want = np.linalg.slogdet(J)
+    assert np.all(np.abs(got - want) <= 1e-12 * np.maximum(1.0, np.abs(want)))
+    singular = [[jnp.zeros(2) if i == 0 else jnp.ones(2) for i in range(n)] for _ in range(n)]
+    assert np.all(np.isneginf(np.asarray(_log_abs_det_components(singular))))
