@@ -7,8 +7,10 @@ subprocess runs, in order:
    ``solve`` — everything compiles in this first call;
 2. **warm**: the same again in the same process (new objects, same shapes: no compilation);
 3. **re-solve**: the goal moved by 1 cm (X += 0.01 m), a new problem, ``solve`` started from the
-   previous solution's law (``ma.solve(new_problem, sol.law)``), twice (the second time from the
-   first re-solve's starting law again, to see it warm).
+   previous solution's law, twice each, alternating: ``ma.solve(new_problem, sol.law)`` (cold
+   start, the baseline) and, for Gauss–Newton, ``ma.solve(new_problem, sol.law, warm_start=sol)``
+   (the previous solve's Gauss–Newton model, prepared before the goal moves and timed apart as
+   ``model_prepare_s``). The goal figure is the last warm-start run.
 
 Compile time ≈ cold − warm (per stage). Reported per run: wall and CPU time (all threads), the
 solver's iterations and evaluations, η initial/final and its terms, converged flag and status,
@@ -152,23 +154,34 @@ def worker(cfg: dict) -> dict:
         "solve": cold["solve_s"] - warm["solve_s"],
     }
 
-    # re-solve: goal moved by 1 cm, start from the solution's law
+    # re-solve: goal moved by 1 cm, start from the solution's law; the cold-start re-solve
+    # (baseline) and the warm-start one (the previous solve's Gauss–Newton model), alternated
     goal2 = goal + np.array(SHIFT)
+    warm_kw = {}
+    if cfg["optimizer"] == "gauss_newton" and getattr(sol, "model", None) is not None:
+        _, out["model_prepare_s"], _ = timed(sol.model.prepare)  # before the goal moves
+        warm_kw = {"warm_start": sol}
     resolves = []
     for _ in range(2):
-        def make2():
-            p = problem.replace(goal=goal2)
-            p.particles
-            return p
+        for kind, extra in (("cold_start", {}), ("warm_start", warm_kw)):
+            if kind == "warm_start" and not warm_kw:
+                continue
 
-        p2, t_p, c_p = timed(make2)
-        sol2, t_s, c_s = timed(lambda: ma.solve(p2, sol.law, **kwargs))
-        rec = {"problem_s": t_p, "problem_cpu_s": c_p, "solve_s": t_s, "solve_cpu_s": c_s, "total_s": t_p + t_s}
-        rec.update(describe(sol2, goal2))
-        resolves.append(rec)
+            def make2():
+                p = problem.replace(goal=goal2)
+                p.particles
+                return p
+
+            p2, t_p, c_p = timed(make2)
+            sol2, t_s, c_s = timed(lambda: ma.solve(p2, sol.law, **kwargs, **extra))
+            rec = {"kind": kind, "problem_s": t_p, "problem_cpu_s": c_p, "solve_s": t_s, "solve_cpu_s": c_s,
+                   "total_s": t_p + t_s}
+            rec.update(describe(sol2, goal2))
+            resolves.append(rec)
     out["resolve"] = {"goal": goal2.tolist(), "shift_m": SHIFT, "runs": resolves}
-    print(f"[{cfg['name']} N={N}] re-solve: {resolves[-1]['solve_s'] * 1e3:.0f} ms, "
-          f"{resolves[-1]['iterations']} it, converged {resolves[-1]['converged']}", file=sys.stderr, flush=True)
+    last = resolves[-1]
+    print(f"[{cfg['name']} N={N}] re-solve ({last['kind']}): {last['solve_s'] * 1e3:.0f} ms, "
+          f"{last['iterations']} it, converged {last['converged']}", file=sys.stderr, flush=True)
     out["loadavg_end"] = loadavg()
     try:
         hwm = next(l for l in Path("/proc/self/status").read_text().splitlines() if l.startswith("VmHWM:"))
@@ -216,7 +229,8 @@ def goals_report(results: list[dict]) -> dict:
         rows[key] = {
             "experiment1_cold_s": cold["total_with_import_s"], "experiment1_cold_converged": cold["converged"],
             "experiment1_warm_s": warm["total_s"], "experiment1_warm_converged": warm["converged"],
-            "resolve_warm_s": rs["solve_s"], "resolve_converged": rs["converged"],
+            "resolve_warm_s": rs["solve_s"], "resolve_converged": rs["converged"], "resolve_kind": rs.get("kind"),
+            "resolve_cold_start_s": [r for r in res["resolve"]["runs"] if r.get("kind", "cold_start") == "cold_start"][-1]["solve_s"],
         }
         for g, limit in GOALS.items():
             conv = rows[key][CONVERGED_KEY[g]]

@@ -254,7 +254,8 @@ def summary_markdown(summary: dict) -> str:
         lines += [
             "**Experiment 1 end to end** (initial law + solve to ε_tol = 5e-5; cold = fresh process incl. import "
             "and compilation; warm = second run in the process; re-solve = goal moved 1 cm, started from the solution; "
-            "Z = optimised variables; hand error = terminal hand position error of the nominal path):",
+            "Z = optimised variables; hand error = terminal hand position error of the nominal path; the re-solve "
+            "column is the last re-solve run: warm-started from the previous Gauss–Newton model where the optimizer has one):",
             "",
             "| run (load at start) | configuration | N | Z | cold s | warm s (init + solve) | iterations | evaluations | s / iteration | η initial → final | hand error mm | converged | re-solve ms (iterations) |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -291,7 +292,8 @@ def summary_markdown(summary: dict) -> str:
             quality = f"; η = {eta / best[n]:.3g} × the lowest η at this N" if eta is not None and n in best else ""
             lines.append(f"- {key}: warm {g['experiment1_warm_s']:.1f} s ({mark(g['experiment1_warm_met'])}), "
                          f"cold {g['experiment1_cold_s']:.1f} s ({mark(g['experiment1_cold_met'])}), "
-                         f"re-solve {g['resolve_warm_s'] * 1e3:.0f} ms ({mark(g['resolve_warm_met'])}){quality}")
+                         f"re-solve {g['resolve_warm_s'] * 1e3:.0f} ms{' (' + g['resolve_kind'] + ')' if g.get('resolve_kind') else ''} "
+                         f"({mark(g['resolve_warm_met'])}; cold-start re-solve {g.get('resolve_cold_start_s', float('nan')) * 1e3:.0f} ms){quality}")
         lines += ["", "\"Converged\" is the paper's rule |Δη|/η ≤ ε_tol, which also fires when an optimiser stalls: "
                       "compare the final η (a time goal met at 100× the lowest η is not a solution of the same quality)."]
         lines.append("")
