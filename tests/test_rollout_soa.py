@@ -87,3 +87,28 @@ def test_log_abs_det_components_equals_slogdet(n):
     assert np.all(np.abs(got - want) <= 1e-12 * np.maximum(1.0, np.abs(want)))
     singular = [[jnp.zeros(2) if i == 0 else jnp.ones(2) for i in range(n)] for _ in range(n)]
     assert np.all(np.isneginf(np.asarray(_log_abs_det_components(singular))))
+
+
+def test_validation_is_remembered_per_system_and_failures_are_not():
+    class Counting:
+        state_dim, control_dim = 2, 1
+        traces = 0
+
+        def dynamics(self, x, u, t):
+            Counting.traces += 1
+            return jnp.stack([x[1], u[0] - x[0]])
+
+    class Bad(Counting):
+        def dynamics(self, x, u, t):
+            return x[:1]
+
+    law = AffineLaw.constant(np.linspace(0.0, 1.0, 5), np.zeros((1, 2)), np.ones(1))
+    sys_ = Counting()
+    first = rollout(sys_, law, np.ones((3, 2)))
+    after_first = Counting.traces
+    second = rollout(sys_, law, np.ones((3, 2)))
+    assert Counting.traces == after_first  # no second validation trace, no recompilation
+    np.testing.assert_array_equal(np.asarray(first.states), np.asarray(second.states))
+    for _ in range(2):
+        with pytest.raises(ValueError, match="must return shape"):
+            rollout(Bad(), law, np.ones((3, 2)))
