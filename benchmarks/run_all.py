@@ -163,6 +163,7 @@ KNOWN = {
     "density": (None, ["--sizes", "1000,10000,100000"]),
     "initial_law": (None, ["--particles", "500"]),
     "variants": ("variants.json", []),
+    "particles": ("particles.json", []),
 }
 
 
@@ -350,8 +351,12 @@ def summary_markdown(summary: dict) -> str:
                 continue
             t, sh = pr["times"], pr["share_of_normal_equations"]
             ms = lambda k: f"{t[k]['median_s'] * 1e3:.0f} ms"
+            fused = (f"fused normal equations (the library's path for the default η) {ms('normal_equations')}, "
+                     f"{pr['fused_speedup']:.1f}× faster than the generic path; " if "fused_speedup" in pr else "")
+            generic = "normal_equations_generic" if "normal_equations_generic" in t else "normal_equations"
             lines += ["", f"Profile of one Gauss–Newton iteration (N = 256, T = 40, basis {b}, Z = {pr['Z']}, R = {pr['R']}): "
-                          f"normal equations {ms('normal_equations')} = state sensitivities {ms('state_sensitivities')} "
+                          + fused +
+                          f"generic normal equations {ms(generic)} = state sensitivities {ms('state_sensitivities')} "
                           f"({sh['state_sensitivities']:.0%}) + jvp columns ({sh['jvp_columns']:.0%}) + JᵀJ {ms('JtJ')} "
                           f"({sh['JtJ']:.0%}, {pr['jtj_gflop']:.2f} GFLOP at {pr['jtj_gflops_per_s']:.1f} GFLOP/s; J is "
                           f"{pr['jacobian_zero_fraction']:.0%} zeros); damped Z×Z solve in NumPy {ms('damped_solve_numpy')} vs "

@@ -22,7 +22,9 @@ log T (1 = linear).
 The profile (``--profile``, on by default) times the jitted pieces of one normal-equations
 evaluation at N = 256, T = 40: the rollout alone, ``cost.state_sensitivities``,
 ``cost.residual_jacobian`` (sensitivities + one jvp of the residuals per column of J), JᵀJ and
-Jᵀr on a J of the same size, and the whole ``normal_equations``; and one Gauss–Newton iteration
+Jᵀr on a J of the same size, the whole generic normal equations built from them, and the
+library's ``normal_equations`` (the fused scan for the default η, J never formed); shares are of
+the generic path, and ``fused_speedup`` = generic / fused; and one Gauss–Newton iteration
 as the solver runs it (normal equations, the damped solve in NumPy, one trial η), and the
 damped Z×Z solve alone in NumPy (as the solver does it) and jitted in XLA.
 
@@ -175,6 +177,12 @@ def worker_profile(point: dict) -> dict:
     r, J = rjac(K, v, x0s)
     jtj = jax.jit(lambda J: J.T @ J)
     jtr = jax.jit(lambda J, r: J.T @ r)
+
+    def generic(K, v, x0s):
+        r_, J_ = residual_jacobian(static, arrays, K, v, x0s, basis)
+        return jnp.sum(r_**2), J_.T @ r_, J_.T @ J_
+
+    generic = jax.jit(generic)
     pieces = {
         "rollout": lambda: jax.block_until_ready(rollout(K, v, x0s)),
         "value": lambda: obj.value(z),
@@ -183,6 +191,7 @@ def worker_profile(point: dict) -> dict:
         "residual_jacobian": lambda: jax.block_until_ready(rjac(K, v, x0s)),
         "JtJ": lambda: jax.block_until_ready(jtj(J)),
         "Jtr": lambda: jax.block_until_ready(jtr(J, r)),
+        "normal_equations_generic": lambda: jax.block_until_ready(generic(K, v, x0s)),
         "normal_equations": lambda: obj.normal_equations(z),
     }
     times = {name: timed_call(fn, reps=3, min_time=0.3) for name, fn in pieces.items()}
@@ -202,7 +211,7 @@ def worker_profile(point: dict) -> dict:
     out["openblas_num_threads"] = os.environ.get("OPENBLAS_NUM_THREADS")
     times["gn_iteration"] = timed_call(gn_iteration, reps=3)
     R_, Z_ = (int(s) for s in J.shape)
-    ne = times["normal_equations"]["median_s"]
+    ne = times["normal_equations_generic"]["median_s"]  # the shares describe the generic path
     s_ = times["state_sensitivities"]["median_s"]
     rj = times["residual_jacobian"]["median_s"]
     out.update({
@@ -210,6 +219,7 @@ def worker_profile(point: dict) -> dict:
         "jacobian_zero_fraction": float(jnp.mean(J == 0)),
         "jtj_gflop": 2 * R_ * Z_ * Z_ / 1e9,
         "jtj_gflops_per_s": 2 * R_ * Z_ * Z_ / 1e9 / times["JtJ"]["median_s"],
+        "fused_speedup": ne / times["normal_equations"]["median_s"],
         "share_of_normal_equations": {
             "state_sensitivities": s_ / ne,
             "jvp_columns": max(rj - s_, 0.0) / ne,
@@ -386,7 +396,8 @@ def main() -> None:
             for name, v in t.items():
                 print(f"  {name:22s} {v['median_s'] * 1e3:9.2f} ms  (cpu {v['cpu_s'] * 1e3:8.2f} ms, compile {v['compile_s']:6.2f} s)")
             sh = res["share_of_normal_equations"]
-            print(f"  share of normal_equations: sensitivities {sh['state_sensitivities']:.0%}, jvp columns "
+            print(f"  fused normal_equations {res['fused_speedup']:.1f}x faster than the generic path")
+            print(f"  share of the generic normal equations: sensitivities {sh['state_sensitivities']:.0%}, jvp columns "
                   f"{sh['jvp_columns']:.0%}, JtJ {sh['JtJ']:.0%} ({res['jtj_gflop']:.2f} GFLOP at "
                   f"{res['jtj_gflops_per_s']:.1f} GFLOP/s), J zeros {res['jacobian_zero_fraction']:.0%}")
         record["profile"] = prof
