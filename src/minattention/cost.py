@@ -299,18 +299,45 @@ def _fused_applies(static: dict) -> bool:
     )
 
 
-def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis):
-    """(η, Jᵀr, JᵀJ) for the default η without forming J: one time-major scan carries the state
+def causal_segments(basis: Any, pieces: int = 4) -> tuple[tuple[int, int, int], ...]:
+    """Static time segments for :func:`_fused_normal_equations`: ``(k_start, k_end, b)`` with the
+    steps k_start ≤ k < k_end touching only the first b basis columns.
+
+    A column of the time basis Φ [T+1, b] whose first non-zero row is after t_{k+1} cannot have
+    moved the state or the control yet (causality), so its sensitivities are exactly zero up to
+    step k; the fused scan skips those columns (for the 16 cubic B-splines on 41 points ~40 % of
+    the columns, ~60 % of the JᵀJ work are zero). ``basis`` must be concrete (NumPy).
+    """
+    basis = np.asarray(basis)
+    n_t, nb = basis.shape
+    nonzero = np.abs(basis) > 0
+    first_row = np.where(nonzero.any(axis=0), nonzero.argmax(axis=0), n_t)
+
+    def active(k):  # columns needed at step k (rows ≤ k + 1): a prefix up to the last active one
+        idx = np.nonzero(first_row <= k + 1)[0]
+        return int(idx.max()) + 1 if idx.size else 1
+
+    steps = n_t - 1
+    bounds = np.unique(np.linspace(0, steps, max(1, min(pieces, steps)) + 1).round().astype(int))
+    return tuple((int(a), int(b), active(int(b) - 1)) for a, b in zip(bounds[:-1], bounds[1:]))
+
+
+def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis, segments=None):
+    """(η, Jᵀr, JᵀJ) for the default η without forming J: a time-major scan carries the state
     sensitivities S_k = ∂x_k/∂z [n, N, Z] and adds each interval's time-attention rows
     D_k = (∂u_{k+1}/∂z − ∂u_k/∂z)·w_k [m·N, Z] into JᵀJ and Jᵀr as it goes; the terminal and
-    state-attention blocks are added at the end.
+    state-attention blocks are added at the end. ``segments`` (:func:`causal_segments`, static)
+    splits the scan so that each piece works only on the basis columns already active.
+
+    In a segment of width b the sensitivities hold the columns of the first b basis functions:
+    their gain coefficients [b, m, n], then their feedforward ones [b, m] (the solver's order,
+    restricted); the segment's JᵀJ and Jᵀr are added at those columns.
 
     Why: the generic path stores S for every step ([N, T+1, n, Z], 52 MB at N = 256) and pushes
     Z tangents through the residuals one column at a time; here every operation is an
     element-wise multiply-add over [N, Z] arrays (vectorised) or one [m·N, Z]ᵀ[m·N, Z] product
-    per step (measured 57 vs 137–176 ms at N = 256, Z = 160). Same formulas as
-    :func:`state_sensitivities` and :func:`residual_blocks`; equal to the generic path and to
-    ``jax.jacfwd`` to rounding (tested).
+    per step. Same formulas as :func:`state_sensitivities` and :func:`residual_blocks`; equal to
+    the generic path and to ``jax.jacfwd`` to rounding (tested).
     """
     from .simulate import rk4_step
 
@@ -318,7 +345,9 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis):
     substeps = static["substeps"]
     n_t, m, n = K.shape
     nb, num = basis.shape[1], x0s.shape[0]
-    size = nb * (m * n + m)
+    per_basis = m * n + m
+    size = nb * per_basis
+    segments = ((0, n_t - 1, nb),) if segments is None else segments
     dts = jnp.diff(ts)
     weight_time = jnp.sqrt(arrays["a_t"]) / jnp.sqrt(num * dts)  # [T]
     eye_m = jnp.eye(m, dtype=K.dtype)
@@ -334,37 +363,72 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis):
     step_all = jax.vmap(held_step, in_axes=(0, 0, None, None))
     step_jacobians = jax.vmap(jax.jacfwd(held_step, argnums=(0, 1)), in_axes=(0, 0, None, None))
 
-    def control_sensitivity(k, x, S):
-        """u_k [N, m] and ∂u_k/∂z [m, N, Z] = K_k S_k + ∂u_k/∂z|_x (basis Φ[k] times x or 1)."""
-        phi = basis[k]
+    def columns(gain_part, feedforward_part, width):
+        """[..., b, m, n] and [..., b, m] -> [..., b·m·n + b·m] (gain columns, then feedforward)."""
+        lead = gain_part.shape[:-3]
+        return jnp.concatenate([gain_part.reshape(*lead, width * m * n), feedforward_part.reshape(*lead, width * m)], axis=-1)
+
+    def widen(a, old, new):
+        """Insert zero columns for the basis functions old..new−1 (gain part and feedforward part)."""
+        gain, ff = a[..., : old * m * n], a[..., old * m * n :]
+        pad = [(0, 0)] * (a.ndim - 1)
+        return jnp.concatenate(
+            [jnp.pad(gain, pad + [(0, (new - old) * m * n)]), jnp.pad(ff, pad + [(0, (new - old) * m)])], axis=-1
+        )
+
+    def column_index(width):
+        return np.concatenate([np.arange(width * m * n), nb * m * n + np.arange(width * m)])
+
+    def control_sensitivity(k, x, S, width):
+        """u_k [N, m] and ∂u_k/∂z [m, N, Z'] = K_k S_k + ∂u_k/∂z|_x (basis Φ[k] times x or 1)."""
+        phi = basis[k, :width]
         rows = []
         for a in range(m):
             through_state = sum(K[k, a, j] * S[j] for j in range(n))
             direct_K = phi[None, :, None, None] * eye_m[a][None, None, :, None] * x[:, None, None, :]
-            direct_v = jnp.broadcast_to(phi[:, None] * eye_m[a][None, :], (num, nb, m))
-            rows.append(through_state + jnp.concatenate([direct_K.reshape(num, -1), direct_v.reshape(num, -1)], axis=1))
+            direct_v = jnp.broadcast_to(phi[:, None] * eye_m[a][None, :], (num, width, m))
+            rows.append(through_state + columns(direct_K, direct_v, width))
         return x @ K[k].T + v[k], jnp.stack(rows)
 
-    def body(carry, k):
-        x, S, u, du, jtj, jtr = carry
-        x_next = step_all(x, u, ts[k], dts[k])
-        F, G = step_jacobians(x, u, ts[k], dts[k])  # [N, n, n], [N, n, m]
-        closed_loop = F + jnp.einsum("Nia,aj->Nij", G, K[k])
-        phi = basis[k]
-        direct_K = phi[None, None, :, None, None] * G[:, :, None, :, None] * x[:, None, None, None, :]
-        direct_v = phi[None, None, :, None] * G[:, :, None, :]
-        direct = jnp.concatenate([direct_K.reshape(num, n, -1), direct_v.reshape(num, n, -1)], axis=2)
-        S_next = jnp.stack([sum(closed_loop[:, i, j, None] * S[j] for j in range(n)) for i in range(n)])
-        S_next = S_next + jnp.moveaxis(direct, 1, 0)
-        u_next, du_next = control_sensitivity(k + 1, x_next, S_next)
-        rows = ((du_next - du) * weight_time[k]).reshape(m * num, size)
-        r = (jnp.moveaxis(u_next - u, 1, 0) * weight_time[k]).reshape(m * num)
-        return (x_next, S_next, u_next, du_next, jtj + rows.T @ rows, jtr + rows.T @ r), jnp.sum(r**2)
+    def segment(carry, k_start, k_end, width):
+        zw = width * per_basis
 
-    S0 = jnp.zeros((n, num, size), x0s.dtype)
-    u0, du0 = control_sensitivity(0, x0s, S0)
-    init = (x0s, S0, u0, du0, jnp.zeros((size, size), x0s.dtype), jnp.zeros(size, x0s.dtype))
-    (x_T, S_T, _, _, jtj, jtr), time_squares = jax.lax.scan(body, init, jnp.arange(n_t - 1))
+        def body(inner, k):
+            x, S, u, du, jtj, jtr = inner
+            x_next = step_all(x, u, ts[k], dts[k])
+            F, G = step_jacobians(x, u, ts[k], dts[k])  # [N, n, n], [N, n, m]
+            closed_loop = F + jnp.einsum("Nia,aj->Nij", G, K[k])
+            phi = basis[k, :width]
+            direct_K = phi[None, None, :, None, None] * G[:, :, None, :, None] * x[:, None, None, None, :]
+            direct_v = phi[None, None, :, None] * G[:, :, None, :]
+            direct = jnp.moveaxis(columns(direct_K, direct_v, width), 1, 0)  # [n, N, Z']
+            S_next = jnp.stack([sum(closed_loop[:, i, j, None] * S[j] for j in range(n)) for i in range(n)]) + direct
+            u_next, du_next = control_sensitivity(k + 1, x_next, S_next, width)
+            rows = ((du_next - du) * weight_time[k]).reshape(m * num, zw)
+            r = (jnp.moveaxis(u_next - u, 1, 0) * weight_time[k]).reshape(m * num)
+            return (x_next, S_next, u_next, du_next, jtj + rows.T @ rows, jtr + rows.T @ r), jnp.sum(r**2)
+
+        x, S, u, du, old = carry
+        if width != old:  # newly active columns: zero sensitivity so far
+            S, du = widen(S, old, width), widen(du, old, width)
+        inner = (x, S, u, du, jnp.zeros((zw, zw), x0s.dtype), jnp.zeros(zw, x0s.dtype))
+        (x, S, u, du, jtj, jtr), squares = jax.lax.scan(body, inner, jnp.arange(k_start, k_end))
+        return (x, S, u, du, width), jtj, jtr, jnp.sum(squares)
+
+    first = segments[0][2]
+    S0 = jnp.zeros((n, num, first * per_basis), x0s.dtype)
+    u0, du0 = control_sensitivity(0, x0s, S0, first)
+    carry = (x0s, S0, u0, du0, first)
+    jtj = jnp.zeros((size, size), x0s.dtype)
+    jtr = jnp.zeros(size, x0s.dtype)
+    eta_time = jnp.zeros((), x0s.dtype)
+    for k_start, k_end, width in segments:
+        carry, jtj_seg, jtr_seg, squares = segment(carry, k_start, k_end, width)
+        idx = column_index(width)
+        jtj = jtj.at[np.ix_(idx, idx)].add(jtj_seg)
+        jtr = jtr.at[idx].add(jtr_seg)
+        eta_time = eta_time + squares
+    x_T, S_T = carry[0], widen(carry[1], carry[4], nb)
 
     # terminal block: r = sqrt(γ/N) W^{1/2} (φ(x_T) − φ_f) per particle
     output = static["output"]
@@ -372,27 +436,27 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis):
     r_terminal = (coeff * (jax.vmap(output)(x_T) - arrays["goal"][None]) @ arrays["W_sqrt"]).ravel()
     output_jac = jax.vmap(jax.jacfwd(output))(x_T)  # [N, p, n]
     J_terminal = coeff * jnp.einsum("ipn,niz,pq->iqz", output_jac, S_T, arrays["W_sqrt"]).reshape(-1, size)
-    # state-attention block: r = sqrt(ω_k a_x) K_k, linear in the K coefficients
+    # state-attention block: r = sqrt(ω_k a_x) K_k, linear in the gain coefficients
     state_scale = jnp.sqrt(trapezoid_weights(ts) * arrays["a_x"])
     r_state = (K * state_scale[:, None, None]).ravel()
-    basis_K = jnp.einsum("kb,am,cn->kmnbac", basis, eye_m, jnp.eye(n, dtype=K.dtype)).reshape(n_t * m * n, nb * m * n)
-    J_state = jnp.concatenate(
-        [basis_K * jnp.repeat(state_scale, m * n)[:, None], jnp.zeros((n_t * m * n, nb * m), K.dtype)], axis=1
-    )
+    gain_columns = jnp.einsum("kb,am,cn->kmnbac", basis, eye_m, jnp.eye(n, dtype=K.dtype)) * state_scale[:, None, None, None, None, None]
+    J_state = columns(gain_columns.reshape(n_t * m * n, nb, m, n), jnp.zeros((n_t * m * n, nb, m), K.dtype), nb)
     jtj = jtj + J_terminal.T @ J_terminal + J_state.T @ J_state
     jtr = jtr + J_terminal.T @ r_terminal + J_state.T @ r_state
-    eta = jnp.sum(r_terminal**2) + jnp.sum(r_state**2) + jnp.sum(time_squares)
+    eta = jnp.sum(r_terminal**2) + jnp.sum(r_state**2) + eta_time
     return eta, jtr, jtj
 
 
 def normal_equations(
-    static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array, basis: jax.Array | None = None
+    static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array, basis: jax.Array | None = None,
+    segments: tuple[tuple[int, int, int], ...] | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(η = ‖r‖², Jᵀr [Z], JᵀJ [Z, Z]) of the residuals of η with respect to z (as in
     :func:`state_sensitivities`). The default η takes a fused scan that never forms J
-    (:func:`_fused_normal_equations`); other variants form J by :func:`residual_jacobian`."""
+    (:func:`_fused_normal_equations`, split by ``segments`` from :func:`causal_segments` of the
+    concrete basis, static); other variants form J by :func:`residual_jacobian`."""
     basis = jnp.eye(K.shape[0], dtype=K.dtype) if basis is None else basis
     if _fused_applies(static):
-        return _fused_normal_equations(static, arrays, K, v, x0s, basis)
+        return _fused_normal_equations(static, arrays, K, v, x0s, basis, segments)
     r, J = residual_jacobian(static, arrays, K, v, x0s, basis)
     return jnp.sum(r**2), J.T @ r, J.T @ J

@@ -67,6 +67,7 @@ from ._threads import single_threaded_blas
 from .cost import (
     AttentionTerms,
     attention_terms,
+    causal_segments,
     evaluate,
     evaluate_residuals,
     normal_equations,
@@ -251,14 +252,14 @@ def _residuals_and_jacobian(static_key, shape_key, arrays, z, scale, basis, x0s,
     return r, J * _column_scale(shape_key, scale)[None, :]
 
 
-@partial(jax.jit, static_argnames=("static_key", "shape_key", "reference"))
-def _normal_equations_jit(static_key, shape_key, arrays, z, scale, basis, x0s, reference=False):
+@partial(jax.jit, static_argnames=("static_key", "shape_key", "reference", "segments"))
+def _normal_equations_jit(static_key, shape_key, arrays, z, scale, basis, x0s, reference=False, segments=None):
     """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z (``reference``: J by ``jax.jacfwd``)."""
     if reference:
         r, J = _residuals_and_jacobian(static_key, shape_key, arrays, z, scale, basis, x0s, True)
         return jnp.sum(r**2), J.T @ r, J.T @ J
     K, v = _unpack(shape_key, z, scale, basis)
-    eta, jtr, jtj = normal_equations(dict(static_key), arrays, K, v, x0s, basis)
+    eta, jtr, jtj = normal_equations(dict(static_key), arrays, K, v, x0s, basis, segments)
     col = _column_scale(shape_key, scale)
     return eta, jtr * col, jtj * col[:, None] * col[None, :]
 
@@ -293,6 +294,7 @@ class _Objective:
         self.static_key = tuple(static.items())
         T1 = int(problem.ts.shape[0])
         self.basis = jnp.eye(T1) if basis is None else jnp.asarray(basis, jnp.float64)
+        self.segments = causal_segments(np.eye(T1) if basis is None else basis)
         self.shape_key = (T1, problem.control_dim, problem.state_dim, int(self.basis.shape[1]))
         self.x0s = problem.particles
         self.scale = jnp.asarray(scale, jnp.float64)
@@ -324,7 +326,7 @@ class _Objective:
     def normal_equations(self, z, *, reference: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
         """(η, Jᵀr = ½∇η [Z], JᵀJ [Z, Z]) at z (``reference``: J by plain ``jax.jacfwd``)."""
         self.evaluations += 1
-        total, jtr, jtj = _normal_equations_jit(*self._args(z), reference)
+        total, jtr, jtj = _normal_equations_jit(*self._args(z), reference, self.segments)
         return float(total), np.asarray(jtr), np.asarray(jtj)
 
     def residuals_and_jacobian(self, z, *, reference: bool = False) -> tuple[np.ndarray, np.ndarray]:
