@@ -28,6 +28,7 @@ Everything here is a pure JAX function, differentiable with respect to K and v.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
@@ -185,12 +186,17 @@ def evaluate(static: dict, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Ar
     return _terms_from_states(static, arrays, K, v, result.states), result.states
 
 
+@partial(jax.jit, static_argnums=0)
+def _terms_jit(static_key: tuple, arrays: dict, K: jax.Array, v: jax.Array, x0s: jax.Array) -> AttentionTerms:
+    return evaluate(dict(static_key), arrays, K, v, x0s)[0]
+
+
 def attention_terms(problem: Any, law: AffineLaw, x0s: jax.Array | None = None) -> AttentionTerms:
-    """The terms of η for ``law`` on ``problem`` (particles: ``problem.particles`` by default)."""
+    """The terms of η for ``law`` on ``problem`` (particles: ``problem.particles`` by default).
+    Compiled once per static configuration (as the solver's objective)."""
     static, arrays = problem_parts(problem)
     x0s = problem.particles if x0s is None else x0s
-    terms, _ = evaluate(static, arrays, law.K, law.v, x0s)
-    return terms
+    return _terms_jit(tuple(static.items()), arrays, law.K, law.v, x0s)
 
 
 def grid_oscillation(values: jax.Array) -> jax.Array:

@@ -294,6 +294,7 @@ class _Objective:
         self.static_key = tuple(static.items())
         T1 = int(problem.ts.shape[0])
         self.basis = jnp.eye(T1) if basis is None else jnp.asarray(basis, jnp.float64)
+        self._pinv = None
         self.segments = causal_segments(np.eye(T1) if basis is None else basis)
         self.shape_key = (T1, problem.control_dim, problem.state_dim, int(self.basis.shape[1]))
         self.x0s = problem.particles
@@ -302,7 +303,9 @@ class _Objective:
 
     def pack(self, K: jax.Array, v: jax.Array) -> jax.Array:
         """Coefficients of (K, v): exact on the grid basis, least squares on a spline basis."""
-        pinv = jnp.linalg.pinv(self.basis)
+        if self._pinv is None:
+            self._pinv = jnp.asarray(np.linalg.pinv(np.asarray(self.basis)))
+        pinv = self._pinv
         C_K = jnp.einsum("bk,kmn->bmn", pinv, K)
         C_v = pinv @ v
         return jnp.concatenate([(C_K * self.scale[None, None, :]).ravel(), C_v.ravel()])
