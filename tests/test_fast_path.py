@@ -121,3 +121,23 @@ def test_warm_start_errors_name_what_is_wrong(arm_setup, fast_solution):
     assert paper.model is None
     with pytest.raises(ma.InputValueError, match="carries no Gauss-Newton model"):
         ma.solve(problem, fast_solution.law, warm_start=paper)
+
+
+def test_causal_segments_cover_every_step_and_every_column_that_has_acted():
+    from minattention.cost import causal_segments
+
+    basis = spline_basis_matrix(np.linspace(0.0, 0.5, 41), 16)
+    segments = causal_segments(basis, 4)
+    assert segments[0][0] == 0 and segments[-1][1] == 40
+    assert all(a[1] == b[0] for a, b in zip(segments, segments[1:]))  # contiguous
+    for k_start, k_end, width in segments:
+        # every column non-zero in a row the segment touches (rows ≤ k_end) is inside the width
+        touched = np.abs(basis[: k_end + 1]).sum(axis=0) > 0
+        assert not touched[width:].any() and width <= 16
+    assert [w for *_, w in segments] == sorted(w for *_, w in segments)
+    assert segments[0][2] < 16  # the early steps skip the late basis functions
+    # a basis whose columns are not ordered in time: the width is the last active column + 1
+    shuffled = np.eye(5)[:, [0, 4, 1, 2, 3]]
+    assert causal_segments(shuffled, 1) == ((0, 4, 5),)
+    # step 0 touches rows 0-1: columns 0 and 2 (column 1 starts at row 4) → width 3, then 4, 5, 5
+    assert causal_segments(shuffled, 4) == ((0, 1, 3), (1, 2, 4), (2, 3, 5), (3, 4, 5))
