@@ -112,3 +112,26 @@ def test_validation_is_remembered_per_system_and_failures_are_not():
     for _ in range(2):
         with pytest.raises(ValueError, match="must return shape"):
             rollout(Bad(), law, np.ones((3, 2)))
+
+
+def test_subclass_overriding_dynamics_takes_the_generic_path(rng):
+    """A user's TwoLinkArm subclass with other dynamics must not be integrated with the parent's
+    _dynamics_components."""
+
+    class Damped(TwoLinkArm):
+        def __hash__(self):
+            return hash(("Damped", self.params))
+
+        def __eq__(self, other):
+            return type(other) is Damped and other.params == self.params
+
+        def dynamics(self, x, u, t=0.0):
+            return super().dynamics(x, u, t) - jnp.concatenate([jnp.zeros(2), 3.0 * x[2:]])
+
+    arm, damped = TwoLinkArm(), Damped()
+    assert not _has_components(damped) and _has_components(arm)
+    law, x0s = arm_case(rng, T=6, N=4)
+    got = rollout(damped, law, x0s).states
+    want = jax.jit(_rollout_vmap, static_argnums=(0, 3, 4))(damped, law, x0s, 1, False).states
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert np.max(np.abs(np.asarray(got) - np.asarray(rollout(arm, law, x0s).states))) > 1e-3

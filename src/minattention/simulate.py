@@ -130,7 +130,18 @@ def _rollout_vmap(system, law, x0s, substeps, with_log_density):
 
 
 def _has_components(system) -> bool:
-    return callable(getattr(system, "_dynamics_components", None))
+    """Whether ``system`` offers ``_dynamics_components`` *for its own* ``dynamics``: a subclass
+    that overrides ``dynamics`` (but not ``_dynamics_components``) takes the generic path, so
+    its own dynamics are the ones integrated."""
+    if not callable(getattr(system, "_dynamics_components", None)):
+        return False
+    if "dynamics" in getattr(system, "__dict__", {}):  # set on the instance
+        return False
+
+    def owner(name):
+        return next((c for c in type(system).__mro__ if name in vars(c)), None)
+
+    return owner("dynamics") is owner("_dynamics_components")
 
 
 def _rk4_components(f, x, u, t, dt):
@@ -178,6 +189,8 @@ def _log_abs_det_components(cols):
 
 
 def _rollout_components(system, law, x0s, substeps, with_log_density):
+    """:func:`rollout` (no checks) on the structure-of-arrays path: x0s [N, n] → states
+    [N, T+1, n], controls [N, T, m], log-density change [N, T+1] or None, as _rollout_vmap."""
     ts, K, v = law.ts, law.K, law.v
     n, m = K.shape[2], K.shape[1]
     f = system._dynamics_components
@@ -194,7 +207,7 @@ def _rollout_components(system, law, x0s, substeps, with_log_density):
         flow = lambda y: _step_components(f, y, feedback(y, gain, ff), t, dt, substeps)
         if with_log_density:
             # columns of ∂S/∂x_k (with the feedback through u = K x_k + v): one jvp per basis
-            # direction; XLA merges the identical primal computations.
+            # direction (each also carries the primal; they are identical computations).
             zeros, ones = jnp.zeros_like(x[0]), jnp.ones_like(x[0])
             cols = []
             for j in range(n):
