@@ -7,10 +7,16 @@ the median of the timed calls, all after ``block_until_ready``). A plain Python 
 per particle and step, the same arithmetic as ``TwoLinkArm.dynamics``; its states are checked
 against the library's) on 20 particles gives the speed-up ratio, measured in the same run.
 
-A diagnostic section measures what limits the speed: the cost of one float64 ``sin`` in XLA
-(a scalar libm call per element) against a vectorisable polynomial ``sin``/``cos`` and a plain
-multiply-add, and the rollout speed of the same arm with polynomial trigonometry (same results
-to rounding), which the library's arm does not use.
+"Before" is measured in the same run: the arm written with ``jnp.sin``/``jnp.cos`` (scalar libm
+calls on XLA's CPU backend) on the generic vmap-of-scan rollout, i.e. the implementation before
+the fast path; the library's arm uses ``minattention._fastmath.sincos`` and the
+structure-of-arrays rollout (``simulate._rollout_components``).
+
+A diagnostic section measures what limits the speed: the cost per element of float64 libm
+``sin``/``cos``, of the library's vectorisable ``sincos`` and of a plain multiply-add; the cost
+of one arm dynamics evaluation on [N] arrays (4 per particle-step); the rollout kernel without
+the Python front end; the three paths (jnp trig + generic, fast trig + generic, fast trig +
+structure-of-arrays); and the layout variants of the generic path.
 
 Run: ``.venv/bin/python benchmarks/rollout.py [--quick] [--max-n N]``.
 Writes ``benchmarks/results/rollout.json``.
@@ -29,6 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
+from minattention._fastmath import sincos
+from minattention.simulate import _rollout
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run_all import loadavg  # noqa: E402
@@ -120,8 +128,8 @@ def reps_policy(quick: bool):
 
 
 def layout_variants(system, law, x0s):
-    """The same sampled-data rollout (no log density) in three layouts, compiled separately:
-    the library's scan-inside-vmap, vmap-inside-scan with particle-major [N, n] carry, and
+    """The generic path's sampled-data rollout (no log density) in two more layouts, compiled
+    separately (the generic path itself is scan-inside-vmap): vmap-inside-scan with particle-major [N, n] carry, and
     vmap-inside-scan with a state-major [n, N] carry. Outputs in the library's layout."""
     from minattention.simulate import step
 
@@ -194,73 +202,64 @@ def numpy_rollout(p: ma.ArmParams, ts: np.ndarray, K: np.ndarray, v: np.ndarray,
 
 
 # ---------------------------------------------------------------------------------------------
-# diagnostic: the same arm with vectorisable polynomial trigonometry (fdlibm kernels)
-
-_PIO2 = (1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624871116645580e-21)
-_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
-      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
-_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
-      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
+# the implementation before the fast path, for the before/after ratio of the same run
 
 
-def poly_sincos(x):
-    """sin x, cos x from Cody–Waite reduction and fdlibm's kernels: plain arithmetic that XLA
-    vectorises (accurate to about 1 ulp for |x| ≲ 1e5; a diagnostic, not library code)."""
-    k = jnp.round(x * (2.0 / np.pi))
-    r = ((x - k * _PIO2[0]) - k * _PIO2[1]) - k * _PIO2[2]
-    z = r * r
-    ps = _S[5]
-    for c in _S[4::-1]:
-        ps = ps * z + c
-    s = r + r * z * ps
-    pc = _C[5]
-    for c in _C[4::-1]:
-        pc = pc * z + c
-    c = 1.0 - 0.5 * z + z * z * pc
-    q = k - 4.0 * jnp.floor(0.25 * k)
-    sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
-    cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
-    return sin, cos
+class JnpTrigArm(ma.TwoLinkArm):
+    """The arm as it was: jnp.sin/cos (libm), sin(q1 + q2) evaluated directly, and no
+    ``_dynamics_components``, so rollout takes the generic vmap-of-scan path."""
 
-
-class PolyTrigArm(ma.TwoLinkArm):
-    """TwoLinkArm.dynamics with polynomial sin/cos, sin(q1+q2) by the addition formula and the
-    gravity terms left out when g = 0 (the parameters are static)."""
+    _dynamics_components = None
 
     def __hash__(self):
-        return hash(("PolyTrigArm", self.params))
+        return hash(("JnpTrigArm", self.params))
 
     def __eq__(self, other):
-        return type(other) is PolyTrigArm and other.params == self.params
+        return type(other) is JnpTrigArm and other.params == self.params
 
     def dynamics(self, x, u, t=0.0):
         p = self.params
-        q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
-        s2, c2 = poly_sincos(q2)
+        q, dq = x[:2], x[2:]
         h = p.M2 * p.L1 * p.S2
-        (b11, b12), (b21, b22) = p.viscosity
+        c2, s2, s12 = jnp.cos(q[1]), jnp.sin(q[1]), jnp.sin(q[0] + q[1])
         m11 = p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2
         m12 = p.I2 + h * c2
-        b1 = -h * (2.0 * dq1 + dq2) * dq2 * s2 + b11 * dq1 + b12 * dq2
-        b2 = h * dq1**2 * s2 + b22 * dq2 + b21 * dq1
-        if p.gravity != 0.0:
-            s1, c1 = poly_sincos(q1)
-            s12 = s1 * c2 + c1 * s2
-            b1 = b1 + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * s1 + p.M2 * p.S2 * s12)
-            b2 = b2 + p.gravity * p.M2 * p.S2 * s12
+        (b11, b12), (b21, b22) = p.viscosity
+        b1 = (-h * (2.0 * dq[0] + dq[1]) * dq[1] * s2 + b11 * dq[0] + b12 * dq[1]
+              + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q[0]) + p.M2 * p.S2 * s12))
+        b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
         r1, r2 = u[0] - b1, u[1] - b2
         det = m11 * p.I2 - m12 * m12
-        return jnp.stack([dq1, dq2, (p.I2 * r1 - m12 * r2) / det, (-m12 * r1 + m11 * r2) / det])
+        return jnp.stack([dq[0], dq[1], (p.I2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
 
 
-def elementwise_costs(n: int = 2_000_000) -> dict:
-    """CPU nanoseconds per element of a few float64 kernels (median of 5)."""
-    x = jnp.asarray(np.random.default_rng(0).uniform(-3.0, 3.0, n))
+class GenericPathArm(ma.TwoLinkArm):
+    """The library's arm (fast trigonometry) on the generic vmap-of-scan path: a subclass that
+    overrides ``dynamics`` does not take the structure-of-arrays path."""
+
+    def dynamics(self, x, u, t=0.0):
+        return super().dynamics(x, u, t)
+
+    def __hash__(self):
+        return hash(("GenericPathArm", self.params))
+
+    def __eq__(self, other):
+        return type(other) is GenericPathArm and other.params == self.params
+
+
+def elementwise_costs(arm, n: int = 2_000_000) -> dict:
+    """Wall and CPU nanoseconds per element of a few float64 kernels (median of 5), and of one
+    arm dynamics evaluation on [n] arrays (the structure-of-arrays rollout does 4 per step)."""
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.uniform(-3.0, 3.0, n))
+    state = tuple(jnp.asarray(rng.uniform(-1.0, 1.0, n)) for _ in range(4))
+    control = tuple(jnp.asarray(rng.uniform(-1.0, 1.0, n)) for _ in range(2))
     kernels = {
         "multiply_add": lambda x: x * 1.0001 + 0.5,
         "xla_sin": jnp.sin,
         "xla_cos": jnp.cos,
-        "poly_sincos (both)": lambda x: poly_sincos(x)[0] + poly_sincos(x)[1],
+        "fastmath_sincos (both)": lambda x: sum(sincos(x)),
+        "arm_dynamics_components (one evaluation)": lambda x: arm._dynamics_components(state, control),
     }
     out = {}
     for name, fn in kernels.items():
@@ -273,8 +272,11 @@ def elementwise_costs(n: int = 2_000_000) -> dict:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         out[name] = {"wall_ns": 1e9 * float(np.median(wall)) / n, "cpu_ns": 1e9 * float(np.median(cpu)) / n}
-    s, c = jax.jit(poly_sincos)(x)
-    out["poly_sincos_max_abs_error_vs_xla"] = float(max(jnp.max(jnp.abs(s - jnp.sin(x))), jnp.max(jnp.abs(c - jnp.cos(x)))))
+    s, c = jax.jit(sincos)(x)
+    xn = np.asarray(x)
+    out["fastmath_sincos_max_ulp_error_vs_numpy"] = float(max(
+        np.max(np.abs(np.asarray(s) - np.sin(xn)) / np.spacing(np.abs(np.sin(xn)))),
+        np.max(np.abs(np.asarray(c) - np.cos(xn)) / np.spacing(np.abs(np.cos(xn))))))
     return out
 
 
@@ -335,14 +337,17 @@ def main() -> None:
     print(f"python loop: N={n_py}: {py_run:.3f} s, {py_rate:.3g} particle-steps/s "
           f"(max |Δx| vs rollout {py_agree:.1e})")
 
-    # --- the library
+    # --- the library, and the implementation before the fast path (JnpTrigArm), same run
+    before_arm = JnpTrigArm(arm.params)
     print(f"{'N':>8} {'log-density':>11} {'compile s':>10} {'run s':>9} {'steps/s':>10} "
-          f"{'per cpu-s':>10} {'x python':>9}")
+          f"{'per cpu-s':>10} {'x python':>9} {'before':>10} {'x before':>9}")
     for n in sizes:
         x0s = particles(n)
         for with_ld in (False, True):
             stats = timed(lambda: ma.rollout(arm, law, x0s, with_log_density=with_ld), reps_for)
+            before = timed(lambda: ma.rollout(before_arm, law, x0s, with_log_density=with_ld), reps_for)
             rate = n * INTERVALS / stats["run_s"]
+            before_rate = n * INTERVALS / before["run_s"]
             entry = {
                 "N": n,
                 "with_log_density": with_ld,
@@ -350,41 +355,61 @@ def main() -> None:
                 "particle_steps_per_s": rate,
                 "particle_steps_per_cpu_s": n * INTERVALS / stats["cpu_s"],
                 "ratio_vs_python_loop": rate / py_rate,
+                "before": {**before, "particle_steps_per_s": before_rate,
+                           "particle_steps_per_cpu_s": n * INTERVALS / before["cpu_s"],
+                           "ratio_vs_python_loop": before_rate / py_rate},
+                "ratio_vs_before": rate / before_rate,
+                "loadavg": loadavg(),
             }
             record["rollout"].append(entry)
             pcs = entry["particle_steps_per_cpu_s"]
             print(f"{n:>8} {str(with_ld):>11} {stats['compile_s']:>10.2f} {stats['run_s']:>9.4f} "
-                  f"{rate:>10.3g} {pcs:>10.3g} {rate / py_rate:>9.0f}",
-                  flush=True)
+                  f"{rate:>10.3g} {pcs:>10.3g} {rate / py_rate:>9.0f} {before_rate:>10.3g} "
+                  f"{rate / before_rate:>9.2f}  load {entry['loadavg']}", flush=True)
         del x0s
 
     # --- what limits it
     print("diagnostics:")
-    diag: dict = {"elementwise_ns_per_element": elementwise_costs()}
+    diag: dict = {"elementwise_ns_per_element": elementwise_costs(arm)}
     for name, v in diag["elementwise_ns_per_element"].items():
         print(f"  {name}: {v}")
     n_diag = min(10**5, max_n)
     x0s = particles(n_diag)
-    poly = PolyTrigArm(arm.params)
-    ref = ma.rollout(arm, law, x0s[:256], with_log_density=True)
-    alt = ma.rollout(poly, law, x0s[:256], with_log_density=True)
-    diag["poly_trig_arm_max_abs_state_diff"] = float(jnp.max(jnp.abs(ref.states - alt.states)))
-    diag["poly_trig_arm_max_abs_log_density_diff"] = float(
-        jnp.max(jnp.abs(ref.log_density_change - alt.log_density_change))
+    ref = ma.rollout(before_arm, law, x0s[:256], with_log_density=True)
+    new = ma.rollout(arm, law, x0s[:256], with_log_density=True)
+    diag["max_abs_state_diff_vs_before"] = float(jnp.max(jnp.abs(ref.states - new.states)))
+    diag["max_abs_log_density_diff_vs_before"] = float(
+        jnp.max(jnp.abs(ref.log_density_change - new.log_density_change))
     )
-    diag["poly_trig_arm"] = []
+    diag["paths"] = []
+    paths = (("jnp trig, generic vmap-of-scan (before)", before_arm),
+             ("fast trig, generic vmap-of-scan", GenericPathArm(arm.params)),
+             ("fast trig, structure-of-arrays (library)", arm))
     for with_ld in (False, True):
-        for label, system in (("TwoLinkArm", arm), ("PolyTrigArm", poly)):
+        for label, system in paths:
             stats = timed(lambda: ma.rollout(system, law, x0s, with_log_density=with_ld), reps_for)
-            e = {"system": label, "N": n_diag, "with_log_density": with_ld, **stats,
+            e = {"path": label, "N": n_diag, "with_log_density": with_ld, **stats,
                  "particle_steps_per_s": n_diag * INTERVALS / stats["run_s"],
                  "particle_steps_per_cpu_s": n_diag * INTERVALS / stats["cpu_s"]}
-            diag["poly_trig_arm"].append(e)
-            print(f"  {label:12s} N={n_diag} log-density={with_ld}: {e['particle_steps_per_s']:.3g} particle-steps/s")
+            diag["paths"].append(e)
+            print(f"  {label:42s} N={n_diag} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "
+                  f"particle-steps/s ({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
+    # the compiled kernel alone (no argument checks), at every N: Python front-end overhead
+    diag["kernel_only"] = []
+    for n in sizes:
+        xk = particles(n)
+        for with_ld in (False, True):
+            stats = timed(lambda: _rollout(arm, law, xk, 1, with_ld), reps_for)
+            e = {"N": n, "with_log_density": with_ld, **stats,
+                 "particle_steps_per_s": n * INTERVALS / stats["run_s"],
+                 "particle_steps_per_cpu_s": n * INTERVALS / stats["cpu_s"]}
+            diag["kernel_only"].append(e)
+            print(f"  kernel only N={n} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "
+                  f"particle-steps/s ({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
     diag["layouts"] = []
     lib = lambda: ma.rollout(arm, law, x0s)
     ref_states = np.asarray(lib().states)
-    variants = {"library_scan_inside_vmap": lib}
+    variants = {"library_structure_of_arrays": lib}
     for name, fn in layout_variants(arm, law, x0s).items():
         assert np.max(np.abs(np.asarray(fn(x0s)[0]) - ref_states)) < 1e-12, name
         variants[name] = lambda fn=fn: fn(x0s)
