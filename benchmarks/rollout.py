@@ -205,32 +205,7 @@ def numpy_rollout(p: ma.ArmParams, ts: np.ndarray, K: np.ndarray, v: np.ndarray,
 # the implementation before the fast path, for the before/after ratio of the same run
 
 
-class JnpTrigArm(ma.TwoLinkArm):
-    """The arm as it was: jnp.sin/cos (libm), sin(q1 + q2) evaluated directly, and no
-    ``_dynamics_components``, so rollout takes the generic vmap-of-scan path."""
-
-    _dynamics_components = None
-
-    def __hash__(self):
-        return hash(("JnpTrigArm", self.params))
-
-    def __eq__(self, other):
-        return type(other) is JnpTrigArm and other.params == self.params
-
-    def dynamics(self, x, u, t=0.0):
-        p = self.params
-        q, dq = x[:2], x[2:]
-        h = p.M2 * p.L1 * p.S2
-        c2, s2, s12 = jnp.cos(q[1]), jnp.sin(q[1]), jnp.sin(q[0] + q[1])
-        m11 = p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2
-        m12 = p.I2 + h * c2
-        (b11, b12), (b21, b22) = p.viscosity
-        b1 = (-h * (2.0 * dq[0] + dq[1]) * dq[1] * s2 + b11 * dq[0] + b12 * dq[1]
-              + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q[0]) + p.M2 * p.S2 * s12))
-        b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
-        r1, r2 = u[0] - b1, u[1] - b2
-        det = m11 * p.I2 - m12 * m12
-        return jnp.stack([dq[0], dq[1], (p.I2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+from minattention.systems._arm import LibmTrigArm as JnpTrigArm  # noqa: E402  (the arm before the fast path)
 
 
 class GenericPathArm(ma.TwoLinkArm):

@@ -10,8 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from minattention import ArmParams, TwoLinkArm
+from minattention import TwoLinkArm
 from minattention._fastmath import cos, sin, sincos
+from minattention.systems._arm import libm_trig_dynamics
 
 ULP_BOUND = 2.0  # the accuracy stated in minattention._fastmath's docstring, |x| <= 1e5
 
@@ -87,21 +88,7 @@ def test_sincos_derivatives_of_all_orders():
 # trigonometry), against TwoLinkArm.dynamics, mass_matrix and bias and their derivatives.
 
 
-def reference_dynamics(p: ArmParams, x, u):
-    q, dq = x[:2], x[2:]
-    h = p.M2 * p.L1 * p.S2
-    c2, s2, s12 = jnp.cos(q[1]), jnp.sin(q[1]), jnp.sin(q[0] + q[1])
-    m11 = p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2
-    m12 = p.I2 + h * c2
-    (b11, b12), (b21, b22) = p.viscosity
-    b1 = (
-        -h * (2.0 * dq[0] + dq[1]) * dq[1] * s2 + b11 * dq[0] + b12 * dq[1]
-        + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q[0]) + p.M2 * p.S2 * s12)
-    )
-    b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
-    r1, r2 = u[0] - b1, u[1] - b2
-    det = m11 * p.I2 - m12**2
-    return jnp.stack([dq[0], dq[1], (p.I2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+reference_dynamics = libm_trig_dynamics  # the paper's formulas with jnp.sin/cos
 
 
 @pytest.mark.parametrize("gravity", [0.0, 9.81])

@@ -8,25 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_fastmath import reference_dynamics
 
 from minattention import AffineLaw, TwoLinkArm, rollout
+from minattention.systems._arm import LibmTrigArm
 from minattention.simulate import _has_components, _log_abs_det_components, _rollout_components, _rollout_vmap
 
 
-class JnpTrigArm(TwoLinkArm):
-    """The arm before the fast path: jnp.sin/cos dynamics, generic rollout only."""
-
-    _dynamics_components = None
-
-    def __hash__(self):
-        return hash(("JnpTrigArm", self.params))
-
-    def __eq__(self, other):
-        return type(other) is JnpTrigArm and other.params == self.params
-
-    def dynamics(self, x, u, t=0.0):
-        return reference_dynamics(self.params, x, u)
+JnpTrigArm = LibmTrigArm  # the arm before the fast path: jnp.sin/cos dynamics, generic rollout only
 
 
 def arm_case(rng, T=15, N=37):

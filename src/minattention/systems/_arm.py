@@ -222,3 +222,44 @@ class TwoLinkArm:
         )
         dq = np.linalg.solve(J, np.array([dX, dY]))
         return np.array([q1, q2, dq[0], dq[1]])
+
+
+def libm_trig_dynamics(params: ArmParams, x: jax.Array, u: jax.Array) -> jax.Array:
+    """ẋ [4] of the arm written straight from the formulas above with XLA's ``jnp.sin``/``cos``
+    (scalar libm calls on CPU) and sin(q1 + q2) evaluated directly: the implementation before
+    the vectorisable trigonometry of :mod:`minattention._fastmath`. Kept as an independent
+    reference for tests and for the before/after ratio of ``benchmarks/rollout.py``; on a GPU,
+    where ``jnp.sin`` is vectorised, it is also a fair alternative."""
+    p = params
+    q, dq = x[:2], x[2:]
+    h = p.M2 * p.L1 * p.S2
+    c2, s2, s12 = jnp.cos(q[1]), jnp.sin(q[1]), jnp.sin(q[0] + q[1])
+    m11 = p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2
+    m12 = p.I2 + h * c2
+    (b11, b12), (b21, b22) = p.viscosity
+    b1 = (
+        -h * (2.0 * dq[0] + dq[1]) * dq[1] * s2 + b11 * dq[0] + b12 * dq[1]
+        + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q[0]) + p.M2 * p.S2 * s12)
+    )
+    b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
+    r1, r2 = u[0] - b1, u[1] - b2
+    det = m11 * p.I2 - m12**2
+    return jnp.stack([dq[0], dq[1], (p.I2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+
+
+class LibmTrigArm(TwoLinkArm):
+    """:class:`TwoLinkArm` with :func:`libm_trig_dynamics` and no structure-of-arrays components,
+    so :func:`~minattention.rollout` takes the generic vmap-of-scan path (the arm before the fast
+    path; a reference for tests and benchmarks)."""
+
+    _dynamics_components = None
+
+    def __hash__(self) -> int:
+        return hash(("LibmTrigArm", self.params))
+
+    def __eq__(self, other) -> bool:
+        return type(other) is LibmTrigArm and other.params == self.params
+
+    def dynamics(self, x, u, t=0.0):
+        return libm_trig_dynamics(self.params, x, u)
+
