@@ -7,14 +7,21 @@ attention variant, particles) and a starting :class:`~minattention.AffineLaw` (u
 Methods (``solve(problem, law, method=...)``):
 
 ``"gradient"`` (default)
-    The exact gradient of the discretised η (:mod:`minattention.cost`) with respect to every
-    grid value of K [T+1, m, n] and v [T+1, m], by reverse-mode autodiff through the particle
-    rollouts (the discrete adjoint of the Liouville equation). Optimiser ``"lbfgs"`` (default:
-    a limited-memory BFGS direction with a backtracking Armijo line search) or ``"descent"``
-    (steepest descent with the paper's line search: ε ← ε/2 until η decreases, next ε ← 1.5ε).
-    With ``rescale=True`` the gain columns are scaled by the RMS of each state along the initial
-    trajectories, so that all variables act on u in the same units (N·m); the problem is badly
-    conditioned without it.
+    Exact derivatives of the discretised η (:mod:`minattention.cost`, a sum of squares) with
+    respect to the law's parameters z: by default 16 clamped cubic B-spline coefficients per
+    entry of K(t) [m, n] and v(t) [m] (``spline_basis``), or every grid value. Optimisers:
+
+    - ``"gauss_newton"`` (default): Levenberg–Marquardt with the exact Gauss–Newton matrix JᵀJ
+      (:func:`minattention.cost.normal_equations`: a fused scan of the state sensitivities for
+      the default η; ``jacobian="autodiff"`` builds J by ``jax.jacfwd`` instead, the reference),
+      optionally warm-started from a previous solve's :class:`GaussNewtonModel`;
+    - ``"lbfgs"``: limited-memory BFGS on the reverse-mode gradient (the discrete adjoint of the
+      Liouville equation) with a backtracking Armijo line search;
+    - ``"descent"``: steepest descent with the paper's line search (ε ← ε/2 until η decreases,
+      next ε ← 1.5ε).
+
+    With ``rescale=True`` (L-BFGS, descent) the gain columns are scaled by the RMS of each state
+    along the initial trajectories, so that all variables act on u in the same units (N·m).
 
 ``"paper"``
     Algorithm 1 as printed. Along the nominal trajectory from the centre of ρ0:
