@@ -1,0 +1,67 @@
+"""Re-plan a minimum attention law while the goal moves (warm re-solves).
+
+    .venv/bin/python examples/replan.py [--particles 64] [--steps 10] [--step-cm 1.0]
+
+Solves Experiment 1 once, then moves the goal ``--steps`` times by ``--step-cm`` along X and
+re-solves each time from the previous law and its Gauss–Newton model
+(``solve(..., warm_start=previous)``), printing the time of each re-plan, its iterations and the
+hand error of the new law. The first re-plan also compiles the reverse-mode gradient that warm
+starts use (~2 s; a cold Gauss–Newton solve never needs it); later ones compile nothing (the
+objective is compiled once per configuration). The model of each solution is prepared right
+after it is found, as a controller would do while the arm moves, and timed apart.
+
+Measured (2-core CPU, N = 64): re-plans of 42–50 ms (3 iterations), one of 82 ms (5), hand
+error 1.35–1.40 mm; model preparation 17–22 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax.numpy as jnp
+import numpy as np
+
+import minattention as ma
+
+X_INIT = np.zeros(4)
+GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--particles", type=int, default=64, help="64: the re-planning count the README recommends")
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--step-cm", type=float, default=1.0)
+    args = parser.parse_args()
+
+    arm = ma.TwoLinkArm()
+    init = ma.initial_law(arm, X_INIT, GOAL)
+    problem = ma.AttentionProblem(arm, init.law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
+                                  num_particles=args.particles, seed=0)
+    start = time.perf_counter()
+    solution = ma.solve(problem, init.law)
+    print(f"first solve: {solution.iterations} iterations, eta {solution.eta:.1f}, "
+          f"{time.perf_counter() - start:.1f} s (compilation included)")
+
+    def hand_error_mm(law, goal):
+        end = ma.rollout(arm, law, jnp.asarray(X_INIT)).states[0, -1]
+        return 1e3 * float(np.linalg.norm(np.asarray(arm.end_effector(end))[:2] - goal[:2]))
+
+    goal = GOAL.copy()
+    for step in range(1, args.steps + 1):
+        t0 = time.perf_counter()
+        solution.model.prepare()  # JᵀJ at the current law: ahead of time, before the goal moves
+        prepare_ms = 1e3 * (time.perf_counter() - t0)
+        goal = goal + np.array([args.step_cm / 100.0, 0.0, 0.0, 0.0])
+        moved = problem.replace(goal=goal)
+        t0 = time.perf_counter()
+        solution = ma.solve(moved, solution.law, warm_start=solution)
+        replan_ms = 1e3 * (time.perf_counter() - t0)
+        print(f"goal X = {goal[0]:+.3f} m: re-plan {replan_ms:6.1f} ms (model prepared in {prepare_ms:5.1f} ms), "
+              f"{solution.iterations} iterations, converged {solution.converged}, eta {solution.eta:8.1f}, "
+              f"hand error {hand_error_mm(solution.law, goal):.2f} mm")
+
+
+if __name__ == "__main__":
+    main()
