@@ -5,13 +5,13 @@
 Solves Experiment 1 once, then moves the goal ``--steps`` times by ``--step-cm`` along X and
 re-solves each time from the previous law and its Gauss–Newton model
 (``solve(..., warm_start=previous)``), printing the time of each re-plan, its iterations and the
-hand error of the new law. The first re-plan also compiles the reverse-mode gradient that warm
-starts use (~2 s; a cold Gauss–Newton solve never needs it); later ones compile nothing (the
-objective is compiled once per configuration). The model of each solution is prepared right
-after it is found, as a controller would do while the arm moves, and timed apart.
+hand error of the new law. The model of each solution is prepared right after it is found, as a
+controller would do while the arm moves, and timed apart; the first preparation also compiles
+the reverse-mode gradient that warm starts use (~2 s, once per configuration), so no re-plan
+compiles anything.
 
-Measured (2-core CPU, N = 64): re-plans of 42–50 ms (3 iterations), one of 82 ms (5), hand
-error 1.35–1.40 mm; model preparation 17–22 ms.
+Measured (2-core CPU, N = 64): every re-plan 42–53 ms (3 iterations) but one of 79 ms (5
+iterations), hand error 1.35–1.40 mm; model preparation 19–21 ms (the first 2.3 s: compilation).
 """
 
 from __future__ import annotations

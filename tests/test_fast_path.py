@@ -141,3 +141,27 @@ def test_causal_segments_cover_every_step_and_every_column_that_has_acted():
     assert causal_segments(shuffled, 1) == ((0, 4, 5),)
     # step 0 touches rows 0-1: columns 0 and 2 (column 1 starts at row 4) → width 3, then 4, 5, 5
     assert causal_segments(shuffled, 4) == ((0, 1, 3), (1, 2, 4), (2, 3, 5), (3, 4, 5))
+
+
+def test_a_prepared_model_leaves_nothing_to_compile_for_the_re_solve(arm_setup):
+    import jax
+
+    _, init, problem = arm_setup
+    problem = problem.replace(num_particles=12)  # shapes no other test compiled
+    solution = ma.solve(problem, init.law, max_iterations=3)
+    solution.model.prepare()
+    moved = problem.replace(goal=GOAL + SHIFT)
+    moved.particles
+    compiles = []
+
+    def listener(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        resolved = ma.solve(moved, solution.law, warm_start=solution, max_iterations=3)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert resolved.iterations >= 1
+    assert compiles == []

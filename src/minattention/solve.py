@@ -177,7 +177,9 @@ class GaussNewtonModel:
             or grid coefficients of K and v, Marquardt-scaled as the solver uses them) at the final
             law. Computed on first access (one linearisation, ~60 ms at N = 256 on 2 cores), so a
             solve that is never warm-started from does not pay for it; :meth:`prepare` computes it
-            ahead of time (e.g. while the arm moves, before the goal changes).
+            ahead of time (e.g. while the arm moves, before the goal changes) and also compiles the
+            reverse-mode gradient a warm start uses (~2 s, once per configuration), so that the
+            re-solve itself compiles nothing.
         spline_basis: the parametrisation it belongs to (b coefficients per entry, or None: grid).
         shape: (T+1, m, n) of the law.
 
@@ -188,8 +190,10 @@ class GaussNewtonModel:
     """
 
     def __init__(self, compute_matrix: Callable[[], Any], *, spline_basis: int | None,
-                 shape: tuple[int, int, int], matrix: np.ndarray | None = None) -> None:
+                 shape: tuple[int, int, int], matrix: np.ndarray | None = None,
+                 warm_up: Callable[[], Any] | None = None) -> None:
         self._compute = compute_matrix
+        self._warm_up = warm_up
         self._matrix = None if matrix is None else np.asarray(matrix)
         self.spline_basis = spline_basis
         self.shape = tuple(shape)
@@ -203,8 +207,12 @@ class GaussNewtonModel:
         return self._matrix
 
     def prepare(self) -> "GaussNewtonModel":
-        """Compute :attr:`matrix` now (if not yet); returns ``self``."""
+        """Compute :attr:`matrix` now (if not yet) and compile the warm start's gradient; returns
+        ``self``."""
         self.matrix
+        if self._warm_up is not None:
+            self._warm_up()
+            self._warm_up = None
         return self
 
     def __repr__(self) -> str:
@@ -953,7 +961,7 @@ class _GaussNewtonRunner(_RunnerBase):
         if model is not None:
             self._set_matrix(jnp.asarray(model.matrix))
             eta, terms, grad = self.obj.value_and_grad(self.z)
-            self.grad_half = 0.5 * grad
+            self.grad_half = jnp.asarray(0.5 * np.asarray(grad))  # NumPy: no eager XLA op to compile here
             self.linearized_at_z = False
             return eta, terms
         self._linearize()
@@ -1004,6 +1012,7 @@ class _GaussNewtonRunner(_RunnerBase):
         return GaussNewtonModel(
             (lambda obj=self.obj, z=self.z: obj.normal_equations(z, reference=jacobian == "autodiff")[2]),
             spline_basis=self.options["spline_basis"], shape=(T1, m, n), matrix=matrix,
+            warm_up=lambda obj=self.obj, z=self.z: jax.block_until_ready(obj.value_and_grad(z)[2]),
         )
 
     def dump(self):
