@@ -84,6 +84,12 @@ def _on_event(name, duration, **_):
 jax.monitoring.register_event_duration_secs_listener(_on_event)
 
 
+def throughput(n: int, stats: dict) -> dict:
+    """Particle-steps per second (wall) and per CPU-second of a timed rollout of ``n`` particles."""
+    return {"particle_steps_per_s": n * INTERVALS / stats["run_s"],
+            "particle_steps_per_cpu_s": n * INTERVALS / stats["cpu_s"]}
+
+
 def timed(fn, reps_for):
     """First call (trace + compile + run; the compile part from JAX's compile events), a
     warm-up call unless the first call already took a minute, then the median of timed calls
@@ -321,18 +327,15 @@ def main() -> None:
         for with_ld in (False, True):
             stats = timed(lambda: ma.rollout(arm, law, x0s, with_log_density=with_ld), reps_for)
             before = timed(lambda: ma.rollout(before_arm, law, x0s, with_log_density=with_ld), reps_for)
-            rate = n * INTERVALS / stats["run_s"]
-            before_rate = n * INTERVALS / before["run_s"]
+            rate = throughput(n, stats)["particle_steps_per_s"]
+            before_rate = throughput(n, before)["particle_steps_per_s"]
             entry = {
                 "N": n,
                 "with_log_density": with_ld,
                 **stats,
-                "particle_steps_per_s": rate,
-                "particle_steps_per_cpu_s": n * INTERVALS / stats["cpu_s"],
+                **throughput(n, stats),
                 "ratio_vs_python_loop": rate / py_rate,
-                "before": {**before, "particle_steps_per_s": before_rate,
-                           "particle_steps_per_cpu_s": n * INTERVALS / before["cpu_s"],
-                           "ratio_vs_python_loop": before_rate / py_rate},
+                "before": {**before, **throughput(n, before), "ratio_vs_python_loop": before_rate / py_rate},
                 "ratio_vs_before": rate / before_rate,
                 "loadavg": loadavg(),
             }
@@ -363,9 +366,7 @@ def main() -> None:
     for with_ld in (False, True):
         for label, system in paths:
             stats = timed(lambda: ma.rollout(system, law, x0s, with_log_density=with_ld), reps_for)
-            e = {"path": label, "N": n_diag, "with_log_density": with_ld, **stats,
-                 "particle_steps_per_s": n_diag * INTERVALS / stats["run_s"],
-                 "particle_steps_per_cpu_s": n_diag * INTERVALS / stats["cpu_s"]}
+            e = {"path": label, "N": n_diag, "with_log_density": with_ld, **stats, **throughput(n_diag, stats)}
             diag["paths"].append(e)
             print(f"  {label:42s} N={n_diag} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "
                   f"particle-steps/s ({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
@@ -375,9 +376,7 @@ def main() -> None:
         xk = particles(n)
         for with_ld in (False, True):
             stats = timed(lambda: _rollout(arm, law, xk, 1, with_ld), reps_for)
-            e = {"N": n, "with_log_density": with_ld, **stats,
-                 "particle_steps_per_s": n * INTERVALS / stats["run_s"],
-                 "particle_steps_per_cpu_s": n * INTERVALS / stats["cpu_s"]}
+            e = {"N": n, "with_log_density": with_ld, **stats, **throughput(n, stats)}
             diag["kernel_only"].append(e)
             print(f"  kernel only N={n} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "
                   f"particle-steps/s ({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
@@ -390,8 +389,7 @@ def main() -> None:
         variants[name] = lambda fn=fn: fn(x0s)
     for name, fn in variants.items():
         stats = timed(fn, reps_for)
-        e = {"layout": name, "N": n_diag, **stats, "particle_steps_per_s": n_diag * INTERVALS / stats["run_s"],
-             "particle_steps_per_cpu_s": n_diag * INTERVALS / stats["cpu_s"]}
+        e = {"layout": name, "N": n_diag, **stats, **throughput(n_diag, stats)}
         diag["layouts"].append(e)
         print(f"  layout {name:34s} N={n_diag}: {e['particle_steps_per_s']:.3g} particle-steps/s "
               f"({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
