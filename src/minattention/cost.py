@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .law import AffineLaw, time_derivative
-from .simulate import _rollout
+from .simulate import _rollout, held_step
 
 __all__ = ["AttentionTerms", "attention_terms", "trapezoid_weights", "box_moments", "grid_oscillation"]
 
@@ -222,27 +222,20 @@ def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None) ->
     n×n and n×m step Jacobians only (n + m tangents per step), instead of pushing Z tangents
     through every Runge–Kutta stage as ``jax.jacfwd`` of the rollout would.
     """
-    from .simulate import rk4_step
-
     n_t = ts.shape[0]
     m, n = K.shape[1], K.shape[2]
     basis = jnp.eye(n_t, dtype=K.dtype) if basis is None else basis
     dts = jnp.diff(ts)
 
-    def held_step(x, u, t, dt):
-        h = dt / substeps
-
-        def body(i, y):
-            return rk4_step(system, y, u, t + i * h, h)
-
-        return body(0, x) if substeps == 1 else jax.lax.fori_loop(0, substeps, body, x)
+    def held(x, u, t, dt):
+        return held_step(system, x, u, t, dt, substeps)
 
     def one_particle(x0):
         def body(carry, k):
             x, sens = carry
             u = K[k] @ x + v[k]
-            x_next = held_step(x, u, ts[k], dts[k])
-            F, G = jax.jacfwd(held_step, argnums=(0, 1))(x, u, ts[k], dts[k])
+            x_next = held(x, u, ts[k], dts[k])
+            F, G = jax.jacfwd(held, argnums=(0, 1))(x, u, ts[k], dts[k])
             direct_K = jnp.einsum("ia,b,c->ibac", G, basis[k], x).reshape(n, -1)
             direct_v = jnp.einsum("ia,b->iba", G, basis[k]).reshape(n, -1)
             sens_next = (F + G @ K[k]) @ sens + jnp.concatenate([direct_K, direct_v], axis=1)
@@ -345,8 +338,6 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis, segmen
     per step. Same formulas as :func:`state_sensitivities` and :func:`residual_blocks`; equal to
     the generic path and to ``jax.jacfwd`` to rounding (tested).
     """
-    from .simulate import rk4_step
-
     system, ts = static["system"], arrays["ts"]
     substeps = static["substeps"]
     n_t, m, n = K.shape
@@ -358,16 +349,11 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis, segmen
     weight_time = jnp.sqrt(arrays["a_t"]) / jnp.sqrt(num * dts)  # [T]
     eye_m = jnp.eye(m, dtype=K.dtype)
 
-    def held_step(x, u, t, dt):
-        h = dt / substeps
+    def held(x, u, t, dt):
+        return held_step(system, x, u, t, dt, substeps)
 
-        def body(i, y):
-            return rk4_step(system, y, u, t + i * h, h)
-
-        return body(0, x) if substeps == 1 else jax.lax.fori_loop(0, substeps, body, x)
-
-    step_all = jax.vmap(held_step, in_axes=(0, 0, None, None))
-    step_jacobians = jax.vmap(jax.jacfwd(held_step, argnums=(0, 1)), in_axes=(0, 0, None, None))
+    step_all = jax.vmap(held, in_axes=(0, 0, None, None))
+    step_jacobians = jax.vmap(jax.jacfwd(held, argnums=(0, 1)), in_axes=(0, 0, None, None))
 
     def columns(gain_part, feedforward_part, width):
         """[..., b, m, n] and [..., b, m] -> [..., b·m·n + b·m] (gain columns, then feedforward)."""

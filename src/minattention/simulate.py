@@ -27,7 +27,7 @@ from .errors import ShapeError
 from .law import AffineLaw
 from .systems import System, validate_system
 
-__all__ = ["RolloutResult", "rollout", "step", "rk4_step"]
+__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step"]
 
 
 class RolloutResult(NamedTuple):
@@ -55,6 +55,19 @@ def rk4_step(system: System, x: jax.Array, u: jax.Array, t: jax.Array, dt: jax.A
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+def held_step(system: System, x: jax.Array, u: jax.Array, t: jax.Array, dt: jax.Array, substeps: int = 1) -> jax.Array:
+    """``x_k [n] ↦ x_{k+1} [n]`` with the control ``u [m]`` held over ``[t, t + dt]``:
+    ``substeps`` RK4 steps of length ``dt / substeps`` (the sampled-data step with u given)."""
+    h = dt / substeps
+
+    def body(i, y):
+        return rk4_step(system, y, u, t + i * h, h)
+
+    if substeps == 1:
+        return body(0, x)
+    return jax.lax.fori_loop(0, substeps, body, x)
+
+
 def step(
     system: System,
     x: jax.Array,
@@ -69,15 +82,7 @@ def step(
     Holds ``u = gain @ x + feedforward`` ([m, n], [m]) and takes ``substeps`` RK4 steps of
     length ``dt / substeps``.
     """
-    u = gain @ x + feedforward
-    h = dt / substeps
-
-    def body(i, y):
-        return rk4_step(system, y, u, t + i * h, h)
-
-    if substeps == 1:
-        return body(0, x)
-    return jax.lax.fori_loop(0, substeps, body, x)
+    return held_step(system, x, gain @ x + feedforward, t, dt, substeps)
 
 
 def _rollout_impl(system, law, x0s, substeps, with_log_density):
