@@ -639,8 +639,7 @@ def solve(
         rescale=bool(rescale), spline_basis=spline_basis, history_size=history_size, paper_update=paper_update,
         line_search_exit=line_search_exit, density_solver=density_solver, jacobian=jacobian,
     )
-    if warm_start is not None:
-        options["_warm_model"] = _check_warm_start(warm_start, problem, method, optimizer, spline_basis)
+    warm_model = None if warm_start is None else _check_warm_start(warm_start, problem, method, optimizer, spline_basis)
     if not (np.all(np.isfinite(np.asarray(law.K))) and np.all(np.isfinite(np.asarray(law.v)))):
         raise InputValueError("law contains NaN/inf in K or v; start from a finite law")
 
@@ -656,7 +655,7 @@ def solve(
         runner = _PaperRunner
     else:
         runner = _GaussNewtonRunner if optimizer == "gauss_newton" else _GradientRunner
-    state = runner(problem, law, obj, options, emit)
+    state = runner(problem, law, obj, options, emit, warm_model)
     if resume is not None:
         state.load(_read_checkpoint(Path(resume)))
 
@@ -728,8 +727,9 @@ def _make_emitter(progress):
 class _RunnerBase:
     """Shared state of an iterative solve: current iterate, histories, checkpoint (de)serialisation."""
 
-    def __init__(self, problem, law, obj: _Objective, options, emit) -> None:
+    def __init__(self, problem, law, obj: _Objective, options, emit, warm_model=None) -> None:
         self.problem, self.obj, self.options, self.emit = problem, obj, options, emit
+        self.warm_model = warm_model  # a GaussNewtonModel (Gauss–Newton only; checked by solve)
         self.z = obj.pack(law.K, law.v)
         self.iteration = 0
         self.eps = options["step_size"]
@@ -783,7 +783,7 @@ class _RunnerBase:
     def dump(self) -> dict[str, Any]:
         meta = {
             "version": _CHECKPOINT_VERSION,
-            "options": {k: v for k, v in self.options.items() if not k.startswith("_")}, "iteration": self.iteration,
+            "options": self.options, "iteration": self.iteration,
             "eps": self.eps, "eta": self.eta, "converged": self.converged, "nonfinite": self.nonfinite,
             "status": self.status,
             "evaluations": self.obj.evaluations, "terms_hist": self.terms_hist,
@@ -832,7 +832,7 @@ class _RunnerBase:
             final_terms=dict(self.terms_hist[-1]), evaluations=self.obj.evaluations,
             nonfinite_trials=self.nonfinite, wall_time=float(wall_time),
             num_particles=self.problem.num_particles,
-            options={k: val for k, val in self.options.items() if not k.startswith("_")},
+            options=dict(self.options),
             model=self.model(),
         )
 
@@ -956,7 +956,7 @@ class _GaussNewtonRunner(_RunnerBase):
     """
 
     def _initial_eval(self):
-        model = self.options.get("_warm_model")
+        model = self.warm_model
         self.mu = 1e-3  # as a cold start (the final μ of the previous solve, ~1e-6, overshoots)
         if model is not None:
             self._set_matrix(jnp.asarray(model.matrix))
@@ -972,8 +972,11 @@ class _GaussNewtonRunner(_RunnerBase):
         self.damping_diag = jnp.asarray(np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300)))
         self.gn = jnp.asarray(gn)
 
+    def _normal_equations(self, z):
+        return self.obj.normal_equations(z, reference=self.options["jacobian"] == "autodiff")
+
     def _linearize(self):
-        _, grad_half, gn = self.obj.normal_equations(self.z, reference=self.options["jacobian"] == "autodiff")
+        _, grad_half, gn = self._normal_equations(self.z)
         self.grad_half = jnp.asarray(grad_half)  # ½∇η = Jᵀr
         self._set_matrix(gn)
         self.linearized_at_z = True
@@ -1008,9 +1011,8 @@ class _GaussNewtonRunner(_RunnerBase):
     def model(self) -> "GaussNewtonModel":
         T1, m, n, nb = self.obj.shape_key
         matrix = np.asarray(self.gn) if self.linearized_at_z else None
-        jacobian = self.options["jacobian"]
         return GaussNewtonModel(
-            (lambda obj=self.obj, z=self.z: obj.normal_equations(z, reference=jacobian == "autodiff")[2]),
+            (lambda z=self.z: self._normal_equations(z)[2]),
             spline_basis=self.options["spline_basis"], shape=(T1, m, n), matrix=matrix,
             warm_up=lambda obj=self.obj, z=self.z: jax.block_until_ready(obj.value_and_grad(z)[2]),
         )
