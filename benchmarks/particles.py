@@ -56,20 +56,13 @@ def main() -> None:
     evaluation = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=EVAL_PARTICLES, seed=EVAL_SEED)
     basis = spline_basis_matrix(init.law.ts, 16)
 
-    def spread(N, law):
-        grads = []
-        for seed in seeds:
-            obj = _Objective(ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=N, seed=seed), np.ones(4), basis)
-            grads.append(np.asarray(obj.value_and_grad(obj.pack(law.K, law.v))[2]))
-        g = np.stack(grads)
-        mean = g.mean(axis=0)
-        return float(np.sqrt(np.mean(np.sum((g - mean) ** 2, axis=1))) / np.linalg.norm(mean))
-
     rows = []
     for N in sizes:
-        solves = []
+        grads, solves = [], []
         for seed in seeds:
             problem = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=N, seed=seed)
+            obj = _Objective(problem, np.ones(4), basis)
+            grads.append(np.asarray(obj.value_and_grad(obj.pack(init.law.K, init.law.v))[2]))
             if seed == seeds[0]:
                 ma.solve(problem, init.law, max_iterations=1)  # compile for this N outside the timing
             t0 = time.perf_counter()
@@ -82,9 +75,12 @@ def main() -> None:
                 "eta_out_of_sample": float(ma.attention_terms(evaluation, sol.law).total),
                 "nominal_hand_error_mm": 1e3 * float(jnp.linalg.norm(arm.end_effector(end)[:2] - GOAL[:2])),
             })
+        g = np.stack(grads)
+        mean = g.mean(axis=0)
+        spread = float(np.sqrt(np.mean(np.sum((g - mean) ** 2, axis=1))) / np.linalg.norm(mean))
         ok = [s for s in solves if s["converged"]]
         row = {
-            "N": N, "gradient_relative_spread_start": spread(N, init.law), "solves": solves,
+            "N": N, "gradient_relative_spread_start": spread, "solves": solves,
             "converged": len(ok), "of": len(solves),
             "eta_in_sample_mean": float(np.mean([s["eta_in_sample"] for s in ok])) if ok else None,
             "eta_out_of_sample_mean": float(np.mean([s["eta_out_of_sample"] for s in ok])) if ok else None,
