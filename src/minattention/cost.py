@@ -124,17 +124,24 @@ def residual_blocks(static: dict, arrays: dict, K, v, states) -> tuple[jax.Array
     ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² = η``; the Gauss–Newton solver uses the Jacobian
     of their concatenation. Every term of η is defined here, once.
     """
-    ts = arrays["ts"]
-    num = states.shape[0]
-    outputs = jax.vmap(static["output"])(states[:, -1])  # [N, p]
-    err = outputs - arrays["goal"][None]
-    r_terminal = (jnp.sqrt(arrays["gamma"] / num) * err @ arrays["W_sqrt"]).ravel()
-    state_scale = trapezoid_weights(ts) * arrays["a_x"]
-    if static["attention_domain"] == "box":
-        state_scale = state_scale * box_moments(arrays["lower"], arrays["upper"])[0]
-    r_state = (K * jnp.sqrt(state_scale)[:, None, None]).ravel()
+    r_terminal = _terminal_residuals(static, arrays, states[:, -1], states.shape[0]).ravel()
+    r_state = _state_residuals(static, arrays, K).ravel()
     r_time = jnp.sqrt(arrays["a_t"]) * _time_residuals(static, arrays, K, v, states)
     return r_terminal, r_state, r_time
+
+
+def _terminal_residuals(static: dict, arrays: dict, final_states, num: int) -> jax.Array:
+    """[N', p] residuals sqrt(γ/N) W^{1/2}(φ(x_T) − φ_f) of final states [N', n], N particles in all."""
+    err = jax.vmap(static["output"])(final_states) - arrays["goal"][None]
+    return jnp.sqrt(arrays["gamma"] / num) * err @ arrays["W_sqrt"]
+
+
+def _state_residuals(static: dict, arrays: dict, K) -> jax.Array:
+    """[T+1, m, n] residuals sqrt(ω_k a_x (|X|)) K_k of the state-attention term."""
+    state_scale = trapezoid_weights(arrays["ts"]) * arrays["a_x"]
+    if static["attention_domain"] == "box":
+        state_scale = state_scale * box_moments(arrays["lower"], arrays["upper"])[0]
+    return K * jnp.sqrt(state_scale)[:, None, None]
 
 
 def _terms_from_states(static: dict, arrays: dict, K, v, states) -> AttentionTerms:
@@ -335,8 +342,9 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis, segmen
     Why: the generic path stores S for every step ([N, T+1, n, Z], 52 MB at N = 256) and pushes
     Z tangents through the residuals one column at a time; here every operation is an
     element-wise multiply-add over [N, Z] arrays (vectorised) or one [m·N, Z]ᵀ[m·N, Z] product
-    per step. Same formulas as :func:`state_sensitivities` and :func:`residual_blocks`; equal to
-    the generic path and to ``jax.jacfwd`` to rounding (tested).
+    per step. The terminal and state-attention residuals are those of :func:`residual_blocks`
+    (the same functions); the time-attention rows restate its difference stencil step by step.
+    Equal to the generic path and to ``jax.jacfwd`` to rounding (tested).
     """
     system, ts = static["system"], arrays["ts"]
     substeps = static["substeps"]
@@ -422,16 +430,14 @@ def _fused_normal_equations(static: dict, arrays: dict, K, v, x0s, basis, segmen
         eta_time = eta_time + squares
     x_T, S_T = carry[0], widen(carry[1], carry[4], nb)
 
-    # terminal block: r = sqrt(γ/N) W^{1/2} (φ(x_T) − φ_f) per particle
-    output = static["output"]
-    coeff = jnp.sqrt(arrays["gamma"] / num)
-    r_terminal = (coeff * (jax.vmap(output)(x_T) - arrays["goal"][None]) @ arrays["W_sqrt"]).ravel()
-    output_jac = jax.vmap(jax.jacfwd(output))(x_T)  # [N, p, n]
-    J_terminal = coeff * jnp.einsum("ipn,niz,pq->iqz", output_jac, S_T, arrays["W_sqrt"]).reshape(-1, size)
-    # state-attention block: r = sqrt(ω_k a_x) K_k, linear in the gain coefficients
-    state_scale = jnp.sqrt(trapezoid_weights(ts) * arrays["a_x"])
-    r_state = (K * state_scale[:, None, None]).ravel()
-    gain_columns = jnp.einsum("kb,am,cn->kmnbac", basis, eye_m, jnp.eye(n, dtype=K.dtype)) * state_scale[:, None, None, None, None, None]
+    # terminal and state-attention blocks, from their definitions (J by forward mode: per particle
+    # through x_T, then the sensitivities; the state block is linear in the gain coefficients)
+    r_terminal = _terminal_residuals(static, arrays, x_T, num).ravel()
+    terminal_jac = jax.vmap(jax.jacfwd(lambda x: _terminal_residuals(static, arrays, x[None], num)[0]))(x_T)  # [N, p, n]
+    J_terminal = jnp.einsum("ipn,niz->ipz", terminal_jac, S_T).reshape(-1, size)
+    r_state = _state_residuals(static, arrays, K).ravel()
+    state_of_coefficients = lambda C: _state_residuals(static, arrays, jnp.einsum("kb,bmn->kmn", basis, C))
+    gain_columns = jax.jacfwd(state_of_coefficients)(jnp.zeros((nb, m, n), K.dtype))  # [T+1, m, n, b, m, n]
     J_state = columns(gain_columns.reshape(n_t * m * n, nb, m, n), jnp.zeros((n_t * m * n, nb, m), K.dtype), nb)
     jtj = jtj + J_terminal.T @ J_terminal + J_state.T @ J_state
     jtr = jtr + J_terminal.T @ r_terminal + J_state.T @ r_state
