@@ -1,0 +1,58 @@
+site_name: minattention
+site_description: >-
+  Minimum attention optimal control laws u = K(t)x + v(t) for nonlinear systems (Lee & Park,
+  arXiv:1911.10135, IEEE Transactions on Automatic Control), in JAX.
+docs_dir: docs
+strict: true
+exclude_docs: |
+  requirements.txt
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+    - toc.follow
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Concepts: concepts.md
+  - Paper errata and choices: paper-errata-and-choices.md
+  - Troubleshooting: troubleshooting.md
+  - GPU: gpu.md
+  - Sweep over goals: sweep.md
+  - API reference: api.md
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            show_if_no_docstring: false
+            members_order: source
+            heading_level: 3
+            merge_init_into_class: true
+            show_signature_annotations: false
+
+markdown_extensions:
+  - attr_list
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.details
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
