@@ -1,6 +1,16 @@
 """minattention: minimum attention optimal control laws u = K(t)x + v(t).
 
 Importing the package enables float64 in JAX (see ``minattention._config``).
+
+Layers (each uses only the ones above it):
+
+* core, knowing nothing of the arm: ``systems``, ``law``, ``simulate`` (rollouts),
+  ``density``, ``problem``, ``cost`` (η) and ``linearization`` (its Jacobian), the solvers
+  (``solve`` with ``GaussNewton``, ``LBFGS``, ``Descent``, ``PaperAlgorithm1``), ``lqr``,
+  ``ilqr``, ``initial_law``;
+* the paper: ``paper`` (its constants) and ``experiments`` (its experiments as TOML);
+* the application: ``run`` (one experiment end to end, :class:`RunResult`), ``results``,
+  ``plots``, ``sweep`` and the ``cli``.
 """
 
 from . import _config  # noqa: F401  (enables float64 before anything is traced)
@@ -12,7 +22,7 @@ from .errors import (
     SolveError,
     UnreachableGoalError,
 )
-from . import density
+from . import density, paper
 from ._terminal_cost import density_matching_cost, expected_terminal_cost
 from .cost import AttentionTerms, attention_terms, grid_oscillation
 from .density import (
@@ -23,14 +33,30 @@ from .density import (
     StateGrid,
     characteristic_density,
     monte_carlo_density,
-    paper_arm_initial_density,
 )
-from .ilqr import ILQRResult, ilqr
-from .init import InitialLawResult, initial_law
+from ._ilqr import ILQRResult, ilqr
+from ._initial_law import InitialLawResult, initial_law
 from .law import AffineLaw, time_derivative
 from .lqr import TVLQRResult, tvlqr
+from .paper import paper_arm_initial_density
 from .problem import AttentionProblem
-from .solve import GaussNewtonModel, IterationRecord, Solution, exact_gradient, paper_direction, solve
+from ._solve import (
+    LBFGS,
+    Descent,
+    GaussNewton,
+    GaussNewtonModel,
+    GaussNewtonRecord,
+    IterationRecord,
+    LineSearchRecord,
+    PaperAlgorithm1,
+    Solution,
+    SolveInterrupted,
+    Solver,
+    Status,
+    exact_gradient,
+    paper_direction,
+    solve,
+)
 from .simulate import RolloutResult, rollout
 from .systems import (
     ArmParams,
@@ -46,11 +72,21 @@ __version__ = "0.1.0"
 
 __all__ = [
     "density",
+    "paper",
     "AttentionProblem",
     "solve",
+    "Solver",
+    "GaussNewton",
+    "LBFGS",
+    "Descent",
+    "PaperAlgorithm1",
     "Solution",
+    "Status",
+    "SolveInterrupted",
     "GaussNewtonModel",
     "IterationRecord",
+    "GaussNewtonRecord",
+    "LineSearchRecord",
     "exact_gradient",
     "paper_direction",
     "AttentionTerms",

@@ -97,3 +97,16 @@ def check_choice(value: Any, name: str, allowed: tuple[str, ...]) -> str:
     if value not in allowed:
         raise InputValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
     return value
+
+
+#: Seeds are 0 <= seed < 2**63 everywhere (API, TOML, CLI): jax.random.PRNGKey takes an int64.
+SEED_LIMIT = 2**63
+
+
+def check_seed(value: Any, name: str = "seed") -> int:
+    """One rule for every seed: an integer with 0 <= seed < 2⁶³."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise InputValueError(f"{name} must be an integer 0 <= {name} < 2**63, got {value!r} ({type(value).__name__})")
+    if not 0 <= int(value) < SEED_LIMIT:
+        raise InputValueError(f"{name} = {int(value)} is out of range; accepted: integers 0 <= {name} < 2**63")
+    return int(value)

@@ -162,7 +162,9 @@ def prepare_out_dir(path: str | os.PathLike) -> Path:
 
 
 def _raise_on_sigterm(signum, frame):
-    raise KeyboardInterrupt("interrupted by SIGTERM")
+    from ._solve import SolveInterrupted
+
+    raise SolveInterrupted("SIGTERM")
 
 
 @dataclass
@@ -191,52 +193,15 @@ def _run_options(args, out: Path) -> RunOptions:
 
 
 def run_config(cfg, opts: RunOptions) -> dict:
-    """Run one experiment into ``opts.out``; return its result dict.
+    """Run one experiment into ``opts.out`` (:func:`minattention.run.run_experiment`), print its
+    summary; return its ``result.json`` content.
 
     Raises :class:`RunFailed` (after writing every file) when the solve did not converge.
     """
+    from .results import format_claims
+    from .run import run_experiment
 
-    from . import initial_law, solve
-    from .experiments import build_experiment, config_from_dict, config_hash, config_to_dict
-    from .plots import draw_all
-    from .results import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, build_outputs, \
-        format_claims, read_json, write_json, write_npz
-
-    out = opts.out
     name = cfg.name
-    ckpt = out / CHECKPOINT_FILE
-    cfg_dict = config_to_dict(cfg)
-    digest = config_hash(cfg)
-    if opts.resume:
-        if not ckpt.exists():
-            raise UsageError(f"--resume: no checkpoint {str(ckpt)!r} (run without --resume first)")
-        saved_path = out / CONFIG_FILE
-        if saved_path.exists():
-            saved = read_json(saved_path)
-            if saved.get("hash") != digest:
-                try:
-                    old = config_from_dict({k: v for k, v in saved.items() if k not in ("hash", "source")})
-                    diff = _config_diff(old, cfg)
-                except Exception:
-                    diff = "unreadable config.json"
-                raise UsageError(
-                    f"--resume: {str(ckpt)!r} was written for another configuration ({diff}); "
-                    "use the same configuration and options, or run without --resume"
-                )
-    else:
-        for stale in (ckpt, out / RESULT_FILE, out / LAW_FILE):
-            if stale.exists():
-                stale.unlink()
-    write_json(out / CONFIG_FILE, {"hash": digest, "source": cfg.source, **cfg_dict})
-
-    built = build_experiment(cfg)
-    _info(f"[{name}] initial law: iLQR reference to phi_f = {list(cfg.task.goal)} "
-          f"({cfg.task.elbow} elbow), TV-LQR with P_f = {cfg.initial_law.P_f!r}", opts.quiet)
-    t0 = time.perf_counter()
-    init = initial_law(**built.initial_law_kwargs)
-    t_init = time.perf_counter() - t0
-    _info(f"[{name}] initial law ready in {t_init:.1f} s: reference hand error "
-          f"{1e3 * init.position_error:.3f} mm, iLQR {init.ilqr.status}", opts.quiet)
 
     def progress(record):
         if not opts.quiet:
@@ -244,60 +209,24 @@ def run_config(cfg, opts: RunOptions) -> dict:
         if opts.iteration_delay:
             time.sleep(opts.iteration_delay)
 
-    ckpt_arg = ckpt if opts.checkpoint_every > 0 else None
-    _info(f"[{name}] solving: method {cfg.solver.method}, {cfg.density.particles} particles, seed "
-          f"{cfg.density.seed}" + (f", checkpoint every {opts.checkpoint_every} -> {ckpt}" if ckpt_arg else "")
-          + (" (resumed)" if opts.resume else ""), opts.quiet)
-    t1 = time.perf_counter()
-    try:
-        solution = solve(
-            built.problem, init.law, progress=progress, checkpoint=ckpt_arg,
-            checkpoint_every=max(opts.checkpoint_every, 1), resume=ckpt if opts.resume else None,
-            **built.solve_kwargs,
-        )
-    except KeyboardInterrupt as exc:
-        where = f"; checkpoint {ckpt} written, continue with --resume" if ckpt_arg else ""
-        raise KeyboardInterrupt(f"{exc}{where}") from None
-    t_solve = time.perf_counter() - t1
-    runtime = {"initial_law": t_init, "solve": t_solve}
-    result, arrays = build_outputs(built, init, solution, runtime=runtime, config_dict=cfg_dict)
-    result["resumed"] = bool(opts.resume)
-    write_npz(out / LAW_FILE, arrays)
-    write_json(out / RESULT_FILE, result)
-    if opts.figures:
-        t2 = time.perf_counter()
-        paths = draw_all(out, result, arrays, cfg_dict, gif=opts.gif)
-        runtime["figures"] = time.perf_counter() - t2
-        result["runtime_s"] = runtime
-        result["files"] = sorted(p.name for p in paths)
-        write_json(out / RESULT_FILE, result)
+    run = run_experiment(
+        cfg, opts.out, progress=progress, log=lambda line: _info(line, opts.quiet),
+        checkpoint_every=opts.checkpoint_every, resume=opts.resume, figures=opts.figures, gif=opts.gif,
+    )
+    result = run.to_json()
+    out = opts.out
     if opts.quiet:
         g = result["claims"]["reaches_goal"]
-        print(f"{name}: {result['status']}; {result['iterations']} iterations; eta "
+        print(f"{name}: {result['result']}; {result['iterations']} iterations; eta "
               f"{result['cost_history'][0]:.5e} -> {result['cost_history'][-1]:.5e}; nominal hand error "
               f"{g['nominal_position_error_mm']:.3f} mm -> {out}", flush=True)
     else:
         print(format_claims(result), flush=True)
         print(f"  files in {out}: " + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith("."))),
               flush=True)
-    if not solution.converged:
-        raise RunFailed(f"{name}: the solve did not converge: {solution.status} (results written to {out})")
+    if not run.converged:
+        raise RunFailed(f"{name}: the solve did not converge: {result['status']} (results written to {out})")
     return result
-
-
-def _config_diff(old, new) -> str:
-    from .experiments import config_to_dict
-
-    a, b = config_to_dict(old), config_to_dict(new)
-    diffs = []
-    for table in a:
-        if isinstance(a[table], dict):
-            for key in a[table]:
-                if a[table][key] != b.get(table, {}).get(key):
-                    diffs.append(f"[{table}] {key}: {a[table][key]!r} then, {b[table][key]!r} now")
-        elif a[table] != b.get(table):
-            diffs.append(f"{table}: {a[table]!r} then, {b.get(table)!r} now")
-    return "; ".join(diffs[:3]) or "same values, other file"
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -382,11 +311,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except KeyboardInterrupt as exc:
-        text = str(exc) or "interrupted by SIGINT"
-        _err(text if text.startswith("interrupted") else f"interrupted: {text}")
+        code = getattr(exc, "exit_code", 130)  # a SolveInterrupted names its signal
+        text = str(exc) if getattr(exc, "signal", None) else "interrupted by SIGINT"
+        if getattr(exc, "checkpoint", None):
+            text += ", continue with --resume"
+        _err(text)
         if debug:
             traceback.print_exc()
-        return 143 if "SIGTERM" in text else 130
+        return code
     except RunFailed as exc:
         _err(str(exc))
         return EXIT_FAILED

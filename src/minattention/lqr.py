@@ -43,9 +43,8 @@ discrete gain needs an interval; copying gives a zero one-sided derivative K̇_T
 artificial jump), and ``K_T = −R⁻¹B(x*_T, u*_{T−1})ᵀP_f`` for ``"continuous"`` (the ODE's value).
 Either way ``v_T = u*_T − K_T x*_T``.
 
-Defaults for the two-link arm (paper, Section IV): ``R = diag(0.4, 1.3565)`` (N·m)⁻² s⁻¹ and the
-printed ``P_f = diag(1e5, 1, 1e5, 1)`` (in state order (q1, q2, q̇1, q̇2)); see
-:func:`minattention.init.initial_law` for the reading of P_f used by default there.
+P_f and R have no defaults: they are the problem's weights (the paper's arm values are in
+:mod:`minattention.paper`; :func:`minattention.initial_law` chooses the reading of P_f).
 """
 
 from __future__ import annotations
@@ -61,7 +60,7 @@ from jax.scipy.linalg import cho_factor, cho_solve
 from ._checks import as_float_array, check_positive, check_shape, check_spd
 from .errors import InputValueError, ShapeError
 from .law import AffineLaw, check_time_grid
-from .ilqr import _SystemBox
+from ._ilqr import _SystemBox
 from .simulate import step
 from .systems import System, validate_system
 
@@ -69,18 +68,7 @@ __all__ = [
     "TVLQRResult",
     "tvlqr",
     "step_jacobians",
-    "ARM_R",
-    "ARM_P_F_PRINTED",
-    "ARM_P_F_POSITION",
 ]
-
-#: R of the paper's Section IV, (N·m)⁻² s⁻¹ in the cost ∫ δuᵀ R δu dt.
-ARM_R = np.diag([0.4, 1.3565])
-#: P_f as printed, in state order (q1, q2, q̇1, q̇2): weights q1 and q̇1 (NOTES.md, "P_f ordering").
-ARM_P_F_PRINTED = np.diag([1e5, 1.0, 1e5, 1.0])
-#: P_f read as "positions 1e5, velocities 1" in state order.
-ARM_P_F_POSITION = np.diag([1e5, 1e5, 1.0, 1.0])
-
 
 class TVLQRResult(NamedTuple):
     """Output of :func:`tvlqr`.
@@ -178,17 +166,6 @@ def _continuous(box, ts, X, U, P_f, R, Q, riccati_substeps):
     return P, K, _affine_terms(K, X, U), A0, B0
 
 
-def _arm_default(value, default, name, system):
-    if value is not None:
-        return value
-    if (system.state_dim, system.control_dim) != (4, 2):
-        raise InputValueError(
-            f"{name} has a default only for the two-link arm (n = 4, m = 2); pass {name} for a "
-            f"system with n = {system.state_dim}, m = {system.control_dim}"
-        )
-    return default
-
-
 def step_jacobians(system: System, ts: Any, states: Any, controls: Any, *, substeps: int = 1):
     """(A_k = ∂S_k/∂x [T, n, n], B_k = ∂S_k/∂u [T, n, m]) of the rollout step along (x*, u*)."""
     validate_system(system)
@@ -228,8 +205,8 @@ def tvlqr(
     states: Any,
     controls: Any,
     *,
-    P_f: Any = None,
-    R: Any = None,
+    P_f: Any,
+    R: Any,
     Q: Any = None,
     method: Literal["discrete", "continuous"] = "discrete",
     substeps: int = 1,
@@ -242,9 +219,9 @@ def tvlqr(
         ts: time grid [T+1] (s).
         states: x* [T+1, n]; controls: u* [T, m] (held per interval).
         P_f: terminal weight [n, n], symmetric positive-semidefinite (positive-definite for
-            ``"continuous"``). Default (arm only): the printed diag(1e5, 1, 1e5, 1).
-        R: control weight [m, m], symmetric positive-definite, per second. Default (arm only):
-            diag(0.4, 1.3565).
+            ``"continuous"``); required (the paper's: :data:`minattention.paper.P_F_PRINTED`).
+        R: control weight [m, m], symmetric positive-definite, per second; required (the
+            paper's: :data:`minattention.paper.R`).
         Q: state weight [n, n] per second, symmetric positive-semidefinite; default 0.
         method: ``"discrete"`` (Riccati of the rollout's step; exact for the sampled-data law)
             or ``"continuous"`` (the paper's Riccati ODE). See the module docstring.
@@ -259,8 +236,8 @@ def tvlqr(
     ts, X, U = _check_reference(system, ts, states, controls)
     if method not in ("discrete", "continuous"):
         raise InputValueError(f"method must be 'discrete' or 'continuous', got {method!r}")
-    P_f = _check_weight(_arm_default(P_f, ARM_P_F_PRINTED, "P_f", system), "P_f", n, semi=method == "discrete")
-    R = _check_weight(_arm_default(R, ARM_R, "R", system), "R", m, semi=False)
+    P_f = _check_weight(P_f, "P_f", n, semi=method == "discrete")
+    R = _check_weight(R, "R", m, semi=False)
     Q = jnp.zeros((n, n)) if Q is None else _check_weight(Q, "Q", n, semi=True)
     if method == "discrete":
         substeps = check_positive(substeps, "substeps", integer=True)

@@ -11,15 +11,20 @@ Shapes: T intervals (T+1 grid points), n = 4 states, m = 2 controls, N particles
     and ``particles0`` the particle cloud under the converged and the initial law.
 
 ``result.json``
-    ``experiment``, ``method``, ``converged``, ``status``, ``iterations``, ``cost_history`` (η of
+    ``experiment``, ``solver`` (its options), ``converged``, ``result`` (the
+    :class:`~minattention.Status` member, lower case), ``status`` (its message and the numbers),
+    ``iterations``, ``cost_history`` (η of
     the initial law, then after each accepted iteration), ``cost_terms`` (``initial``/``final``
     by term; ``initial_law_as_given``: the TV-LQR law before its projection on the solver's
     spline basis), ``terminal_error_position_m`` and ``terminal_error_velocity_mps`` (``nominal``: the
     path from x_init; ``particle_mean``: the mean over the particle cloud; both for the
     converged law and, under ``initial_law_*``, for the initial one), ``feedforward_feedback``
     (‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path at the grid points, and where they cross),
-    ``runtime_s``, ``particles``, ``seed``, ``versions``, ``claims`` (see :func:`measure_claims`),
-    ``config`` (the resolved configuration).
+    ``runtime_s``, ``particles``, ``seed``, ``resumed``, ``versions``, ``claims`` (see
+    :func:`measure_claims`), ``config`` (the resolved configuration), ``files``.
+
+Both are made by :class:`minattention.run.RunResult` (``to_json``, ``arrays``) from the run's
+trajectories; this module holds the file I/O and the measurements.
 
 All files are written atomically (temporary file in the same folder, then rename), so an
 interrupted run never leaves a half-written file.
@@ -47,7 +52,6 @@ __all__ = [
     "crossings",
     "about_goal",
     "measure_claims",
-    "build_outputs",
     "write_json",
     "write_npz",
     "read_json",
@@ -179,13 +183,6 @@ def about_goal(t: np.ndarray, K: np.ndarray, v: np.ndarray, x: np.ndarray, x_goa
     return out
 
 
-def _terminal_errors(system, goal: np.ndarray, x_final: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Hand position error (m) and velocity error (m/s) for final states [..., n]."""
-    phi = np.asarray(system.end_effector(np.asarray(x_final)))
-    e = phi - np.asarray(goal)
-    return np.linalg.norm(e[..., :2], axis=-1), np.linalg.norm(e[..., 2:], axis=-1)
-
-
 def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
     """The paper's claims, measured from a result dict (reported, never asserted).
 
@@ -231,92 +228,6 @@ def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def build_outputs(built, init, solution, *, runtime: dict[str, float], config_dict: dict) -> tuple[dict, dict]:
-    """(result dict for result.json, arrays for law.npz) of a finished run.
-
-    Args:
-        built: the :class:`~minattention.experiments.BuiltExperiment`.
-        init: the :class:`~minattention.InitialLawResult`.
-        solution: the :class:`~minattention.Solution`.
-        runtime: seconds by phase (``initial_law``, ``solve``, ...).
-        config_dict: the resolved configuration (:func:`~minattention.experiments.config_to_dict`).
-    """
-    from .simulate import rollout
-
-    system, problem, cfg = built.system, built.problem, built.config
-    x_init = np.array(cfg.task.x_init)
-    goal = np.array(cfg.task.goal)
-    law, law0 = solution.law.to_numpy(), init.law.to_numpy()
-    # One rollout per law of [x_init; particles] (one compiled shape for both laws).
-    starts = np.concatenate([x_init[None], np.asarray(problem.particles)], axis=0)
-    final = rollout(system, solution.law, starts, substeps=problem.substeps)
-    first = rollout(system, init.law, starts, substeps=problem.substeps)
-    x, u, cloud = np.asarray(final.states[0]), np.asarray(final.controls[0]), np.asarray(final.states[1:])
-    x0, u0, cloud0 = np.asarray(first.states[0]), np.asarray(first.controls[0]), np.asarray(first.states[1:])
-
-    pos_n, vel_n = _terminal_errors(system, goal, x[-1])
-    pos_c, vel_c = _terminal_errors(system, goal, cloud[:, -1])
-    pos_n0, vel_n0 = _terminal_errors(system, goal, x0[-1])
-    pos_c0, vel_c0 = _terminal_errors(system, goal, cloud0[:, -1])
-    ff = feedforward_feedback(law["t"], law["K"], law["v"], x)
-    ff0 = feedforward_feedback(law0["t"], law0["K"], law0["v"], x0)
-    xg = np.asarray(init.joint_goal)
-    ff_goal = about_goal(law["t"], law["K"], law["v"], x, xg)
-    ff_goal0 = about_goal(law0["t"], law0["K"], law0["v"], x0, xg)
-    result: dict[str, Any] = {
-        "experiment": cfg.name,
-        "description": cfg.description,
-        "config_source": cfg.source,
-        "method": solution.method,
-        "optimizer": solution.optimizer,
-        "converged": bool(solution.converged),
-        "status": solution.status,
-        "iterations": int(solution.iterations),
-        "cost_history": np.asarray(solution.eta_history),
-        "cost_terms": {"initial": dict(solution.initial_terms), "final": dict(solution.final_terms),
-                       "initial_law_as_given": dict(getattr(solution, "start_law_terms", {}) or solution.initial_terms)},
-        "cost_terms_history": {k: np.asarray(v) for k, v in solution.terms_history.items()},
-        "terminal_error_position_m": {
-            "nominal": float(pos_n), "particle_mean": float(pos_c.mean()),
-            "particle_max": float(pos_c.max()),
-            "initial_law_nominal": float(pos_n0), "initial_law_particle_mean": float(pos_c0.mean()),
-        },
-        "terminal_error_velocity_mps": {
-            "nominal": float(vel_n), "particle_mean": float(vel_c.mean()),
-            "particle_max": float(vel_c.max()),
-            "initial_law_nominal": float(vel_n0), "initial_law_particle_mean": float(vel_c0.mean()),
-        },
-        "feedforward_feedback": {**ff, "initial_law": ff0},
-        "feedforward_feedback_about_goal": {**ff_goal, "initial_law": ff_goal0},
-        "initial_law": {
-            "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
-            "ilqr_status": str(init.ilqr.status),
-            "reference_position_error_m": float(init.position_error),
-            "reference_velocity_error_mps": float(init.velocity_error),
-            "joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn),
-            "P_f": np.asarray(init.P_f),
-        },
-        "joint_goal": np.asarray(init.joint_goal),
-        "evaluations": int(solution.evaluations),
-        "nonfinite_trials": int(solution.nonfinite_trials),
-        "runtime_s": dict(runtime),
-        "particles": int(problem.num_particles),
-        "seed": int(problem.seed),
-        "versions": versions(),
-        "solve_options": dict(solution.options),
-        "config": config_dict,
-    }
-    result["claims"] = measure_claims(_jsonable(result))
-    arrays = {
-        "t": law["t"], "K": law["K"], "v": law["v"], "x": x, "u": u,
-        "K0": law0["K"], "v0": law0["v"], "x0": x0, "u0": u0,
-        "x_star": np.asarray(init.states), "u_star": np.asarray(init.controls),
-        "joint_goal": np.asarray(init.joint_goal), "goal": goal, "x_init": x_init,
-        "eta": np.asarray(solution.eta_history), "particles": cloud, "particles0": cloud0,
-    }
-    return result, arrays
-
-
 def _goal_line(result: dict[str, Any]) -> str:
     g = result.get("feedforward_feedback_about_goal")
     if not g:
@@ -339,7 +250,7 @@ def format_claims(result: dict[str, Any]) -> str:
     rt = result["runtime_s"]
     cross = f["crossing_time_s"]
     lines = [
-        f"{result['experiment']}: method {result['method']}, {result['status']} after "
+        f"{result['experiment']}: solver {result['solver']['solver']}, {result['status']} after "
         f"{result['iterations']} iterations",
         f"  eta  initial {ti['total']:.5e} (terminal {ti['terminal']:.4e}, attn_x {ti['state_attention']:.4e}, "
         f"attn_t {ti['time_attention']:.4e})",

@@ -68,51 +68,35 @@ def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[
     return cases
 
 
-def _run_case(case: dict, base: dict, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
-    from . import initial_law, rollout, solve
-    from .experiments import build_experiment, parse_config
+def _run_case(case: dict, base, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
+    """Solve one case (Experiment 1's settings with the case's start, goal and elbow)."""
+    import dataclasses
 
-    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
-    data["name"] = f"sweep{case['case']:03d}"
-    data["task"].update(x_init=case["x_init"], goal=case["goal"], elbow=case["elbow"])
-    data["density"].update(particles=particles)
-    data["solver"].update(max_iterations=max_iterations, method=method)
-    data = {k: ({kk: vv for kk, vv in v.items() if vv is not None} if isinstance(v, dict) else v)
-            for k, v in data.items()}
-    cfg = parse_config(data, f"sweep case {case['case']}")
-    built = build_experiment(cfg)
+    from .experiments import with_overrides
+    from .run import run_experiment
+
+    cfg = with_overrides(base, f"sweep case {case['case']}", x_init=case["x_init"], goal=case["goal"],
+                         elbow=case["elbow"], particles=particles, max_iterations=max_iterations, method=method)
+    cfg = dataclasses.replace(cfg, name=f"sweep{case['case']:03d}")
     out = dict(case)
-    t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        init = initial_law(**built.initial_law_kwargs)
-    out["initial_law_s"] = time.perf_counter() - t0
-    out["extra_turn"] = bool(init.extra_turn)
+        run = run_experiment(cfg)
+    out["initial_law_s"] = run.runtime_s["initial_law"]
+    out["solve_s"] = run.runtime_s["solve"]
+    out["extra_turn"] = bool(run.initial.extra_turn)
     out["warnings"] = [str(w.message) for w in caught]
-    t1 = time.perf_counter()
-    sol = solve(built.problem, init.law, **built.solve_kwargs)
-    out["solve_s"] = time.perf_counter() - t1
-    goal = np.asarray(cfg.task.goal)
-    x0 = np.asarray(cfg.task.x_init)[None]
-
-    def errors(law):
-        xT = np.asarray(rollout(built.system, law, x0).states[0, -1])
-        cloud = np.asarray(rollout(built.system, law, built.problem.particles).states[:, -1])
-        e = np.asarray(built.system.end_effector(xT)) - goal
-        ec = np.asarray(built.system.end_effector(cloud)) - goal
-        return (float(np.linalg.norm(e[:2])), float(np.linalg.norm(e[2:])),
-                float(np.linalg.norm(ec[:, :2], axis=1).mean()))
-
-    pos, vel, cloud_pos = errors(sol.law)
-    pos0, vel0, _ = errors(init.law)
+    sol = run.solution
+    err, err0 = run.terminal_errors("final"), run.terminal_errors("start")
     eta = np.asarray(sol.eta_history)
     out.update(
-        converged=bool(sol.converged), status=sol.status, iterations=int(sol.iterations),
-        eta_initial=float(eta[0]), eta_final=float(eta[-1]),
+        converged=bool(sol.converged), result=sol.result.name.lower(), status=f"{sol.result.message} ({sol.detail})",
+        iterations=int(sol.iterations), eta_initial=float(eta[0]), eta_final=float(eta[-1]),
         cost_fell_every_iteration=bool(np.all(np.diff(eta) < 0)) if eta.size > 1 else None,
-        position_error_mm=1e3 * pos, velocity_error_mps=vel, particle_mean_position_error_mm=1e3 * cloud_pos,
-        initial_law_position_error_mm=1e3 * pos0, initial_law_velocity_error_mps=vel0,
-        within_threshold=bool(1e3 * pos <= POSITION_THRESHOLD_MM),
+        position_error_mm=1e3 * err["position"], velocity_error_mps=err["velocity"],
+        particle_mean_position_error_mm=1e3 * float(err["cloud_position"].mean()),
+        initial_law_position_error_mm=1e3 * err0["position"], initial_law_velocity_error_mps=err0["velocity"],
+        within_threshold=bool(1e3 * err["position"] <= POSITION_THRESHOLD_MM),
     )
     return out
 
@@ -227,11 +211,11 @@ def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path
 def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: int = 64,
               max_iterations: int = 150, method: str = "gradient", quiet: bool = False) -> dict[str, Any]:
     """Run the sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``."""
-    from .experiments import config_to_dict, experiment_config
+    from .experiments import experiment_config
 
     out_dir = Path(out_dir)
-    base = config_to_dict(experiment_config(1))
-    L1, L2 = base["arm"]["L1"], base["arm"]["L2"]
+    base = experiment_config(1)
+    L1, L2 = base.arm.L1, base.arm.L2
     cases = draw_cases(num_goals, seed, L1, L2)
     settings = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method)
     results = []

@@ -2,7 +2,7 @@
 
 Shapes: N particles, T intervals (T+1 grid times), n states. See the private modules:
 
-* :mod:`._grid` — :class:`StateGrid` (cell indices, centres, spacing; the paper's arm grid);
+* :mod:`._grid` — :class:`StateGrid` (cell indices, centres, spacing; the paper's arm grid is :func:`minattention.paper.paper_arm_grid`);
 * :mod:`._kernels` — Peskin's 4-point and the cosine smoothed-delta kernels;
 * :mod:`._initial` — :class:`InitialDensity` and its implementations, the rejection sampler;
 * :mod:`._monte_carlo` — sparse particle counts ``N_pass`` and ``ρ = N_pass / (N |cell|)``;
@@ -10,13 +10,12 @@ Shapes: N particles, T intervals (T+1 grid times), n states. See the private mod
 """
 
 from ._characteristic import CharacteristicDensity, characteristic_density
-from ._grid import OUTSIDE, StateGrid, paper_arm_grid
+from ._grid import OUTSIDE, StateGrid
 from ._initial import (
     EmpiricalDensity,
     GaussianDensity,
     InitialDensity,
     SmoothedDelta,
-    paper_arm_initial_density,
     rejection_sample,
 )
 from ._kernels import (
@@ -32,14 +31,12 @@ from ._monte_carlo import MonteCarloDensity, count_particles, monte_carlo_densit
 
 __all__ = [
     "StateGrid",
-    "paper_arm_grid",
     "OUTSIDE",
     "InitialDensity",
     "SmoothedDelta",
     "GaussianDensity",
     "EmpiricalDensity",
     "rejection_sample",
-    "paper_arm_initial_density",
     "Kernel",
     "get_kernel",
     "peskin4_kernel",

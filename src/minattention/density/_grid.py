@@ -26,7 +26,7 @@ import numpy as np
 from .._checks import as_float_array
 from ..errors import InputValueError, ShapeError
 
-__all__ = ["StateGrid", "paper_arm_grid", "OUTSIDE"]
+__all__ = ["StateGrid", "OUTSIDE"]
 
 #: Linear index given to states outside the box (and to non-finite states).
 OUTSIDE = -1
@@ -267,11 +267,3 @@ class StateGrid:
         if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or not 0 <= dim < self.state_dim:
             raise InputValueError(f"dim must be an integer in [0, {self.state_dim}), got {dim!r}")
         return int(dim)
-
-
-def paper_arm_grid() -> StateGrid:
-    """The paper's grid for the arm: ``X = [−5, 5]² × [−300, 300]²`` (rad, rad/s), 256 cells each.
-
-    Spacing 10/256 rad for q and 600/256 rad/s for q̇ (Section IV).
-    """
-    return StateGrid([-5.0, -5.0, -300.0, -300.0], [5.0, 5.0, 300.0, 300.0], [256, 256, 256, 256])

@@ -14,8 +14,8 @@ Every density is an :class:`InitialDensity`:
 
 Implementations: :class:`SmoothedDelta` (the paper's smoothed Dirac delta, tensor product of
 Peskin kernels on the grid spacing), :class:`GaussianDensity`, :class:`EmpiricalDensity`
-(resampling; ``log_pdf`` is a Gaussian kernel density estimate), and
-:func:`paper_arm_initial_density` (the paper's arm ρ0 at ``x_init``).
+(resampling; ``log_pdf`` is a Gaussian kernel density estimate). The paper's arm ρ0 is
+:func:`minattention.paper.paper_arm_initial_density`.
 
 The paper's rejection sampler (Algorithm 2) is :func:`rejection_sample`; see its docstring for
 the fix to the printed acceptance test (NOTES.md, "ρ from Algorithm 2").
@@ -35,7 +35,6 @@ import numpy as np
 
 from .._checks import _is_tracer, as_float_array, check_positive, check_spd
 from ..errors import InputValueError, ShapeError
-from ._grid import paper_arm_grid
 from ._kernels import get_kernel
 
 __all__ = [
@@ -44,7 +43,6 @@ __all__ = [
     "GaussianDensity",
     "EmpiricalDensity",
     "rejection_sample",
-    "paper_arm_initial_density",
 ]
 
 
@@ -586,22 +584,3 @@ class EmpiricalDensity(InitialDensity):
     def sq_integral(self) -> float:
         """``∫ KDE² = (1/M²) Σ_ij N(x_i − x_j; 0, 2H)`` (O(M²) work, O(M) memory)."""
         return _kde_sq_integral(self._samples, self._kde_chol())
-
-
-# ---------------------------------------------------------------------------------------------
-def paper_arm_initial_density(
-    x_init: Any = (0.0, 0.0, 0.0, 0.0), kernel: str = "cosine", half_width: float | None = None
-) -> SmoothedDelta:
-    """The paper's arm ρ0: a smoothed delta at ``x_init`` [4] on the paper's grid spacing.
-
-    Spacing 10/256 rad (q) and 600/256 rad/s (q̇) of :func:`paper_arm_grid`; default cosine
-    kernel of half-width 4 cells ("compact support over eight grids"). Experiment 1 uses
-    ``x_init = (0, 0, 0, 0)``, Experiment 2 ``(0.1, −0.1, 0, 0)``.
-    """
-    grid = paper_arm_grid()
-    x_init = np.asarray(as_float_array(x_init, "x_init"), dtype=float)
-    if x_init.shape != (4,):
-        raise ShapeError(f"x_init must be an arm state (q1, q2, q̇1, q̇2) of shape (4,), got shape {x_init.shape}")
-    if not bool(grid.contains(x_init)):
-        raise InputValueError(f"x_init = {x_init.tolist()} lies outside the paper's box {grid!r}")
-    return SmoothedDelta(x_init, grid.spacing, kernel=kernel, half_width=half_width)

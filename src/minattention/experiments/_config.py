@@ -42,6 +42,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from .. import paper
 from ..errors import ConfigError
 
 __all__ = [
@@ -102,13 +103,15 @@ def _float(lo: float | None = None, hi: float | None = None, *, open_lo: bool = 
     return check
 
 
-def _int(lo: int | None = None) -> Callable:
+def _int(lo: int | None = None, hi: int | None = None, hi_text: str | None = None) -> Callable:
     desc = "an integer" if lo is None else f"an integer >= {lo}"
+    if hi is not None:
+        desc += f" and <= {hi_text or hi}"
 
     def check(x):
         if isinstance(x, bool) or not isinstance(x, int):
             raise _Bad(desc)
-        if lo is not None and x < lo:
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
             raise _Bad(desc)
         return int(x)
 
@@ -223,9 +226,9 @@ def _optional(inner: Callable) -> Callable:
 
 
 # --------------------------------------------------------------------------------- dataclasses
-_ARM_DEFAULTS = dict(M1=1.4, M2=1.0, L1=0.30, L2=0.33, S1=0.11, S2=0.16, I1=0.025, I2=0.045)
-_PAPER_LOWER = (-5.0, -5.0, -300.0, -300.0)
-_PAPER_UPPER = (5.0, 5.0, 300.0, 300.0)
+_ARM_DEFAULTS = paper.ARM_PARAMETERS
+_PAPER_LOWER = tuple(paper.STATE_LOWER.tolist())
+_PAPER_UPPER = tuple(paper.STATE_UPPER.tolist())
 
 
 @dataclass(frozen=True)
@@ -241,7 +244,7 @@ class ArmConfig:
     S2: float = _ARM_DEFAULTS["S2"]
     I1: float = _ARM_DEFAULTS["I1"]
     I2: float = _ARM_DEFAULTS["I2"]
-    viscosity: tuple = ((0.05, 0.025), (0.025, 0.05))
+    viscosity: tuple = paper.ARM_VISCOSITY
 
 
 @dataclass(frozen=True)
@@ -250,8 +253,8 @@ class TaskConfig:
 
     x_init: tuple
     goal: tuple
-    horizon: float = 0.5
-    intervals: int = 40
+    horizon: float = paper.HORIZON
+    intervals: int = paper.INTERVALS
     elbow: str = "down"
 
 
@@ -261,7 +264,7 @@ class GridConfig:
 
     state_lower: tuple = _PAPER_LOWER
     state_upper: tuple = _PAPER_UPPER
-    cells: tuple = (256, 256, 256, 256)
+    cells: tuple = paper.GRID_CELLS
 
 
 @dataclass(frozen=True)
@@ -279,7 +282,7 @@ class InitialLawConfig:
     """``[initial_law]``: TV-LQR weights of (K0, v0) and the iLQR settings."""
 
     P_f: Any = "position"
-    R: tuple = ((0.4, 0.0), (0.0, 1.3565))
+    R: tuple = tuple(tuple(r) for r in paper.R.tolist())
     lqr_method: str = "discrete"
     max_iterations: int = 100
     tolerance: float = 1e-10
@@ -289,7 +292,7 @@ class InitialLawConfig:
 class CostConfig:
     """``[cost]``: the attention functional η (:class:`~minattention.AttentionProblem`)."""
 
-    gamma: float = 1e6
+    gamma: float = paper.TERMINAL_WEIGHT
     attention_domain: str = "density"
     time_derivative: str = "total"
     time_stencil: str = "difference"
@@ -305,8 +308,8 @@ class SolverConfig:
 
     method: str = "gradient"
     optimizer: str = "gauss_newton"
-    epsilon0: float = 2e-3
-    epsilon_tol: float = 5e-5
+    epsilon0: float = paper.EPSILON0
+    epsilon_tol: float = paper.EPSILON_TOL
     max_iterations: int = 500
     max_halvings: int = 30
     rescale: bool = True
@@ -356,7 +359,7 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
     }),
     "density": (DensityConfig, {
         "kernel": _choice("cosine", "peskin4"), "half_width": _optional(_float(1.0)),
-        "particles": _int(1), "seed": _int(0),
+        "particles": _int(1), "seed": _int(0, 2**63 - 1, "2**63 - 1"),
     }),
     "initial_law": (InitialLawConfig, {
         "P_f": _p_f(), "R": _matrix(2, semi=False),
@@ -558,6 +561,8 @@ def config_hash(cfg: ExperimentConfig) -> str:
 
 
 _OVERRIDES = {
+    "x_init": ("task", "x_init"),
+    "goal": ("task", "goal"),
     "particles": ("density", "particles"),
     "seed": ("density", "seed"),
     "method": ("solver", "method"),
@@ -573,7 +578,7 @@ _OVERRIDES = {
 def with_overrides(cfg: ExperimentConfig, source: str = "command line", **changes: Any) -> ExperimentConfig:
     """A copy of ``cfg`` with some values replaced, validated like the file's values.
 
-    Keys: ``particles``, ``seed``, ``method``, ``max_iterations``, ``tolerance`` (ε_tol),
+    Keys: ``x_init``, ``goal``, ``particles``, ``seed``, ``method``, ``max_iterations``, ``tolerance`` (ε_tol),
     ``step_size`` (ε0), ``optimizer``, ``gravity``, ``elbow``; ``None`` values are ignored.
     """
     data = config_to_dict(cfg)
@@ -605,7 +610,8 @@ class BuiltExperiment:
         problem: the :class:`~minattention.AttentionProblem`.
         initial_law_kwargs: keyword arguments of :func:`~minattention.initial_law`
             (``initial_law(**initial_law_kwargs)``).
-        solve_kwargs: keyword arguments of :func:`~minattention.solve` (method and options).
+        solve_kwargs: keyword arguments of :func:`~minattention.solve` (``solver``, the solver
+            object of ``[solver]``; ``tolerance``; ``max_iterations``).
     """
 
     config: ExperimentConfig
@@ -625,6 +631,22 @@ def _arm_params(cfg: ExperimentConfig):
         M1=a.M1, M2=a.M2, L1=a.L1, L2=a.L2, S1=a.S1, S2=a.S2, I1=a.I1, I2=a.I2,
         viscosity=a.viscosity, gravity=a.gravity,
     )
+
+
+def build_solver(s: SolverConfig):
+    """The solver object of a ``[solver]`` table (:class:`~minattention.GaussNewton`, ...)."""
+    from .._solve import LBFGS, Descent, GaussNewton, PaperAlgorithm1
+
+    basis = None if s.spline_basis == "none" else s.spline_basis
+    if s.method == "paper":
+        return PaperAlgorithm1(update=s.paper_update, line_search_exit=s.line_search_exit,
+                               density=s.density_solver, step_size=s.epsilon0, max_halvings=s.max_halvings)
+    if s.optimizer == "gauss_newton":
+        return GaussNewton(spline_basis=basis, max_halvings=s.max_halvings)
+    if s.optimizer == "lbfgs":
+        return LBFGS(history=s.history_size, rescale=s.rescale, step_size=s.epsilon0, spline_basis=basis,
+                     max_halvings=s.max_halvings)
+    return Descent(step_size=s.epsilon0, rescale=s.rescale, spline_basis=basis, max_halvings=s.max_halvings)
 
 
 def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
@@ -647,7 +669,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     c = cfg.cost
     problem = AttentionProblem(
         system, ts, density, np.array(cfg.task.goal),
-        terminal_weight=c.gamma, state_lower=lo, state_upper=hi,
+        terminal_weight=c.gamma, state_lower=lo, state_upper=hi, grid_cells=tuple(cfg.grid.cells),
         attention_weight=c.attention_weight, state_attention_weight=c.state_attention_weight,
         time_attention_weight=c.time_attention_weight, attention_domain=c.attention_domain,
         time_derivative=c.time_derivative, time_stencil=c.time_stencil,
@@ -661,12 +683,6 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
         lqr_method=il.lqr_method, substeps=c.substeps, max_iterations=il.max_iterations,
         tolerance=il.tolerance,
     )
-    s = cfg.solver
-    solve_kwargs = dict(
-        method=s.method, optimizer=s.optimizer, step_size=s.epsilon0, tolerance=s.epsilon_tol,
-        max_iterations=s.max_iterations, max_halvings=s.max_halvings, rescale=s.rescale,
-        spline_basis=None if s.spline_basis == "none" else s.spline_basis,
-        history_size=s.history_size, paper_update=s.paper_update,
-        line_search_exit=s.line_search_exit, density_solver=s.density_solver,
-    )
+    solve_kwargs = dict(solver=build_solver(cfg.solver), tolerance=cfg.solver.epsilon_tol,
+                        max_iterations=cfg.solver.max_iterations)
     return BuiltExperiment(cfg, system, ts, density, problem, initial_law_kwargs, solve_kwargs)

@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import paper
+
 from .._checks import as_float_array, check_shape
 from .._fastmath import cos, sincos
 from ..errors import InputValueError, UnreachableGoalError
@@ -40,15 +42,15 @@ class ArmParams:
         gravity: g (m/s²), acting along +X.
     """
 
-    M1: float = 1.4
-    M2: float = 1.0
-    L1: float = 0.30
-    L2: float = 0.33
-    S1: float = 0.11
-    S2: float = 0.16
-    I1: float = 0.025
-    I2: float = 0.045
-    viscosity: tuple[tuple[float, float], tuple[float, float]] = ((0.05, 0.025), (0.025, 0.05))
+    M1: float = paper.ARM_PARAMETERS["M1"]
+    M2: float = paper.ARM_PARAMETERS["M2"]
+    L1: float = paper.ARM_PARAMETERS["L1"]
+    L2: float = paper.ARM_PARAMETERS["L2"]
+    S1: float = paper.ARM_PARAMETERS["S1"]
+    S2: float = paper.ARM_PARAMETERS["S2"]
+    I1: float = paper.ARM_PARAMETERS["I1"]
+    I2: float = paper.ARM_PARAMETERS["I2"]
+    viscosity: tuple[tuple[float, float], tuple[float, float]] = paper.ARM_VISCOSITY
     gravity: float = 0.0
 
     def __post_init__(self) -> None:
@@ -178,6 +180,12 @@ class TwoLinkArm:
         return kinetic + potential
 
     # -- kinematics (Appendix B, erratum 4 fixed)
+    @property
+    def state_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The paper's state box X (lower [4], upper [4]): q ∈ [−5, 5]² rad, q̇ ∈ [−300, 300]² rad/s
+        (:data:`minattention.paper.STATE_LOWER`, ``STATE_UPPER``)."""
+        return paper.STATE_LOWER.copy(), paper.STATE_UPPER.copy()
+
     def end_effector(self, x: jax.Array) -> jax.Array:
         """φ(x) = (X, Y, Ẋ, Ẏ) of the hand (m, m/s) for x [4] (or [..., 4])."""
         p = self.params

@@ -62,9 +62,10 @@ from jax.tree_util import Partial
 from ._checks import as_float_array, check_positive, check_shape, check_spd
 from ._threads import single_threaded_blas
 from .errors import InputValueError
-from .ilqr import ILQRResult, _SystemBox, ilqr
+from ._ilqr import ILQRResult, _SystemBox, ilqr
 from .law import AffineLaw, check_time_grid
-from .lqr import ARM_P_F_POSITION, ARM_P_F_PRINTED, ARM_R, TVLQRResult, tvlqr
+from . import paper
+from .lqr import TVLQRResult, tvlqr
 
 __all__ = [
     "InitialLawResult",
@@ -73,18 +74,11 @@ __all__ = [
     "inverse_dynamics_controls",
     "joint_excursion",
     "hand_error_cost",
-    "DEFAULT_TS",
-    "DEFAULT_TERMINAL_WEIGHT",
     "P_F_READINGS",
 ]
 
-#: The paper's grid: 40 intervals on [0, 0.5] s.
-DEFAULT_TS = np.linspace(0.0, 0.5, 41)
-#: γ = 1e6 on each of (X, Y, Ẋ, Ẏ): the paper's terminal weight, here for iLQR.
-DEFAULT_TERMINAL_WEIGHT = 1e6 * np.eye(4)
 #: Names accepted for ``P_f``.
 P_F_READINGS = ("printed", "position", "end_effector")
-_EE_WEIGHT = np.diag([1e5, 1e5, 1.0, 1.0])  # on (X, Y, Ẋ, Ẏ): the printed order on (X, Ẋ, Y, Ẏ)
 
 
 class InitialLawResult(NamedTuple):
@@ -200,12 +194,12 @@ def _boxed_hand_error_cost(box: _SystemBox, goal, weight, x):
 def _resolve_P_f(P_f: Any, system: Any, x_T: jax.Array) -> np.ndarray:
     if isinstance(P_f, str):
         if P_f == "printed":
-            return ARM_P_F_PRINTED
+            return paper.P_F_PRINTED
         if P_f == "position":
-            return ARM_P_F_POSITION
+            return paper.P_F_POSITION
         if P_f == "end_effector":
             J = np.asarray(jax.jacfwd(system.end_effector)(x_T))
-            Pm = J.T @ _EE_WEIGHT @ J
+            Pm = J.T @ paper.END_EFFECTOR_WEIGHT @ J
             return 0.5 * (Pm + Pm.T)
         raise InputValueError(f"P_f must be a [4, 4] matrix or one of {P_F_READINGS}, got {P_f!r}")
     arr = as_float_array(P_f, "P_f")
@@ -231,9 +225,9 @@ def initial_law(
     *,
     elbow: Literal["down", "up"] = "down",
     P_f: Any = "position",
-    R: Any = ARM_R,
+    R: Any = paper.R,
     Q: Any = None,
-    terminal_weight: Any = DEFAULT_TERMINAL_WEIGHT,
+    terminal_weight: Any = None,
     control_cost_weight: Any = None,
     lqr_method: Literal["discrete", "continuous"] = "discrete",
     substeps: int = 1,
@@ -267,11 +261,13 @@ def initial_law(
         joint-excursion check).
     """
     _check_arm(system)
-    ts = check_time_grid(DEFAULT_TS if ts is None else ts)
+    ts = check_time_grid(paper.time_grid() if ts is None else ts)
     x_init = np.asarray(as_float_array(x_init, "x_init", (4,)))
     goal = np.asarray(as_float_array(goal, "goal", (4,)))
     if elbow not in ("down", "up"):
         raise InputValueError(f"elbow must be 'down' or 'up', got {elbow!r}")
+    if terminal_weight is None:
+        terminal_weight = paper.TERMINAL_WEIGHT * np.eye(4)
     W = as_float_array(terminal_weight, "terminal_weight", (4, 4))
     W = jnp.asarray(check_spd(W, "terminal_weight", semi=True))
     R = jnp.asarray(check_spd(as_float_array(R, "R", (2, 2)), "R"))

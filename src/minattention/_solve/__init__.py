@@ -1,0 +1,33 @@
+"""Solvers for minimum attention laws: the solver objects, :func:`solve`, and what it returns.
+
+Modules: ``_solvers`` (option objects), ``_driver`` (the loop, checkpoints, signals),
+``_objective`` (η and its derivatives in the solver's variables), ``_gauss_newton``,
+``_line_search`` (L-BFGS, descent), ``_paper`` (Algorithm 1), ``_solution`` (Solution,
+records, Gauss–Newton model), ``_status`` (Status), ``_checkpoint``.
+"""
+
+from ._driver import solve
+from ._objective import exact_gradient, spline_basis_matrix
+from ._paper import paper_direction
+from ._solution import GaussNewtonModel, GaussNewtonRecord, IterationRecord, LineSearchRecord, Solution
+from ._solvers import LBFGS, Descent, GaussNewton, PaperAlgorithm1, Solver
+from ._status import SolveInterrupted, Status
+
+__all__ = [
+    "solve",
+    "Solver",
+    "GaussNewton",
+    "LBFGS",
+    "Descent",
+    "PaperAlgorithm1",
+    "Solution",
+    "Status",
+    "SolveInterrupted",
+    "IterationRecord",
+    "GaussNewtonRecord",
+    "LineSearchRecord",
+    "GaussNewtonModel",
+    "exact_gradient",
+    "paper_direction",
+    "spline_basis_matrix",
+]

@@ -1,0 +1,199 @@
+"""``solve``: one entry point for every solver (the loop, stopping rule, checkpoints, signals).
+
+Problem contract: an :class:`~minattention.AttentionProblem` and a starting
+:class:`~minattention.AffineLaw` on its grid (usually :func:`~minattention.initial_law`). Shapes:
+T intervals, n states, m controls, N particles. A non-finite trial cost is a failed trial (never
+accepted, never a crash); the stopping rule is |Δη|/η ≤ tolerance on an accepted step (the
+paper's ε_tol = 5e-5); ``Solution.result`` says why it stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .._checks import check_positive
+from .._threads import single_threaded_blas
+from ..cost import attention_terms
+from ..errors import InputValueError, SolveError
+from ..law import AffineLaw
+from ..problem import AttentionProblem
+from ._checkpoint import read_checkpoint, write_checkpoint
+from ._gauss_newton import GaussNewtonRunner
+from ._line_search import GradientRunner
+from ._objective import Objective, check_law, gain_scale, spline_basis_matrix
+from ._paper import PaperRunner
+from ._solution import GaussNewtonModel, IterationRecord, Solution
+from ._solvers import LBFGS, Descent, GaussNewton, PaperAlgorithm1, Solver
+from ._status import SolveInterrupted, Status
+
+__all__ = ["solve"]
+
+logger = logging.getLogger("minattention.solve")
+
+_RUNNERS = {GaussNewton: GaussNewtonRunner, LBFGS: GradientRunner, Descent: GradientRunner, PaperAlgorithm1: PaperRunner}
+
+
+def _check_warm_start(warm_start, problem: AttentionProblem, solver: Solver) -> GaussNewtonModel:
+    """The Gauss–Newton model of ``warm_start`` if it fits this solve, else a clear error."""
+    if isinstance(warm_start, Solution):
+        model = warm_start.model
+        if model is None:
+            raise InputValueError(
+                f"warm_start is a Solution of {type(warm_start.solver).__name__}, which carries no "
+                "Gauss-Newton model; warm starts need a solution of GaussNewton()"
+            )
+    elif isinstance(warm_start, GaussNewtonModel):
+        model = warm_start
+    else:
+        raise TypeError(f"warm_start must be a Solution, a GaussNewtonModel or None, got {type(warm_start).__name__}")
+    if not isinstance(solver, GaussNewton):
+        raise InputValueError(f"warm_start applies to solver=GaussNewton() only, got {type(solver).__name__}")
+    shape = (int(problem.ts.shape[0]), problem.control_dim, problem.state_dim)
+    basis = solver.resolved_basis(shape[0])
+    if tuple(model.shape) != shape or model.spline_basis != basis:
+        raise InputValueError(
+            f"warm_start belongs to a law of shape (T+1, m, n) = {tuple(model.shape)} with spline_basis = "
+            f"{model.spline_basis!r}; this solve has {shape} and spline_basis = {basis!r}; "
+            "warm-start only from a solve on the same grid and parametrisation"
+        )
+    return model
+
+
+def _make_emitter(progress):
+    if not (progress is None or isinstance(progress, bool) or callable(progress)):
+        raise TypeError(f"progress must be True, False, None or a callable, got {type(progress).__name__}")
+
+    def emit(record: IterationRecord) -> None:
+        logger.info(record.line())
+        if callable(progress):
+            progress(record)
+        elif progress:
+            print(record.line(), file=sys.stderr, flush=True)
+
+    return emit
+
+
+def solve(
+    problem: AttentionProblem,
+    law: AffineLaw,
+    solver: Solver | None = None,
+    *,
+    tolerance: float = 5e-5,
+    max_iterations: int = 500,
+    warm_start: "Solution | GaussNewtonModel | None" = None,
+    progress: bool | Callable[[IterationRecord], None] | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    checkpoint_every: int = 10,
+    resume: str | os.PathLike | None = None,
+    throw: bool = False,
+) -> Solution:
+    """Improve ``law`` on ``problem`` with ``solver`` until η stops falling.
+
+    Args:
+        problem: the :class:`~minattention.AttentionProblem`.
+        law: the starting :class:`~minattention.AffineLaw` on ``problem.ts``.
+        solver: :class:`~minattention.GaussNewton` (default), :class:`~minattention.LBFGS`,
+            :class:`~minattention.Descent` or :class:`~minattention.PaperAlgorithm1`, with its
+            own options.
+        tolerance: ε_tol of the stopping rule |Δη|/η ≤ ε_tol on an accepted step (the paper's
+            5e-5).
+        max_iterations: cap on outer iterations (0: evaluate the start only).
+        warm_start: a previous :class:`Solution` (or its ``model``) of a problem with the same
+            grid, sizes and parametrisation, e.g. before the goal moved; pass its ``law`` as
+            ``law``. Gauss–Newton then takes its first step with that solve's JᵀJ at its final
+            law (exact for a moved goal: the goal does not enter J) instead of a linearisation.
+        progress: True prints one line per iteration to stderr; a callable receives each
+            record; None/False (default) is silent. Lines also go to the ``minattention.solve``
+            logger at INFO.
+        checkpoint: path of a checkpoint written atomically every ``checkpoint_every``
+            accepted iterations, at the end, and on SIGINT/SIGTERM.
+        resume: path of a checkpoint to continue from (same problem and solver options); the
+            resumed solve ends with the same law as an uninterrupted one.
+        throw: raise :class:`~minattention.SolveError` when the solve does not converge.
+
+    Returns:
+        a :class:`~minattention.Solution`; ``result`` is a :class:`~minattention.Status`.
+
+    Raises:
+        SolveInterrupted: on SIGINT/SIGTERM (a ``KeyboardInterrupt``) after the checkpoint was
+            written; ``exc.signal`` names the signal.
+    """
+    if not isinstance(problem, AttentionProblem):
+        raise TypeError(f"problem must be an AttentionProblem, got {type(problem).__name__}")
+    check_law(problem, law)
+    solver = GaussNewton() if solver is None else solver
+    if type(solver) not in _RUNNERS:
+        raise TypeError(
+            f"solver must be GaussNewton(), LBFGS(), Descent() or PaperAlgorithm1(), got {solver!r}"
+        )
+    tolerance = check_positive(tolerance, "tolerance")
+    max_iterations = check_positive(max_iterations, "max_iterations", integer=True, minimum=0)
+    checkpoint_every = check_positive(checkpoint_every, "checkpoint_every", integer=True)
+    num_basis = solver.resolved_basis(int(problem.ts.shape[0]))
+    basis = None if num_basis is None else spline_basis_matrix(problem.ts, num_basis)
+    warm_model = None if warm_start is None else _check_warm_start(warm_start, problem, solver)
+    if not (np.all(np.isfinite(np.asarray(law.K))) and np.all(np.isfinite(np.asarray(law.v)))):
+        raise InputValueError("law contains NaN/inf in K or v; start from a finite law")
+    emit = _make_emitter(progress)
+
+    start = time.perf_counter()
+    use_scale = getattr(solver, "rescale", False)  # Levenberg–Marquardt is scale-invariant
+    scale = gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)
+    obj = Objective(problem, scale, basis)
+    state = _RUNNERS[type(solver)](problem, law, obj, solver, tolerance, emit, warm_model)
+    if resume is not None:
+        state.load(read_checkpoint(Path(resume)), str(resume))
+
+    def save() -> bool:
+        if checkpoint is None:
+            return False
+        write_checkpoint(Path(checkpoint), state.dump())
+        return True
+
+    # SIGINT/SIGTERM are deferred to the end of the iteration in progress, so the checkpoint is
+    # always written from a consistent state; a second signal stops at once (the checkpoint on
+    # disk, written atomically, stays as it was).
+    previous = {}
+    pending: list[str] = []
+
+    def on_signal(signum, frame):
+        name = signal.Signals(signum).name
+        if pending:
+            raise SolveInterrupted(name, None, second=True)
+        pending.append(name)
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
+    reason = None if state.result is None else (state.result, state.detail)  # a finished checkpoint
+    try:
+        with single_threaded_blas():  # see minattention._threads: 700× faster small solves
+            while reason is None:
+                if pending:
+                    written = save()
+                    raise SolveInterrupted(pending[0], str(checkpoint) if written else None)
+                if state.iteration >= max_iterations:
+                    reason = (Status.MAX_ITERATIONS, f"reached max_iterations = {max_iterations}")
+                    break
+                reason = state.iterate()
+                if state.iteration % checkpoint_every == 0 and reason is None:
+                    save()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    state.result, state.detail = reason
+    save()
+    given = state.initial_terms if basis is None else attention_terms(problem, law).as_dict()
+    solution = state.solution(time.perf_counter() - start, law, given)
+    if throw and not solution.converged:
+        raise SolveError(f"solve did not converge: {solution.result.message} ({solution.detail})")
+    return solution

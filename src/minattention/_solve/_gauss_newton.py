@@ -1,0 +1,115 @@
+"""Levenberg–Marquardt on η = ‖r(z)‖² with the exact Jacobian of the residuals.
+
+Every term of η is a sum of squares (:func:`minattention.cost.residual_blocks`), so the
+Gauss–Newton matrix JᵀJ is a positive semi-definite model of the Hessian that captures the very
+different sensitivities of the law's parameters (which ruin plain gradient descent here).
+Marquardt's scaling (damping μ·diag(JᵀJ)) makes the step invariant to the units of K and v. A
+trial that does not decrease η, or is non-finite, is rejected and μ grows ×4; an accepted step
+shrinks μ ÷3.
+
+Warm start (a :class:`GaussNewtonModel`): the first linearisation is replaced by the model's JᵀJ
+and the exact gradient at the start (reverse mode, about 1/15 of a linearisation's cost); every
+later iteration linearises as usual, so for a moved goal the iterates are those of a cold start to
+rounding, one linearisation cheaper. A chord variant that kept JᵀJ frozen for later iterations
+was measured and dropped: on Experiment 1 JᵀJ changes by ~9 % per step and the frozen steps
+needed 3–8 damping increases each.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._runner import Runner
+from ._solution import GaussNewtonModel, GaussNewtonRecord
+from ._status import Status
+
+
+@jax.jit
+def _damped_step(gn, grad_half, damping_diag, mu):
+    """Solve (JᵀJ + μ diag(D)) δ = −Jᵀr. In XLA, not NumPy: OpenBLAS's spinning threads would
+    compete with XLA's for the two cores (measured: 2.4× slower solves with NumPy's solve).
+    Ill-conditioning is expected where a variable has no curvature (e.g. attention off): the
+    damping is there for it, and a non-finite Cholesky solve falls back to least squares."""
+    matrix = gn + mu * jnp.diag(damping_diag)
+    chol = jnp.linalg.cholesky(matrix)
+    delta = -jax.scipy.linalg.cho_solve((chol, True), grad_half)
+    fallback = lambda: -jnp.linalg.lstsq(matrix, grad_half)[0]
+    return jax.lax.cond(jnp.all(jnp.isfinite(delta)), lambda: delta, fallback)
+
+
+class GaussNewtonRunner(Runner):
+    record_type = GaussNewtonRecord
+
+    def _initial_eval(self):
+        model = self.warm_model
+        self.mu = self.solver.initial_damping  # as a cold start (the final μ of the last solve, ~1e-6, overshoots)
+        if model is not None:
+            self._set_matrix(jnp.asarray(model.matrix))
+            eta, terms, grad = self.obj.value_and_grad(self.z)
+            self.grad_half = jnp.asarray(0.5 * np.asarray(grad))  # NumPy: no eager XLA op to compile here
+            self.linearized_at_z = False
+            return eta, terms
+        self._linearize()
+        return self.obj.value(self.z)
+
+    def _set_matrix(self, gn):
+        diag = np.diag(np.asarray(gn)).copy()
+        self.damping_diag = jnp.asarray(np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300)))
+        self.gn = jnp.asarray(gn)
+
+    def _normal_equations(self, z):
+        return self.obj.normal_equations(z, reference=self.solver.jacobian == "autodiff")
+
+    def _linearize(self):
+        _, grad_half, gn = self._normal_equations(self.z)
+        self.grad_half = jnp.asarray(grad_half)  # ½∇η = Jᵀr
+        self._set_matrix(gn)
+        self.linearized_at_z = True
+
+    def iterate(self):
+        increases = nonfinite = 0
+        if not bool(jnp.any(self.grad_half != 0)):
+            return Status.GRADIENT_ZERO, "the gradient is zero"
+        while True:
+            delta = _damped_step(self.gn, self.grad_half, self.damping_diag, self.mu)
+            z_new = self.z + jnp.asarray(delta)
+            eta_new, terms_new = self.obj.value(z_new)
+            finite = bool(np.isfinite(eta_new))
+            nonfinite += 0 if finite else 1
+            if finite and eta_new < self.eta:
+                break
+            if increases >= self.solver.max_halvings:
+                return self._fail(increases, nonfinite, f"increases of the damping (mu {self.mu:.3e})",
+                                  damping=self.mu, damping_increases=increases)
+            self.mu *= 4.0
+            increases += 1
+        self.nonfinite += nonfinite
+        mu_used = self.mu
+        self.mu = max(self.mu / 3.0, 1e-12)
+        reason = self._accept(z_new, eta_new, terms_new)
+        self._record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
+        self.linearized_at_z = False
+        if reason is None:
+            self._linearize()
+        return reason
+
+    def model(self) -> GaussNewtonModel:
+        matrix = np.asarray(self.gn) if self.linearized_at_z else None
+        shape = (int(self.problem.ts.shape[0]), self.problem.control_dim, self.problem.state_dim)
+        return GaussNewtonModel(
+            (lambda z=self.z: self._normal_equations(z)[2]),
+            spline_basis=self.solver.resolved_basis(shape[0]), shape=shape, matrix=matrix,
+            warm_up=lambda obj=self.obj, z=self.z: jax.block_until_ready(obj.value_and_grad(z)[2]),
+        )
+
+    def dump(self):
+        out = super().dump()
+        out["mu"] = np.asarray(self.mu)
+        return out
+
+    def load(self, data, source):
+        super().load(data, source)
+        self.mu = float(data["mu"])
+        self._linearize()

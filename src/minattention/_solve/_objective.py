@@ -1,0 +1,173 @@
+"""η, its gradient and Gauss–Newton normal equations in the solver's variables z.
+
+Shapes: T intervals (T+1 grid points), n states, m controls, b time-basis functions
+(Φ [T+1, b]; the identity for the grid parametrisation), Z = b (m n + m).
+z = (C_K · s, C_v) flattened, with K = Φ C_K [T+1, m, n], v = Φ C_v [T+1, m] and s [n] a
+scale of the gain columns (L-BFGS and descent with ``rescale``; ones otherwise).
+
+The compiled functions take the :class:`~minattention.AttentionProblem` pytree, so they are
+compiled once per static configuration (system, output map, attention variant, sizes) and
+reused across goals, γ, weights, seeds and particle sets.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..cost import AttentionTerms, evaluate, evaluate_residuals
+from ..errors import InputValueError, ShapeError
+from ..law import AffineLaw
+from ..linearization import causal_segments, normal_equations, residual_jacobian
+from ..problem import AttentionProblem
+from ..simulate import _rollout
+
+__all__ = ["Objective", "spline_basis_matrix", "exact_gradient", "check_law", "gain_scale"]
+
+
+def _unpack(problem: AttentionProblem, z, scale, basis):
+    """z -> (K = Φ C_K [T+1, m, n], v = Φ C_v [T+1, m])."""
+    m, n, nb = problem.control_dim, problem.state_dim, basis.shape[1]
+    size_K = nb * m * n
+    C_K = z[:size_K].reshape(nb, m, n) / scale[None, None, :]
+    C_v = z[size_K:].reshape(nb, m)
+    return jnp.einsum("kb,bmn->kmn", basis, C_K), basis @ C_v
+
+
+def _column_scale(problem: AttentionProblem, scale, nb: int):
+    m, n = problem.control_dim, problem.state_dim
+    return jnp.concatenate([jnp.broadcast_to(1.0 / scale, (nb, m, n)).ravel(), jnp.ones(nb * m, scale.dtype)])
+
+
+def _value(problem, z, scale, basis):
+    terms = evaluate(problem, *_unpack(problem, z, scale, basis))[0]
+    return terms.total, terms
+
+
+_value_jit = jax.jit(_value)
+_value_and_grad_jit = jax.jit(jax.value_and_grad(_value, argnums=1, has_aux=True))
+
+
+def _residuals_and_jacobian(problem, z, scale, basis, reference):
+    """Residuals r [R] and J = ∂r/∂z [R, Z]: from state sensitivities (fast), or with
+    ``reference`` by plain ``jax.jacfwd`` through the rollout (the straightforward way)."""
+    if reference:
+        fn = lambda zz: evaluate_residuals(problem, *_unpack(problem, zz, scale, basis))
+        return fn(z), jax.jacfwd(fn)(z)
+    r, J = residual_jacobian(problem, *_unpack(problem, z, scale, basis), basis)
+    return r, J * _column_scale(problem, scale, basis.shape[1])[None, :]
+
+
+@partial(jax.jit, static_argnames=("reference", "segments"))
+def _normal_equations_jit(problem, z, scale, basis, reference=False, segments=None):
+    """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z (``reference``: J by ``jax.jacfwd``)."""
+    if reference:
+        r, J = _residuals_and_jacobian(problem, z, scale, basis, True)
+        return jnp.sum(r**2), J.T @ r, J.T @ J
+    eta, jtr, jtj = normal_equations(problem, *_unpack(problem, z, scale, basis), basis, segments)
+    col = _column_scale(problem, scale, basis.shape[1])
+    return eta, jtr * col, jtj * col[:, None] * col[None, :]
+
+
+_jacobian_jit = jax.jit(_residuals_and_jacobian, static_argnames=("reference",))
+
+
+def spline_basis_matrix(ts: Any, num_basis: int) -> np.ndarray:
+    """Clamped cubic B-spline basis Φ [T+1, b] on ``ts``: K(t) = Φ C is C² in t (the paper's
+    existence result is for C² laws) with ``num_basis`` = b coefficients per entry."""
+    from scipy.interpolate import BSpline
+
+    ts = np.asarray(ts, dtype=float)
+    degree = 3
+    if isinstance(num_basis, bool) or not isinstance(num_basis, (int, np.integer)) or num_basis < degree + 1:
+        raise InputValueError(f"spline_basis must be None or an integer >= {degree + 1} (B-spline coefficients), got {num_basis!r}")
+    if num_basis > ts.shape[0]:
+        raise InputValueError(f"spline_basis = {num_basis} exceeds the {ts.shape[0]} grid points; use at most {ts.shape[0]}")
+    inner = np.linspace(ts[0], ts[-1], num_basis - degree + 1)
+    knots = np.concatenate([[ts[0]] * degree, inner, [ts[-1]] * degree])
+    return BSpline.design_matrix(ts, knots, degree).toarray()
+
+
+class Objective:
+    """η, its gradient and normal equations for one problem, in the scaled variables z
+    (module docstring). Counts its evaluations."""
+
+    def __init__(self, problem: AttentionProblem, scale: np.ndarray, basis: np.ndarray | None = None) -> None:
+        self.problem = problem
+        T1 = int(problem.ts.shape[0])
+        self.basis = jnp.eye(T1) if basis is None else jnp.asarray(basis, jnp.float64)
+        self._pinv = None
+        self.segments = causal_segments(np.eye(T1) if basis is None else basis)
+        self.num_basis = int(self.basis.shape[1])
+        self.scale = jnp.asarray(scale, jnp.float64)
+        self.evaluations = 0
+
+    def pack(self, K: jax.Array, v: jax.Array) -> jax.Array:
+        """Coefficients of (K, v): exact on the grid basis, least squares on a spline basis."""
+        if self._pinv is None:
+            self._pinv = jnp.asarray(np.linalg.pinv(np.asarray(self.basis)))
+        C_K = jnp.einsum("bk,kmn->bmn", self._pinv, K)
+        C_v = self._pinv @ v
+        return jnp.concatenate([(C_K * self.scale[None, None, :]).ravel(), C_v.ravel()])
+
+    def unpack(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return _unpack(self.problem, z, self.scale, self.basis)
+
+    def value(self, z) -> tuple[float, AttentionTerms]:
+        self.evaluations += 1
+        total, terms = _value_jit(self.problem, z, self.scale, self.basis)
+        return float(total), terms
+
+    def value_and_grad(self, z) -> tuple[float, AttentionTerms, jax.Array]:
+        self.evaluations += 1
+        (total, terms), grad = _value_and_grad_jit(self.problem, z, self.scale, self.basis)
+        return float(total), terms, grad
+
+    def normal_equations(self, z, *, reference: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+        """(η, Jᵀr = ½∇η [Z], JᵀJ [Z, Z]) at z (``reference``: J by plain ``jax.jacfwd``)."""
+        self.evaluations += 1
+        total, jtr, jtj = _normal_equations_jit(self.problem, z, self.scale, self.basis, reference, self.segments)
+        return float(total), np.asarray(jtr), np.asarray(jtj)
+
+    def residuals_and_jacobian(self, z, *, reference: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals r [R] (‖r‖² = η) and their Jacobian ∂r/∂z [R, Z]."""
+        r, J = _jacobian_jit(self.problem, z, self.scale, self.basis, reference)
+        return np.asarray(r), np.asarray(J)
+
+
+def check_law(problem: AttentionProblem, law: AffineLaw) -> None:
+    """A clear error unless ``law`` is an :class:`AffineLaw` on the problem's grid and sizes."""
+    if not isinstance(law, AffineLaw):
+        raise TypeError(f"law must be an AffineLaw, got {type(law).__name__}")
+    if law.state_dim != problem.state_dim or law.control_dim != problem.control_dim:
+        raise ShapeError(
+            f"law has (m, n) = ({law.control_dim}, {law.state_dim}) but the problem's system has "
+            f"(m, n) = ({problem.control_dim}, {problem.state_dim})"
+        )
+    if law.ts.shape != problem.ts.shape or not np.allclose(np.asarray(law.ts), np.asarray(problem.ts), rtol=0, atol=1e-12):
+        raise ShapeError(
+            f"law's time grid ({law.ts.shape[0]} points on [{float(law.ts[0])}, {float(law.ts[-1])}]) "
+            f"differs from the problem's ({problem.ts.shape[0]} points on [{float(problem.ts[0])}, "
+            f"{float(problem.ts[-1])}]); build the law on problem.ts"
+        )
+
+
+def gain_scale(problem: AttentionProblem, law: AffineLaw) -> np.ndarray:
+    """RMS of each state over the particle trajectories of ``law`` (floored), [n]."""
+    states = _rollout(problem.system, law, problem.particles, problem.substeps, False).states
+    rms = np.sqrt(np.nanmean(np.asarray(states) ** 2, axis=(0, 1)))
+    floor = 1e-3 * max(float(np.nanmax(rms)), 1e-12)
+    return np.where(np.isfinite(rms), np.maximum(rms, floor), 1.0)
+
+
+def exact_gradient(problem: AttentionProblem, law: AffineLaw) -> tuple[AttentionTerms, jax.Array, jax.Array]:
+    """η's terms and its exact gradient (dη/dK [T+1, m, n], dη/dv [T+1, m]) at ``law``."""
+    check_law(problem, law)
+    obj = Objective(problem, np.ones(problem.state_dim))
+    _, terms, grad = obj.value_and_grad(obj.pack(law.K, law.v))
+    gK, gv = obj.unpack(grad)  # scale = 1: unpack is the plain reshape
+    return terms, gK, gv

@@ -1,0 +1,141 @@
+"""The state of an iterative solve shared by every solver: the iterate, histories, the stopping
+rule, and what a checkpoint holds. Each solver's runner adds its own ``iterate``."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..cost import AttentionTerms
+from ..errors import InputValueError, ShapeError
+from ..law import AffineLaw
+from ._objective import Objective
+from ._solution import GaussNewtonModel, IterationRecord, Solution
+from ._status import Status
+
+CHECKPOINT_VERSION = 2
+_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention")
+
+
+class Runner:
+    """Iterate, histories, stopping rule; ``iterate()`` returns None to go on, or a
+    (:class:`Status`, detail) pair to stop."""
+
+    record_type: type = IterationRecord
+
+    def __init__(self, problem, law: AffineLaw, obj: Objective, solver, tolerance: float, emit, warm_model=None) -> None:
+        self.problem, self.obj, self.solver, self.tolerance, self.emit = problem, obj, solver, tolerance, emit
+        self.warm_model = warm_model  # a GaussNewtonModel (Gauss–Newton only; checked by solve)
+        self.z = obj.pack(law.K, law.v)
+        self.iteration = 0
+        self.eps = getattr(solver, "step_size", None)
+        self.result: Status | None = None
+        self.detail = ""
+        self.nonfinite = 0
+        self.records: list[IterationRecord] = []
+        eta, terms = self._initial_eval()
+        if not np.isfinite(eta):
+            raise InputValueError(
+                f"the initial law gives a non-finite cost (eta = {eta}); particles blow up under it"
+            )
+        self.eta = eta
+        self.terms_hist = [self._terms_dict(terms)]
+        self.initial_terms = self.terms_hist[0]
+
+    @staticmethod
+    def _terms_dict(terms: AttentionTerms) -> dict[str, float]:
+        return {k: float(v) for k, v in terms._asdict().items()}
+
+    def _initial_eval(self):
+        return self.obj.value(self.z)
+
+    def _record(self, eta, terms, accepted, nonfinite, **extra) -> None:
+        rec = self.record_type(
+            iteration=self.iteration, eta=eta, terminal=terms["terminal"],
+            state_attention=terms["state_attention"], time_attention=terms["time_attention"],
+            accepted=accepted, nonfinite_trials=nonfinite, evaluations=self.obj.evaluations, **extra,
+        )
+        self.records.append(rec)
+        self.emit(rec)
+
+    def _fail(self, trials: int, nonfinite: int, what: str, **extra) -> tuple[Status, str]:
+        """Record a search that found no acceptable step; return the stop reason."""
+        self.nonfinite += nonfinite
+        self._record(self.eta, self.terms_hist[-1], False, nonfinite, **extra)
+        status = Status.NONFINITE if nonfinite == trials + 1 else Status.LINE_SEARCH_FAILED
+        return status, f"no decrease of eta after {trials} {what} ({nonfinite} non-finite trial(s))"
+
+    def _accept(self, z_new, eta_new, terms_new) -> tuple[Status, str] | None:
+        """Accept a step; return the stop reason if the stopping rule |Δη|/η ≤ tol holds."""
+        rel = abs(self.eta - eta_new) / max(abs(self.eta), 1e-300)
+        self.z, self.eta = z_new, eta_new
+        self.terms_hist.append(self._terms_dict(terms_new))
+        self.iteration += 1
+        if rel <= self.tolerance:
+            return Status.CONVERGED, f"|d eta|/eta = {rel:.3e} <= tolerance {self.tolerance:g}"
+        return None
+
+    # -- checkpoints
+    def dump(self) -> dict[str, Any]:
+        meta = {
+            "version": CHECKPOINT_VERSION,
+            "solver": self.solver.options(), "tolerance": self.tolerance, "iteration": self.iteration,
+            "eps": self.eps, "eta": self.eta, "nonfinite": self.nonfinite,
+            "result": None if self.result is None else self.result.name, "detail": self.detail,
+            "evaluations": self.obj.evaluations, "terms_hist": self.terms_hist,
+            "records": [dataclasses.asdict(r) for r in self.records],
+            "initial_terms": self.initial_terms, "particles": self.problem.num_particles,
+            "seed": int(self.problem.seed),
+        }
+        return {"meta": meta, "z": np.asarray(self.z), "scale": np.asarray(self.obj.scale)}
+
+    def load(self, data: dict[str, Any], source: str) -> None:
+        meta = data["meta"]
+        if meta.get("version") != CHECKPOINT_VERSION:
+            raise InputValueError(
+                f"checkpoint {source!r} has version {meta.get('version')}, this library writes "
+                f"{CHECKPOINT_VERSION}; solve without resume"
+            )
+        theirs, ours = meta["solver"], self.solver.options()
+        for key in sorted(set(theirs) | set(ours)):
+            if theirs.get(key) != ours.get(key):
+                raise InputValueError(
+                    f"checkpoint {source!r} was written with {key} = {theirs.get(key)!r}, "
+                    f"this solve uses {ours.get(key)!r}"
+                )
+        if meta["particles"] != self.problem.num_particles or meta["seed"] != int(self.problem.seed):
+            raise InputValueError(
+                f"checkpoint {source!r} was written for N = {meta['particles']}, seed = {meta['seed']}; "
+                f"this problem has N = {self.problem.num_particles}, seed = {self.problem.seed}"
+            )
+        if data["z"].shape != np.asarray(self.z).shape:
+            raise ShapeError(f"checkpoint {source!r} holds {data['z'].shape[0]} variables, this problem has {self.z.shape[0]}")
+        self.z = jnp.asarray(data["z"])
+        self.obj.scale = jnp.asarray(data["scale"])
+        self.iteration, self.eps, self.eta = meta["iteration"], meta["eps"], meta["eta"]
+        self.nonfinite = meta["nonfinite"]
+        self.result = None if meta["result"] is None else Status[meta["result"]]
+        self.detail = meta["detail"]
+        self.obj.evaluations = meta["evaluations"]
+        self.terms_hist, self.initial_terms = meta["terms_hist"], meta["initial_terms"]
+        self.records = [self.record_type(**r) for r in meta["records"]]
+
+    # -- result
+    def model(self) -> GaussNewtonModel | None:
+        return None
+
+    def solution(self, wall_time: float, initial_law: AffineLaw, given_law_terms: dict) -> Solution:
+        K, v = self.obj.unpack(self.z)
+        return Solution(
+            law=AffineLaw(self.problem.ts, K, v), initial_law=initial_law, solver=self.solver,
+            result=self.result, detail=self.detail, iterations=self.iteration,
+            eta_history=np.array([t["total"] for t in self.terms_hist]),
+            terms_history={k: np.array([t[k] for t in self.terms_hist]) for k in _TERM_KEYS},
+            records=tuple(self.records), initial_terms=dict(self.initial_terms),
+            final_terms=dict(self.terms_hist[-1]), given_law_terms=dict(given_law_terms),
+            evaluations=self.obj.evaluations, nonfinite_trials=self.nonfinite,
+            wall_time=float(wall_time), num_particles=self.problem.num_particles, model=self.model(),
+        )

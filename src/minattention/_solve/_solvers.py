@@ -1,0 +1,183 @@
+"""The solvers: frozen option objects passed to :func:`~minattention.solve`.
+
+Each holds only its own options, validated when it is made, so an invalid combination cannot
+be written. The solve loop, stopping rule, checkpoints and signals are shared (``_driver``).
+
+* :class:`GaussNewton` (default): Levenberg–Marquardt on η = ‖r(z)‖² with the exact Jacobian.
+* :class:`LBFGS`: limited-memory BFGS on the exact (reverse-mode) gradient, Armijo backtracking.
+* :class:`Descent`: steepest descent on the exact gradient with the paper's line search.
+* :class:`PaperAlgorithm1`: Algorithm 1 as printed (or with the corrected sign).
+
+``spline_basis``: an integer b optimises b clamped cubic B-spline coefficients per entry of K(t)
+and v(t) (C² laws, as in the paper's existence result; on Experiment 1 it reaches η ≈ 600 where
+the grid values stall near 1.2·10⁴); ``"auto"`` is b = min(16, T+1); ``None`` optimises every
+grid value. The start is the least-squares projection of the given law on the spline space.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from .._checks import check_choice, check_positive
+from ..errors import InputValueError
+
+__all__ = ["Solver", "GaussNewton", "LBFGS", "Descent", "PaperAlgorithm1"]
+
+
+def _check_spline_basis(value, allow_spline: bool = True):
+    if value is None or value == "auto" and allow_spline:
+        return value
+    if not allow_spline:
+        raise InputValueError(f"spline_basis = {value!r}: this solver updates grid values; use None")
+    if isinstance(value, bool) or not isinstance(value, int) or value < 4:
+        raise InputValueError(
+            f"spline_basis must be 'auto', None or an integer >= 4 (B-spline coefficients), got {value!r}"
+        )
+    return value
+
+
+class Solver:
+    """Base of the solver option objects (see the module docstring)."""
+
+    name: str = "solver"
+    #: max trial steps per iteration (halvings of the step or increases of the damping)
+    max_halvings: int = 30
+    spline_basis: int | str | None = None
+
+    def resolved_basis(self, num_grid_points: int) -> int | None:
+        """The number of spline coefficients per entry for a grid of ``num_grid_points``."""
+        if self.spline_basis == "auto":
+            return min(16, int(num_grid_points))
+        return self.spline_basis
+
+    def options(self) -> dict:
+        """The options as a plain dict (for checkpoints and ``result.json``)."""
+        import dataclasses
+
+        return {"solver": self.name, **dataclasses.asdict(self)}
+
+
+@dataclass(frozen=True)
+class GaussNewton(Solver):
+    """Levenberg–Marquardt with the exact Gauss–Newton matrix JᵀJ of η's residuals.
+
+    Args:
+        spline_basis: parametrisation (module docstring); default ``"auto"`` (16 B-splines).
+        jacobian: ``"sensitivity"`` (default: forward state sensitivities, fused into JᵀJ for
+            the default η) or ``"autodiff"`` (plain ``jax.jacfwd`` through the rollout: the
+            same matrix to rounding, slower; the reference the fast path is tested against).
+        initial_damping: μ of the first step (Marquardt scaling μ·diag(JᵀJ)); ×4 after a
+            rejected trial, ÷3 after an accepted one.
+        max_halvings: max damping increases per iteration.
+    """
+
+    spline_basis: int | str | None = "auto"
+    jacobian: Literal["sensitivity", "autodiff"] = "sensitivity"
+    initial_damping: float = 1e-3
+    max_halvings: int = 30
+    name = "gauss_newton"
+
+    def __post_init__(self) -> None:
+        _check_spline_basis(self.spline_basis)
+        check_choice(self.jacobian, "jacobian", ("sensitivity", "autodiff"))
+        object.__setattr__(self, "initial_damping", check_positive(self.initial_damping, "initial_damping"))
+        object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))
+
+
+@dataclass(frozen=True)
+class LBFGS(Solver):
+    """Limited-memory BFGS on the exact gradient (the discrete adjoint of the Liouville
+    equation) with a backtracking Armijo line search.
+
+    Args:
+        history: number of (s, y) pairs kept.
+        rescale: scale the gain columns by the RMS of each state along the initial trajectories,
+            so that every variable acts on u in the same units (N·m).
+        step_size: ε0; the first step is normalised so that the largest change of a variable is
+            ε0·10³, later steps start at 1.
+        spline_basis: parametrisation (module docstring).
+        max_halvings: max step halvings per iteration.
+    """
+
+    history: int = 10
+    rescale: bool = True
+    step_size: float = 2e-3
+    spline_basis: int | str | None = "auto"
+    max_halvings: int = 30
+    name = "lbfgs"
+
+    def __post_init__(self) -> None:
+        _check_spline_basis(self.spline_basis)
+        object.__setattr__(self, "history", check_positive(self.history, "history", integer=True))
+        object.__setattr__(self, "step_size", check_positive(self.step_size, "step_size"))
+        object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))
+        if not isinstance(self.rescale, bool):
+            raise InputValueError(f"rescale must be True or False, got {self.rescale!r}")
+
+
+@dataclass(frozen=True)
+class Descent(Solver):
+    """Steepest descent on the exact gradient with the paper's line search: ε ← ε/2 until η
+    decreases, then the next iteration starts from 1.5ε.
+
+    Args:
+        step_size: ε0 (the paper's 2e-3).
+        rescale: as for :class:`LBFGS`.
+        spline_basis: parametrisation (module docstring).
+        max_halvings: max halvings per iteration.
+    """
+
+    step_size: float = 2e-3
+    rescale: bool = True
+    spline_basis: int | str | None = "auto"
+    max_halvings: int = 30
+    name = "descent"
+
+    def __post_init__(self) -> None:
+        _check_spline_basis(self.spline_basis)
+        object.__setattr__(self, "step_size", check_positive(self.step_size, "step_size"))
+        object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))
+        if not isinstance(self.rescale, bool):
+            raise InputValueError(f"rescale must be True or False, got {self.rescale!r}")
+
+
+@dataclass(frozen=True)
+class PaperAlgorithm1(Solver):
+    """Algorithm 1 as printed: along the nominal trajectory from the centre of ρ0,
+
+        Δv = −ρ Bᵀ ∂λ/∂x + v̈ + 2K̇f + K(Af + BKf + Bv̇),     ΔK = K̈ + K B K̇,
+
+    with λ the terminal cost carried along the flow and ρ from the chosen density solver.
+
+    Args:
+        update: ``"printed"`` (v ← v − εΔv, K ← K − εΔK) or ``"corrected"`` (+: the printed
+            Δv, ΔK are a descent direction, so subtracting them ascends; derivation in
+            ``docs/paper-errata-and-choices.md``).
+        line_search_exit: ``"accepted"`` accepts a trial only if η falls below the last
+            accepted η; ``"printed"`` stops halving once a trial is ≤ the previous trial
+            (it can accept increases).
+        density: ρ along the nominal path: ``"characteristic"`` (exact for the discretised flow)
+            or ``"monte_carlo"`` (Algorithm 2: particle counts on the problem's grid,
+            :attr:`~minattention.AttentionProblem.grid`).
+        step_size: ε0 (the paper's 2e-3).
+        max_halvings: max halvings per iteration.
+    """
+
+    update: Literal["printed", "corrected"] = "printed"
+    line_search_exit: Literal["accepted", "printed"] = "accepted"
+    density: Literal["characteristic", "monte_carlo"] = "characteristic"
+    step_size: float = 2e-3
+    max_halvings: int = 30
+    name = "paper"
+
+    def __post_init__(self) -> None:
+        check_choice(self.update, "update", ("printed", "corrected"))
+        check_choice(self.line_search_exit, "line_search_exit", ("accepted", "printed"))
+        check_choice(self.density, "density", ("characteristic", "monte_carlo"))
+        object.__setattr__(self, "step_size", check_positive(self.step_size, "step_size"))
+        object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))
+
+    @property
+    def spline_basis(self) -> None:  # Algorithm 1 updates grid values
+        return None

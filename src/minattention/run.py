@@ -1,0 +1,316 @@
+"""The application layer: one experiment end to end, as the CLI, the sweep, the examples and the
+benchmarks run it.
+
+:func:`run_experiment` takes an :class:`~minattention.experiments.ExperimentConfig` and does, in
+order: build the problem, the initial law (iLQR + TV-LQR), the solve (with checkpoints and
+resume when an output folder is given), one rollout of the nominal start and the particle cloud
+under each of the two laws, and (optionally) the files and figures. It returns a
+:class:`RunResult`, which carries those trajectories once: the summary (``to_json``), the
+arrays of ``law.npz`` (``arrays``) and the figures are all computed from it, never from new
+rollouts.
+
+Shapes: T intervals (T+1 grid points), n states, m controls, N particles.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from jaxtyping import Array, Float
+
+from .errors import InputValueError
+
+__all__ = ["Trajectories", "RunResult", "run_experiment", "write_run"]
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """One law's motion: the nominal path from x_init and the particle cloud.
+
+    Attributes:
+        nominal_states: x [T+1, n] from x_init; nominal_controls: u [T, m] (held per interval).
+        cloud_states: [N, T+1, n] from the problem's particles.
+    """
+
+    nominal_states: Float[Array, "T+1 n"]
+    nominal_controls: Float[Array, "T m"]
+    cloud_states: Float[Array, "N T+1 n"]
+
+    @classmethod
+    def of(cls, problem, law, x_init) -> "Trajectories":
+        """One rollout of [x_init; particles] under ``law`` (one compiled shape for every law)."""
+        from .simulate import rollout
+
+        starts = np.concatenate([np.asarray(x_init, float)[None], np.asarray(problem.particles)], axis=0)
+        res = rollout(problem.system, law, starts, substeps=problem.substeps)
+        states, controls = np.asarray(res.states), np.asarray(res.controls)
+        return cls(states[0], controls[0], states[1:])
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything one run produced.
+
+    Attributes:
+        config: the resolved :class:`~minattention.experiments.ExperimentConfig`.
+        built: the :class:`~minattention.experiments.BuiltExperiment` (system, problem, ...).
+        initial: the :class:`~minattention.InitialLawResult` (the TV-LQR law and its reference).
+        solution: the :class:`~minattention.Solution`.
+        final: :class:`Trajectories` under the converged law; start: under the TV-LQR law.
+        runtime_s: seconds by phase (``initial_law``, ``solve``, ``rollouts``, ``figures``).
+        resumed: the solve continued from a checkpoint.
+        files: names of the files written (empty when no folder was given).
+    """
+
+    config: Any
+    built: Any
+    initial: Any
+    solution: Any
+    final: Trajectories
+    start: Trajectories
+    runtime_s: dict[str, float]
+    resumed: bool = False
+    files: tuple[str, ...] = field(default=())
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    @property
+    def converged(self) -> bool:
+        return self.solution.converged
+
+    def terminal_errors(self, which: str = "final") -> dict[str, Any]:
+        """Output errors at T: ``position`` / ``velocity`` norms (the arm: hand, m and m/s) of the
+        nominal path (floats) and of the cloud ([N] arrays), for the ``"final"`` or ``"start"`` law."""
+        traj = self.final if which == "final" else self.start
+        output = self.built.problem.output
+        goal = np.asarray(self.built.problem.goal)
+        e_nom = np.asarray(output(traj.nominal_states[-1])) - goal
+        e_cloud = np.asarray(output(traj.cloud_states[:, -1])) - goal
+        half = goal.shape[0] // 2
+        return {
+            "position": float(np.linalg.norm(e_nom[:half])), "velocity": float(np.linalg.norm(e_nom[half:])),
+            "cloud_position": np.linalg.norm(e_cloud[:, :half], axis=1),
+            "cloud_velocity": np.linalg.norm(e_cloud[:, half:], axis=1),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of ``law.npz`` (see :mod:`minattention.results`)."""
+        law, law0 = self.solution.law.to_numpy(), self.initial.law.to_numpy()
+        return {
+            "t": law["t"], "K": law["K"], "v": law["v"],
+            "x": self.final.nominal_states, "u": self.final.nominal_controls,
+            "K0": law0["K"], "v0": law0["v"], "x0": self.start.nominal_states, "u0": self.start.nominal_controls,
+            "x_star": np.asarray(self.initial.states), "u_star": np.asarray(self.initial.controls),
+            "joint_goal": np.asarray(self.initial.joint_goal), "goal": np.asarray(self.config.task.goal),
+            "x_init": np.asarray(self.config.task.x_init), "eta": np.asarray(self.solution.eta_history),
+            "particles": self.final.cloud_states, "particles0": self.start.cloud_states,
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        """The content of ``result.json`` (see :mod:`minattention.results`), JSON-ready."""
+        from .experiments import config_to_dict
+        from .results import _jsonable, about_goal, feedforward_feedback, measure_claims, versions
+
+        sol, init, problem, cfg = self.solution, self.initial, self.built.problem, self.config
+        law, law0 = sol.law.to_numpy(), init.law.to_numpy()
+        x, x0 = self.final.nominal_states, self.start.nominal_states
+        err, err0 = self.terminal_errors("final"), self.terminal_errors("start")
+        xg = np.asarray(init.joint_goal)
+        result: dict[str, Any] = {
+            "experiment": cfg.name,
+            "description": cfg.description,
+            "config_source": cfg.source,
+            "solver": sol.solver.options(),
+            "converged": bool(sol.converged),
+            "result": sol.result.name.lower(),
+            "status": f"{sol.result.message} ({sol.detail})",
+            "iterations": int(sol.iterations),
+            "cost_history": np.asarray(sol.eta_history),
+            "cost_terms": {"initial": dict(sol.initial_terms), "final": dict(sol.final_terms),
+                           "initial_law_as_given": dict(sol.given_law_terms)},
+            "cost_terms_history": {k: np.asarray(v) for k, v in sol.terms_history.items()},
+            "terminal_error_position_m": {
+                "nominal": err["position"], "particle_mean": float(err["cloud_position"].mean()),
+                "particle_max": float(err["cloud_position"].max()),
+                "initial_law_nominal": err0["position"], "initial_law_particle_mean": float(err0["cloud_position"].mean()),
+            },
+            "terminal_error_velocity_mps": {
+                "nominal": err["velocity"], "particle_mean": float(err["cloud_velocity"].mean()),
+                "particle_max": float(err["cloud_velocity"].max()),
+                "initial_law_nominal": err0["velocity"], "initial_law_particle_mean": float(err0["cloud_velocity"].mean()),
+            },
+            "feedforward_feedback": {**feedforward_feedback(law["t"], law["K"], law["v"], x),
+                                     "initial_law": feedforward_feedback(law0["t"], law0["K"], law0["v"], x0)},
+            "feedforward_feedback_about_goal": {**about_goal(law["t"], law["K"], law["v"], x, xg),
+                                                "initial_law": about_goal(law0["t"], law0["K"], law0["v"], x0, xg)},
+            "initial_law": {
+                "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
+                "ilqr_status": str(init.ilqr.status),
+                "reference_position_error_m": float(init.position_error),
+                "reference_velocity_error_mps": float(init.velocity_error),
+                "joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn),
+                "P_f": np.asarray(init.P_f),
+            },
+            "joint_goal": xg,
+            "evaluations": int(sol.evaluations),
+            "nonfinite_trials": int(sol.nonfinite_trials),
+            "runtime_s": dict(self.runtime_s),
+            "particles": int(problem.num_particles),
+            "seed": int(problem.seed),
+            "resumed": bool(self.resumed),
+            "versions": versions(),
+            "config": config_to_dict(cfg),
+        }
+        if self.files:
+            result["files"] = sorted(self.files)
+        result = _jsonable(result)
+        result["claims"] = measure_claims(result)
+        return result
+
+
+def _check_resume(cfg, out: Path) -> None:
+    """A clear error unless ``out`` holds a checkpoint written for this configuration."""
+    from .experiments import config_from_dict, config_hash
+    from .results import CHECKPOINT_FILE, CONFIG_FILE, read_json
+
+    ckpt = out / CHECKPOINT_FILE
+    if not ckpt.exists():
+        raise InputValueError(f"--resume: no checkpoint {str(ckpt)!r} (run without --resume first)")
+    saved_path = out / CONFIG_FILE
+    if not saved_path.exists():
+        return
+    saved = read_json(saved_path)
+    if saved.get("hash") == config_hash(cfg):
+        return
+    try:
+        old = config_from_dict({k: v for k, v in saved.items() if k not in ("hash", "source")})
+        diff = _config_diff(old, cfg)
+    except Exception:
+        diff = "unreadable config.json"
+    raise InputValueError(
+        f"--resume: {str(ckpt)!r} was written for another configuration ({diff}); "
+        "use the same configuration and options, or run without --resume"
+    )
+
+
+def _config_diff(old, new) -> str:
+    from .experiments import config_to_dict
+
+    a, b = config_to_dict(old), config_to_dict(new)
+    diffs = []
+    for table in a:
+        if isinstance(a[table], dict):
+            for key in a[table]:
+                if a[table][key] != b.get(table, {}).get(key):
+                    diffs.append(f"[{table}] {key}: {a[table][key]!r} then, {b[table][key]!r} now")
+        elif a[table] != b.get(table):
+            diffs.append(f"{table}: {a[table]!r} then, {b.get(table)!r} now")
+    return "; ".join(diffs[:3]) or "same values, other file"
+
+
+def run_experiment(
+    config,
+    out: str | Path | None = None,
+    *,
+    progress: Callable | None = None,
+    log: Callable[[str], None] | None = None,
+    checkpoint_every: int = 10,
+    resume: bool = False,
+    figures: bool = True,
+    gif: bool = True,
+) -> RunResult:
+    """Run one experiment end to end (module docstring) and return its :class:`RunResult`.
+
+    Args:
+        config: an :class:`~minattention.experiments.ExperimentConfig`.
+        out: output folder (it must exist); None writes nothing (no checkpoint, no figures).
+        progress: per-iteration callback of :func:`~minattention.solve` (None: silent).
+        log: receives one line per phase (None: silent).
+        checkpoint_every: write ``out/checkpoint.npz`` every K accepted iterations (0: never).
+        resume: continue from ``out/checkpoint.npz`` (same configuration).
+        figures, gif: draw the figures (and the animation) into ``out``.
+
+    Raises:
+        SolveInterrupted: on SIGINT/SIGTERM, after the checkpoint was written.
+    """
+    from . import initial_law, solve
+    from .experiments import build_experiment, config_hash, config_to_dict
+    from .results import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, write_json
+
+    say = log or (lambda line: None)
+    out = None if out is None else Path(out)
+    name = config.name
+    ckpt = None if out is None else out / CHECKPOINT_FILE
+    if resume:
+        if out is None:
+            raise InputValueError("resume needs an output folder holding checkpoint.npz")
+        _check_resume(config, out)
+    elif out is not None:
+        for stale in (ckpt, out / RESULT_FILE, out / LAW_FILE):
+            if stale.exists():
+                stale.unlink()
+    if out is not None:
+        write_json(out / CONFIG_FILE, {"hash": config_hash(config), "source": config.source, **config_to_dict(config)})
+
+    built = build_experiment(config)
+    say(f"[{name}] initial law: iLQR reference to phi_f = {list(config.task.goal)} "
+        f"({config.task.elbow} elbow), TV-LQR with P_f = {config.initial_law.P_f!r}")
+    t0 = time.perf_counter()
+    init = initial_law(**built.initial_law_kwargs)
+    runtime = {"initial_law": time.perf_counter() - t0}
+    say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: reference hand error "
+        f"{1e3 * init.position_error:.3f} mm, iLQR {init.ilqr.status}")
+
+    ckpt_arg = ckpt if (ckpt is not None and checkpoint_every > 0) else None
+    solver = built.solve_kwargs["solver"]
+    say(f"[{name}] solving: {type(solver).__name__}, {config.density.particles} particles, seed "
+        f"{config.density.seed}" + (f", checkpoint every {checkpoint_every} -> {ckpt}" if ckpt_arg else "")
+        + (" (resumed)" if resume else ""))
+    t1 = time.perf_counter()
+    solution = solve(built.problem, init.law, progress=progress, checkpoint=ckpt_arg,
+                     checkpoint_every=max(checkpoint_every, 1), resume=ckpt if resume else None,
+                     **built.solve_kwargs)
+    runtime["solve"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    x_init = np.asarray(config.task.x_init)
+    final = Trajectories.of(built.problem, solution.law, x_init)
+    start = Trajectories.of(built.problem, init.law, x_init)
+    runtime["rollouts"] = time.perf_counter() - t2
+    run = RunResult(config, built, init, solution, final, start, runtime, resumed=bool(resume))
+    if out is not None:
+        run = write_run(run, out, figures=figures, gif=gif, log=say)
+    return run
+
+
+def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: bool = True,
+              log: Callable[[str], None] | None = None) -> RunResult:
+    """Write ``law.npz``, ``result.json`` and (optionally) the figures of ``run`` into ``out``;
+    returns the run with ``files`` and ``runtime_s["figures"]`` filled in."""
+    import dataclasses
+
+    from .plots import draw_all
+    from .results import LAW_FILE, RESULT_FILE, write_json, write_npz
+
+    out = Path(out)
+    arrays = run.arrays()
+    write_npz(out / LAW_FILE, arrays)
+    write_json(out / RESULT_FILE, run.to_json())
+    files = [LAW_FILE, RESULT_FILE]
+    if figures:
+        if log:
+            log(f"[{run.name}] drawing the figures into {out}")
+        t = time.perf_counter()
+        result = run.to_json()
+        paths = draw_all(out, result, arrays, result["config"], gif=gif)
+        runtime = {**run.runtime_s, "figures": time.perf_counter() - t}
+        files += [p.name for p in paths]
+        run = dataclasses.replace(run, runtime_s=runtime)
+    run = dataclasses.replace(run, files=tuple(sorted(set(files))))
+    write_json(out / RESULT_FILE, run.to_json())
+    return run
