@@ -8,3 +8,4 @@ on ``jax_enable_x64`` for the process (the same switch as ``JAX_ENABLE_X64=1``).
 import jax
 
 jax.config.update("jax_enable_x64", True)
+from . import _compilation_cache  # noqa: E402,F401  (persistent compilation cache; see that module)
