@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import sys
 import tempfile
 import warnings
 from pathlib import Path
@@ -143,17 +144,52 @@ def _usable(path: Path) -> str | None:
         fd, probe = tempfile.mkstemp(prefix=".probe-", dir=path)
         os.close(fd)
         os.unlink(probe)
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
+        return f"{type(exc).__name__}: {exc.strerror or exc}"
+    except ValueError as exc:
         return f"{type(exc).__name__}: {exc}"
     return None
+
+
+def _warn(message: str) -> None:
+    """One warning, on one line (attributed to "minattention", so no source line follows it).
+
+    Under ``-W error`` the warning would be an exception; the import must not fail over a cache,
+    so the message is then printed to stderr instead."""
+    try:
+        warnings.warn_explicit(message, RuntimeWarning, "minattention", 0, module="minattention")
+    except Warning:
+        print(f"minattention: RuntimeWarning: {message}", file=sys.stderr)
+
+
+def _enable(path: Path) -> None:
+    import jax
+
+    # Cache every program: minattention compiles many small ones (JAX's defaults skip programs
+    # that compile in under 1 s, which is nearly all of them).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    # The extra XLA caches are GPU-only (autotuning, kernels); enabled, their folder path enters
+    # every entry's key through the compile options, so a moved cache would never hit.
+    if "JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES" not in os.environ:
+        jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # If something was compiled before ``import minattention``, JAX has already decided that this
+    # process has no cache; start its bookkeeping again so that the folder is used.
+    from jax.experimental.compilation_cache import compilation_cache as _cc
+
+    _cc.reset_cache()
 
 
 def configure(environ: Mapping[str, str] | None = None) -> Path | None:
     """Turn on JAX's persistent compilation cache in :func:`resolve_cache_dir`'s folder.
 
     Returns the folder in use, or None (cache off, unusable folder, or JAX's cache folder was
-    already configured by the user, which is then left as it is). Never raises.
+    already configured by the user, which is then left as it is). Never raises; an unusable
+    folder gives one warning and no cache.
     """
+    problem = None
+    path = None
     try:
         import jax
 
@@ -164,32 +200,22 @@ def configure(environ: Mapping[str, str] | None = None) -> Path | None:
             return None
         reason = _usable(path)
         if reason is not None:
-            warnings.warn(
-                f"minattention: compilation cache off, cannot use {str(path)!r} ({reason}); "
-                f"set {ENV_VAR} to a writable folder or to 'off'",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return None
-        # Cache every program: minattention compiles many small ones (the defaults skip programs
-        # that compile in under 1 s, which is nearly all of them).
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-        # The extra XLA caches are GPU-only (autotuning, kernels); enabled, their folder path
-        # enters every entry's key through the compile options, so the cache could not be moved.
-        if "JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES" not in os.environ:
-            jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
-        jax.config.update("jax_compilation_cache_dir", str(path))
-        # If something was compiled before ``import minattention``, JAX has already decided that
-        # this process has no cache; start its bookkeeping again so the folder is used.
-        from jax.experimental.compilation_cache import compilation_cache as _cc
-
-        _cc.reset_cache()
-        return path
+            problem = (f"compilation cache off, cannot use {str(path)!r} ({reason}); "
+                       f"set {ENV_VAR} to a writable folder or to 'off'")
+        else:
+            _enable(path)
     except Exception as exc:  # noqa: BLE001 - a cache problem must never break the import
-        warnings.warn(f"minattention: compilation cache off ({type(exc).__name__}: {exc})",
-                      RuntimeWarning, stacklevel=2)
+        problem = f"compilation cache off ({type(exc).__name__}: {exc})"
+        try:
+            import jax
+
+            jax.config.update("jax_compilation_cache_dir", None)
+        except Exception:  # noqa: BLE001
+            pass
+    if problem is not None:
+        _warn(problem)
         return None
+    return path
 
 
 cache_dir = configure()
