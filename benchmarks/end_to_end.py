@@ -3,8 +3,12 @@
 For each configuration (optimizer, number of particles N, optionally a spline basis) a fresh
 subprocess runs, in order:
 
-1. **cold**: ``import minattention``, ``initial_law``, ``AttentionProblem`` (particle draw) and
-   ``solve`` — everything compiles in this first call;
+1. **cold**: ``import minattention`` and one ``minattention.run.run_experiment`` of Experiment 1
+   (the shipped ``experiment1.toml`` with the configuration's optimizer, N and
+   parametrisation): the problem (particle draw), ``initial_law``, ``solve`` and the rollouts
+   of both laws — everything compiles in this first call. ``total_s`` = initial law + problem
+   + solve (the rollouts are reported apart as ``rollouts_s``; ``problem_s`` is the rest of
+   the run's wall time: building the problem and drawing its particles);
 2. **warm**: the same again in the same process (new objects, same shapes: no compilation);
 3. **re-solve**: the goal moved by 1 cm (X += 0.01 m), a new problem, ``solve`` started from the
    previous solution's law, twice each, alternating: ``ma.solve(new_problem, sol.law)`` (cold
@@ -36,11 +40,9 @@ import sys
 import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from run_all import RESULTS, loadavg, machine_info, write_json  # noqa: E402
+from _common import RESULTS, describe_solution, loadavg, machine_info, write_json
 
-X_INIT = [0.0, 0.0, 0.0, 0.0]
+X_INIT = [0.0, 0.0, 0.0, 0.0]  # Experiment 1 (as in experiment1.toml)
 GOAL = [-0.26, 0.40, 0.0, 0.0]
 SHIFT = [0.01, 0.0, 0.0, 0.0]  # the re-solve's goal: 1 cm along X
 GOALS = {"experiment1_warm_s": 10.0, "experiment1_cold_s": 30.0, "resolve_warm_s": 0.1}
@@ -75,6 +77,20 @@ def parse_config(text: str) -> dict:
 # worker (one fresh process per configuration)
 
 
+def experiment_config(cfg: dict):
+    """Experiment 1 (the shipped ``experiment1.toml``) with this configuration's optimizer,
+    number of particles and parametrisation."""
+    from minattention.experiments import config_from_dict, config_to_dict, experiment_config, with_overrides
+
+    config = with_overrides(experiment_config(1), source="end_to_end", optimizer=cfg["optimizer"],
+                            particles=cfg["particles"], x_init=X_INIT, goal=GOAL)
+    if cfg["spline_basis"] != "default":
+        data = config_to_dict(config)
+        data["solver"]["spline_basis"] = "none" if cfg["spline_basis"] is None else cfg["spline_basis"]
+        config = config_from_dict(data, config.source)
+    return config
+
+
 def worker(cfg: dict) -> dict:
     out: dict = {"config": cfg, "loadavg_start": loadavg()}
     c0, t0 = time.process_time(), time.perf_counter()
@@ -83,6 +99,7 @@ def worker(cfg: dict) -> dict:
     import numpy as np
 
     import minattention as ma
+    from minattention.run import run_experiment
 
     out["import_s"] = time.perf_counter() - t0
     out["import_cpu_s"] = time.process_time() - c0
@@ -91,9 +108,7 @@ def worker(cfg: dict) -> dict:
     x_init = np.array(X_INIT)
     goal = np.array(GOAL)
     N = cfg["particles"]
-    kwargs = {"optimizer": cfg["optimizer"]}
-    if cfg["spline_basis"] != "default":
-        kwargs["spline_basis"] = cfg["spline_basis"]
+    config = experiment_config(cfg)
 
     def nominal_error_mm(law, goal_):
         end = ma.rollout(arm, law, jnp.asarray(x_init)).states[0, -1]
@@ -108,11 +123,12 @@ def worker(cfg: dict) -> dict:
     def describe(sol, goal_):
         pos, vel = nominal_error_mm(sol.law, goal_)
         pos0, _ = nominal_error_mm(sol.initial_law, goal_)
+        basis = sol.solver.resolved_basis(int(sol.law.ts.shape[0]))
         return {
-            "spline_basis": sol.options.get("spline_basis"),
-            "variables": int((sol.options.get("spline_basis") or sol.law.ts.shape[0]) * (sol.law.K[0].size + sol.law.v[0].size)),
-            "converged": bool(sol.converged), "status": sol.status, "iterations": int(sol.iterations),
-            "evaluations": int(sol.evaluations), "eta_initial": float(sol.eta_history[0]),
+            **describe_solution(sol),
+            "spline_basis": basis,
+            "variables": int((basis or sol.law.ts.shape[0]) * (sol.law.K[0].size + sol.law.v[0].size)),
+            "eta_initial": float(sol.eta_history[0]),
             "eta_final": float(sol.eta), "initial_terms": sol.initial_terms, "final_terms": sol.final_terms,
             "solver_wall_s": float(sol.wall_time), "nonfinite_trials": int(sol.nonfinite_trials),
             "nominal_hand_error_mm": pos, "nominal_hand_velocity_error_mmps": vel,
@@ -120,31 +136,30 @@ def worker(cfg: dict) -> dict:
         }
 
     def experiment1():
-        rec = {}
-        init, rec["initial_law_s"], rec["initial_law_cpu_s"] = timed(lambda: ma.initial_law(arm, x_init, goal))
-        rec["initial_law_hand_error_mm"] = 1e3 * float(init.position_error)
-
-        def make():
-            p = ma.AttentionProblem(arm, init.law.ts, ma.paper_arm_initial_density(x_init), goal,
-                                    num_particles=N, seed=0)
-            p.particles  # draw (and check) the particles here, not inside solve
-            return p
-
-        problem, rec["problem_s"], rec["problem_cpu_s"] = timed(make)
-        sol, rec["solve_s"], rec["solve_cpu_s"] = timed(lambda: ma.solve(problem, init.law, **kwargs))
+        """One whole run of Experiment 1 (``run_experiment``: problem, initial law, solve, the
+        rollouts of both laws); ``problem_s`` is what is left of its wall time once the initial
+        law, the solve and the rollouts are taken out (building the problem and its particles)."""
+        run, wall, cpu = timed(lambda: run_experiment(config, figures=False, gif=False))
+        rt = run.runtime_s
+        rec = {"initial_law_s": rt["initial_law"], "solve_s": rt["solve"], "rollouts_s": rt["rollouts"],
+               "run_experiment_s": wall, "run_experiment_cpu_s": cpu}
+        rec["problem_s"] = max(wall - rt["initial_law"] - rt["solve"] - rt["rollouts"], 0.0)
+        rec["initial_law_hand_error_mm"] = 1e3 * float(run.initial.position_error)
         rec["total_s"] = rec["initial_law_s"] + rec["problem_s"] + rec["solve_s"]
-        rec["total_cpu_s"] = rec["initial_law_cpu_s"] + rec["problem_cpu_s"] + rec["solve_cpu_s"]
+        rec["total_cpu_s"] = cpu
+        sol = run.solution
         rec.update(describe(sol, goal))
+        rec["nominal_hand_error_mm_run"] = 1e3 * run.terminal_errors("final")["position"]
         rec["per_iteration_s"] = rec["solve_s"] / max(sol.iterations, 1)
-        return rec, problem, sol
+        return rec, run
 
-    cold, _, _ = experiment1()
+    cold, _ = experiment1()
     cold["total_with_import_s"] = cold["total_s"] + out["import_s"]
     out["cold"] = cold
     print(f"[{cfg['name']} N={N}] cold: {cold['total_with_import_s']:.1f} s "
           f"(import {out['import_s']:.1f}, init {cold['initial_law_s']:.1f}, solve {cold['solve_s']:.1f}), "
           f"{cold['iterations']} it, converged {cold['converged']}", file=sys.stderr, flush=True)
-    warm, problem, sol = experiment1()
+    warm, run = experiment1()
     out["warm"] = warm
     print(f"[{cfg['name']} N={N}] warm: {warm['total_s']:.1f} s (init {warm['initial_law_s']:.2f}, "
           f"solve {warm['solve_s']:.1f}), eta {warm['eta_final']:.6g}", file=sys.stderr, flush=True)
@@ -157,8 +172,10 @@ def worker(cfg: dict) -> dict:
     # re-solve: goal moved by 1 cm, start from the solution's law; the cold-start re-solve
     # (baseline) and the warm-start one (the previous solve's Gauss–Newton model), alternated
     goal2 = goal + np.array(SHIFT)
+    problem, sol = run.built.problem, run.solution
+    solve_kwargs = run.built.solve_kwargs  # solver, tolerance, max_iterations of the config
     warm_kw = {}
-    if cfg["optimizer"] == "gauss_newton" and getattr(sol, "model", None) is not None:
+    if isinstance(sol.solver, ma.GaussNewton) and sol.model is not None:
         _, out["model_prepare_s"], _ = timed(sol.model.prepare)  # before the goal moves
         warm_kw = {"warm_start": sol}
     resolves = []
@@ -167,13 +184,8 @@ def worker(cfg: dict) -> dict:
             if kind == "warm_start" and not warm_kw:
                 continue
 
-            def make2():
-                p = problem.replace(goal=goal2)
-                p.particles
-                return p
-
-            p2, t_p, c_p = timed(make2)
-            sol2, t_s, c_s = timed(lambda: ma.solve(p2, sol.law, **kwargs, **extra))
+            p2, t_p, c_p = timed(lambda: problem.replace(goal=goal2))  # same particles (drawn once)
+            sol2, t_s, c_s = timed(lambda: ma.solve(p2, sol.law, **solve_kwargs, **extra))
             rec = {"kind": kind, "problem_s": t_p, "problem_cpu_s": c_p, "solve_s": t_s, "solve_cpu_s": c_s,
                    "total_s": t_p + t_s}
             rec.update(describe(sol2, goal2))
@@ -258,31 +270,23 @@ def main() -> None:
         print(MARKER + json.dumps(res, default=float), flush=True)
         return
 
-    import inspect
-
-    import minattention as ma
-
     record: dict = {"machine": machine_info(), "loadavg_start": loadavg(), "quick": args.quick,
                     "experiment": {"x_init": X_INIT, "goal": GOAL, "tolerance": 5e-5, "seed": 0}}
     m = record["machine"]
     print(f"# end_to_end: {m['cpu_model']}, {m['nproc']} CPUs, jax {m['jax']} ({m['backend']}), "
           f"load {record['loadavg_start']}", file=sys.stderr, flush=True)
-    has_spline = "spline_basis" in inspect.signature(ma.solve).parameters
     if args.configs:
         names = args.configs.split(",")
     elif args.quick:
         names = ["gauss_newton", "lbfgs"]
     else:
-        names = ["gauss_newton", "lbfgs", "gauss_newton@blas1"] + (
-            ["gauss_newton+grid", "gauss_newton+grid@blas1", "lbfgs+grid"] if has_spline else [])
+        names = ["gauss_newton", "lbfgs", "gauss_newton@blas1", "gauss_newton+grid", "gauss_newton+grid@blas1", "lbfgs+grid"]
     sizes = [int(s) for s in args.particles.split(",")] if args.particles else ([256] if args.quick else [64, 256, 1024])
     skip_large = (not args.quick) if args.skip_large_grid is None else args.skip_large_grid
     results = []
     for N in sizes:
         for name in names:
             cfg = parse_config(name)
-            if cfg["spline_basis"] != "default" and not has_spline:
-                continue
             if skip_large and N > 256 and cfg["spline_basis"] is None and not args.particles:
                 continue
             cfg["particles"] = N

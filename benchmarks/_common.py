@@ -1,0 +1,453 @@
+"""Helpers shared by the benchmark scripts (``from _common import ...``).
+
+Every script of ``benchmarks/`` runs from the repository root as ``.venv/bin/python
+benchmarks/NAME.py``; Python puts the script's folder first on ``sys.path``, so this module
+imports as ``_common`` without any path manipulation. It uses the public API of minattention
+only.
+
+* the machine and its load: :func:`machine_info`, :func:`loadavg`, :func:`cpu_flags`;
+* timing and output: :func:`timed_call`, :func:`write_json`, :func:`fit_exponent`,
+  :data:`RESULTS`;
+* Experiment 1 (:data:`X_INIT`, :data:`GOAL`, from :mod:`minattention.paper`);
+* the references the library is measured against: the two-link arm in plain NumPy, one state
+  at a time (:func:`numpy_dynamics`, :func:`numpy_rollout`, :class:`NumpyArm`), and the arm
+  written with ``jnp.sin``/``jnp.cos`` (:class:`JnpTrigArm`: the implementation before the
+  library's vectorisable trigonometry, on the generic rollout path);
+* :func:`spline_basis`: the clamped cubic B-spline basis of the solvers' ``spline_basis=b``
+  parametrisation, and :func:`check_spline_basis`, which checks it against a solve.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+ROOT = HERE.parent
+
+#: Experiment 1 of the paper: from rest at q = 0 to the hand state (X, Y, Ẋ, Ẏ) (m, m/s).
+X_INIT = np.array([0.0, 0.0, 0.0, 0.0])
+GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# the machine
+
+
+def loadavg() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (``/proc/loadavg``)."""
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return None
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def cpu_flags() -> str:
+    """The SIMD flags that matter for the cost of float64 kernels (avx2, avx512f, fma)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        f = next(line for line in text.splitlines() if line.startswith("flags"))
+        return " ".join(x for x in ("avx2", "avx512f", "fma") if f" {x}" in f)
+    except (OSError, StopIteration):
+        return ""
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def machine_info() -> dict:
+    """nproc, CPU model and flags, memory, Python/NumPy/JAX versions and backend, load average now."""
+    import jax
+
+    mem_gb = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal"):
+                mem_gb = round(int(line.split()[1]) / 1024**2, 1)
+    except OSError:
+        pass
+    return {
+        "nproc": os.cpu_count(),
+        "affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "cpu_model": cpu_model(),
+        "cpu_flags": cpu_flags(),
+        "memory_gb": mem_gb,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "jax": jax.__version__,
+        "jaxlib": getattr(__import__("jaxlib"), "__version__", "?"),
+        "backend": jax.default_backend(),
+        "x64": bool(jax.config.read("jax_enable_x64")),
+        "devices": [str(d) for d in jax.devices()],
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "git_commit": git_commit(),
+        "loadavg": loadavg(),
+        "time": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# timing and output
+
+
+def timed_call(fn, reps: int = 5, min_time: float = 0.0) -> dict:
+    """Time ``fn()`` (which must block until its result is ready): the first call (compile +
+    run), then ``reps`` warm calls (at least until ``min_time`` s have passed). Reports the
+    median and minimum warm wall time, the median CPU time (all threads) and compile ≈ first −
+    median."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    fn()
+    first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
+    walls, cpus = [], []
+    start = time.perf_counter()
+    while len(walls) < reps or (time.perf_counter() - start < min_time and len(walls) < 1000):
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    med = float(np.median(walls))
+    return {
+        "first_s": first,
+        "first_cpu_s": first_cpu,
+        "compile_s": max(first - med, 0.0),
+        "median_s": med,
+        "min_s": float(np.min(walls)),
+        "cpu_s": float(np.median(cpus)),
+        "reps": len(walls),
+    }
+
+
+def _json_default(obj):
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if hasattr(obj, "shape") and hasattr(obj, "dtype"):  # a JAX array
+        return np.asarray(obj).tolist()
+    return str(obj)
+
+
+def write_json(path: Path, record: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2, default=_json_default) + "\n")
+
+
+def fit_exponent(xs, ys) -> float | None:
+    """Least-squares slope of log y against log x (growth exponent; 1 = linear)."""
+    xs, ys = np.asarray(xs, float), np.asarray(ys, float)
+    ok = np.isfinite(xs) & np.isfinite(ys) & (xs > 0) & (ys > 0)
+    if ok.sum() < 2:
+        return None
+    return float(np.polyfit(np.log(xs[ok]), np.log(ys[ok]), 1)[0])
+
+
+def describe_solution(sol) -> dict:
+    """The JSON-ready outcome of a :class:`minattention.Solution`: the solver's options, the
+    result (``converged``, ``result``: the :class:`minattention.Status` name, ``status``: its
+    message with the numbers of ``detail``), iterations, evaluations, η."""
+    return {
+        "solver": sol.solver.options(),
+        "converged": bool(sol.converged),
+        "result": sol.result.name.lower(),
+        "status": f"{sol.result.message} ({sol.detail})",
+        "iterations": int(sol.iterations),
+        "evaluations": int(sol.evaluations),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# the NumPy reference arm (one state at a time; TwoLinkArm.dynamics' arithmetic)
+
+
+def numpy_dynamics(p, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """ẋ [4] of the arm with parameters ``p`` (an :class:`minattention.ArmParams`) in NumPy."""
+    q, dq = x[:2], x[2:]
+    c2 = np.cos(q[1])
+    m11 = p.I1 + p.I2 + 2.0 * p.M2 * p.L1 * p.S2 * c2 + p.M2 * p.L1**2
+    m12 = p.I2 + p.M2 * p.L1 * p.S2 * c2
+    M = np.array([[m11, m12], [m12, p.I2 + 0.0 * c2]])
+    h = p.M2 * p.L1 * p.S2
+    s2, s12 = np.sin(q[1]), np.sin(q[0] + q[1])
+    (b11, b12), (b21, b22) = p.viscosity
+    b1 = (
+        -h * (2.0 * dq[0] + dq[1]) * dq[1] * s2
+        + b11 * dq[0]
+        + b12 * dq[1]
+        + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * np.sin(q[0]) + p.M2 * p.S2 * s12)
+    )
+    b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
+    rhs = u - np.array([b1, b2])
+    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    ddq = np.array([M[1, 1] * rhs[0] - M[0, 1] * rhs[1], -M[1, 0] * rhs[0] + M[0, 0] * rhs[1]]) / det
+    return np.concatenate([dq, ddq])
+
+
+def numpy_rollout(p, ts: np.ndarray, K: np.ndarray, v: np.ndarray, x0s: np.ndarray) -> np.ndarray:
+    """States [N, T+1, 4] of the sampled-data law (K, v): per particle and per step, one RK4
+    step with u = K_k x_k + v_k held (the straightforward loops)."""
+    out = np.empty((x0s.shape[0], ts.size, 4))
+    for i, x in enumerate(x0s):  # per particle
+        out[i, 0] = x
+        for k in range(ts.size - 1):  # per step
+            dt = ts[k + 1] - ts[k]
+            u = K[k] @ x + v[k]
+            k1 = numpy_dynamics(p, x, u)
+            k2 = numpy_dynamics(p, x + 0.5 * dt * k1, u)
+            k3 = numpy_dynamics(p, x + 0.5 * dt * k2, u)
+            k4 = numpy_dynamics(p, x + dt * k3, u)
+            x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            out[i, k + 1] = x
+    return out
+
+
+class NumpyArm:
+    """The two-link arm, one state at a time, in NumPy (same arithmetic as TwoLinkArm)."""
+
+    def __init__(self, p) -> None:
+        self.p = p
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return numpy_dynamics(self.p, x, u)
+
+    def end_effector(self, x: np.ndarray) -> np.ndarray:
+        p = self.p
+        q1, q2, dq1, dq2 = x
+        c1, s1, c12, s12 = np.cos(q1), np.sin(q1), np.cos(q1 + q2), np.sin(q1 + q2)
+        return np.array([
+            p.L1 * c1 + p.L2 * c12,
+            p.L1 * s1 + p.L2 * s12,
+            -p.L1 * dq1 * s1 - p.L2 * (dq1 + dq2) * s12,
+            p.L1 * dq1 * c1 + p.L2 * (dq1 + dq2) * c12,
+        ])
+
+
+# ---------------------------------------------------------------------------------------------
+# the arm before the fast path: jnp.sin / jnp.cos, generic rollout
+
+
+class JnpTrigArm:
+    """The two-link arm written straight from the formulas with ``jnp.sin``/``jnp.cos`` (scalar
+    libm calls on XLA's CPU backend) and sin(q1 + q2) evaluated directly: the implementation
+    before the library's vectorisable trigonometry. A plain hashable class (a static argument
+    of the compiled rollout) with only ``state_dim``, ``control_dim`` and ``dynamics``, so
+    :func:`minattention.rollout` takes its generic vmap-of-scan path. Same physics as
+    :class:`minattention.TwoLinkArm` (checked by :func:`check_jnp_trig_arm`)."""
+
+    state_dim = 4
+    control_dim = 2
+
+    def __init__(self, params) -> None:
+        self.params = params
+
+    def __hash__(self) -> int:
+        return hash(("JnpTrigArm", self.params))
+
+    def __eq__(self, other) -> bool:
+        return type(other) is JnpTrigArm and other.params == self.params
+
+    def dynamics(self, x, u, t=0.0):
+        """ẋ [4] (rad/s, rad/s²) for x [4], u [2] (N·m); x and u may also be [4, ...] and
+        [2, ...] arrays of states and controls (componentwise)."""
+        import jax.numpy as jnp
+
+        p = self.params
+        q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
+        h = p.M2 * p.L1 * p.S2
+        c2, s2, s12 = jnp.cos(q2), jnp.sin(q2), jnp.sin(q1 + q2)
+        m11 = p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2
+        m12 = p.I2 + h * c2
+        (b11, b12), (b21, b22) = p.viscosity
+        b1 = (
+            -h * (2.0 * dq1 + dq2) * dq2 * s2 + b11 * dq1 + b12 * dq2
+            + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q1) + p.M2 * p.S2 * s12)
+        )
+        b2 = h * dq1**2 * s2 + b22 * dq2 + b21 * dq1 + p.gravity * p.M2 * p.S2 * s12
+        r1, r2 = u[0] - b1, u[1] - b2
+        det = m11 * p.I2 - m12**2
+        return jnp.stack([dq1, dq2, (p.I2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
+
+
+def check_jnp_trig_arm(arm, num: int = 1000, seed: int = 0, atol: float = 1e-12) -> float:
+    """Max |ẋ_JnpTrigArm − ẋ_arm| over ``num`` random states and controls (relative to the size
+    of ẋ); raises AssertionError above ``atol``. ``arm``: a :class:`minattention.TwoLinkArm`."""
+    import jax
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(seed)
+    xs = jnp.asarray(np.concatenate([rng.uniform(-3.0, 3.0, (num, 2)), rng.uniform(-20.0, 20.0, (num, 2))], axis=1))
+    us = jnp.asarray(rng.uniform(-5.0, 5.0, (num, 2)))
+    ref = np.asarray(jax.vmap(arm.dynamics)(xs, us))
+    mine = np.asarray(jax.vmap(JnpTrigArm(arm.params).dynamics)(xs, us))
+    err = float(np.max(np.abs(mine - ref) / np.maximum(1.0, np.abs(ref))))
+    assert err <= atol, f"JnpTrigArm differs from TwoLinkArm.dynamics by {err:.3e} (> {atol:g})"
+    return err
+
+
+# ---------------------------------------------------------------------------------------------
+# the solvers' spline parametrisation
+
+
+def spline_basis(ts: Any, num_basis: int) -> np.ndarray:
+    """Clamped cubic B-spline basis Φ [T+1, b] on the grid ``ts``: the parametrisation of the
+    solvers' ``spline_basis=b`` (K = Φ C_K, v = Φ C_v; knots uniform on [t_0, t_T]). The
+    library's own is not public; :func:`check_spline_basis` checks that this one is the same."""
+    from scipy.interpolate import BSpline
+
+    ts = np.asarray(ts, dtype=float)
+    degree = 3
+    inner = np.linspace(ts[0], ts[-1], num_basis - degree + 1)
+    knots = np.concatenate([[ts[0]] * degree, inner, [ts[-1]] * degree])
+    return BSpline.design_matrix(ts, knots, degree).toarray()
+
+
+def project_law(law, basis: np.ndarray):
+    """The least-squares projection of ``law`` on the span of ``basis`` [T+1, b] (the start of a
+    spline solve): (the projected law, C_K [b, m, n], C_v [b, m])."""
+    import jax.numpy as jnp
+
+    import minattention as ma
+
+    pinv = np.linalg.pinv(basis)
+    C_K = np.einsum("bk,kmn->bmn", pinv, np.asarray(law.K))
+    C_v = pinv @ np.asarray(law.v)
+    K = np.einsum("kb,bmn->kmn", basis, C_K)
+    return ma.AffineLaw(law.ts, jnp.asarray(K), jnp.asarray(basis @ C_v)), C_K, C_v
+
+
+def check_spline_basis(problem, law, num_basis: int, rtol: float = 1e-10) -> float:
+    """Check :func:`spline_basis` against the library: a Gauss–Newton solve with
+    ``spline_basis=num_basis`` and ``max_iterations=0`` returns the projection of ``law`` on its
+    basis; it must equal :func:`project_law` with ours (relative max difference ≤ ``rtol``).
+    Returns the difference."""
+    import minattention as ma
+
+    sol = ma.solve(problem, law, ma.GaussNewton(spline_basis=num_basis), max_iterations=0)
+    mine, _, _ = project_law(law, spline_basis(problem.ts, num_basis))
+    scale = max(float(np.max(np.abs(np.asarray(sol.law.K)))), float(np.max(np.abs(np.asarray(sol.law.v)))))
+    diff = max(float(np.max(np.abs(np.asarray(sol.law.K) - np.asarray(mine.K)))),
+               float(np.max(np.abs(np.asarray(sol.law.v) - np.asarray(mine.v))))) / scale
+    assert diff <= rtol, f"benchmarks' spline_basis differs from the solver's by {diff:.3e} (relative)"
+    return diff
+
+
+# ---------------------------------------------------------------------------------------------
+# η and its derivatives in the solvers' variables, from the public pieces
+
+
+@functools.cache
+def _compiled():
+    """The jitted functions of :class:`Objective` (made once; JAX imported on first use)."""
+    import jax
+    import jax.numpy as jnp
+
+    from minattention.cost import evaluate
+    from minattention.linearization import normal_equations, residual_jacobian
+
+    def unpack(problem, z, basis):
+        m, n, nb = problem.control_dim, problem.state_dim, basis.shape[1]
+        C_K = z[: nb * m * n].reshape(nb, m, n)
+        C_v = z[nb * m * n:].reshape(nb, m)
+        return jnp.einsum("kb,bmn->kmn", basis, C_K), basis @ C_v
+
+    def value(problem, z, basis):
+        terms = evaluate(problem, *unpack(problem, z, basis))[0]
+        return terms.total, terms
+
+    def normal(problem, z, basis, segments):
+        return normal_equations(problem, *unpack(problem, z, basis), basis, segments)
+
+    def jacobian(problem, z, basis):
+        return residual_jacobian(problem, *unpack(problem, z, basis), basis)
+
+    return {
+        "unpack": jax.jit(unpack),
+        "value": jax.jit(value),
+        "value_and_grad": jax.jit(jax.value_and_grad(value, argnums=1, has_aux=True)),
+        "normal_equations": jax.jit(normal, static_argnames=("segments",)),
+        "residuals_and_jacobian": jax.jit(jacobian),
+    }
+
+
+class Objective:
+    """η, its exact gradient and the Gauss–Newton normal equations of ``problem`` in the
+    variables z = (C_K.ravel(), C_v.ravel()) of a time basis Φ = ``basis`` [T+1, b]
+    (K = Φ C_K, v = Φ C_v; default the identity: z = (K.ravel(), v.ravel()), every grid value),
+    unscaled — the solvers' variables with ``rescale`` off. Built from the public
+    :func:`minattention.cost.evaluate` and :mod:`minattention.linearization` (the solvers' own
+    objective is private); each call is one jitted program, as the solvers call theirs."""
+
+    def __init__(self, problem, basis: np.ndarray | None = None) -> None:
+        import jax.numpy as jnp
+
+        from minattention.linearization import causal_segments
+
+        self.problem = problem
+        T1 = int(problem.ts.shape[0])
+        self.grid = basis is None
+        basis_np = np.eye(T1) if basis is None else np.asarray(basis, dtype=float)
+        self.basis = jnp.asarray(basis_np)
+        self.segments = causal_segments(basis_np)
+        self._pinv = np.linalg.pinv(basis_np)
+        self._fn = _compiled()
+
+    def pack(self, K, v):
+        """z of (K, v): exact on the grid, the least-squares coefficients on a basis."""
+        import jax.numpy as jnp
+
+        K, v = np.asarray(K), np.asarray(v)
+        if self.grid:
+            return jnp.asarray(np.concatenate([K.ravel(), v.ravel()]))
+        C_K = np.einsum("bk,kmn->bmn", self._pinv, K)
+        return jnp.asarray(np.concatenate([C_K.ravel(), (self._pinv @ v).ravel()]))
+
+    def unpack(self, z):
+        """(K [T+1, m, n], v [T+1, m]) of z."""
+        return self._fn["unpack"](self.problem, z, self.basis)
+
+    def value(self, z):
+        """(η, its terms) at z."""
+        total, terms = self._fn["value"](self.problem, z, self.basis)
+        return float(total), terms
+
+    def value_and_grad(self, z):
+        """(η, its terms, ∇η [Z]) at z (reverse mode through the rollout)."""
+        (total, terms), grad = self._fn["value_and_grad"](self.problem, z, self.basis)
+        return float(total), terms, grad
+
+    def normal_equations(self, z):
+        """(η, Jᵀr [Z], JᵀJ [Z, Z]) at z (the fused scan for the default η)."""
+        total, jtr, jtj = self._fn["normal_equations"](self.problem, z, self.basis, self.segments)
+        return float(total), np.asarray(jtr), np.asarray(jtj)
+
+    def residuals_and_jacobian(self, z):
+        """Residuals r [R] (‖r‖² = η) and J = ∂r/∂z [R, Z]."""
+        r, J = self._fn["residuals_and_jacobian"](self.problem, z, self.basis)
+        return np.asarray(r), np.asarray(J)
