@@ -9,8 +9,10 @@ grid value of K and v (Z = (T+1)(mn + m) = 410 on the paper's grid): the gradien
 evaluations of η, the Gauss–Newton normal equations (Jᵀr, JᵀJ) from a finite-difference
 Jacobian of the residual vector (Z + 1 residual evaluations) and a NumPy matmul.
 
-Library: the jitted ``_Objective.value`` (η), ``value_and_grad`` (reverse mode through the
-particle rollouts) and ``normal_equations`` (J from state sensitivities, JᵀJ in XLA) on the
+Library: the jitted η (``minattention.cost.evaluate``), its ``value_and_grad`` (reverse mode
+through the particle rollouts) and ``minattention.linearization.normal_equations`` (the fused
+scan of the state sensitivities into JᵀJ) in the solvers' grid variables z = (K, v) —
+``_common.Objective``, what the solvers call per evaluation — on the
 identical problem (Experiment 1, the initial law, the same N particles). Checks: both give the
 same η (relative difference ≤ 1e-9 asserted) and the finite-difference gradient and Jacobian
 columns agree with the exact ones to finite-difference accuracy (reported).
@@ -28,43 +30,16 @@ Writes ``benchmarks/results/baseline_numpy.json``.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rollout import numpy_dynamics  # noqa: E402
-from run_all import RESULTS, loadavg, machine_info, timed_call, write_json  # noqa: E402
-
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from _common import GOAL, RESULTS, X_INIT, NumpyArm, Objective, loadavg, machine_info, timed_call, write_json
 
 
 # ---------------------------------------------------------------------------------------------
 # the straightforward implementation
-
-
-class NumpyArm:
-    """The two-link arm, one state at a time, in NumPy (same arithmetic as TwoLinkArm)."""
-
-    def __init__(self, p) -> None:
-        self.p = p
-
-    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return numpy_dynamics(self.p, x, u)  # the one NumPy reference arm (benchmarks/rollout.py)
-
-    def end_effector(self, x: np.ndarray) -> np.ndarray:
-        p = self.p
-        q1, q2, dq1, dq2 = x
-        c1, s1, c12, s12 = np.cos(q1), np.sin(q1), np.cos(q1 + q2), np.sin(q1 + q2)
-        return np.array([
-            p.L1 * c1 + p.L2 * c12,
-            p.L1 * s1 + p.L2 * s12,
-            -p.L1 * dq1 * s1 - p.L2 * (dq1 + dq2) * s12,
-            p.L1 * dq1 * c1 + p.L2 * (dq1 + dq2) * c12,
-        ])
 
 
 class NumpyProblem:
@@ -181,7 +156,6 @@ def main() -> None:
     import jax
 
     import minattention as ma
-    from minattention.solve import _Objective
 
     record: dict = {"machine": machine_info(), "loadavg_start": loadavg(), "quick": args.quick}
     print(f"# baseline_numpy: {record['machine']['cpu_model']}, {record['machine']['nproc']} CPUs, "
@@ -204,7 +178,7 @@ def main() -> None:
     Z = z_np.size
 
     # -- library (scale 1: z is exactly (K.ravel(), v.ravel()))
-    obj = _Objective(problem, np.ones(4))
+    obj = Objective(problem)
     z = obj.pack(law.K, law.v)
     assert np.allclose(np.asarray(z), z_np, rtol=0, atol=0), "library z is not (K.ravel(), v.ravel())"
     lib = {
@@ -286,7 +260,7 @@ def main() -> None:
         base2 = NumpyProblem(base.arm, base.ts, np.asarray(p2.particles), GOAL, base.gamma, base.W, base.a_x, base.a_t)
         base2.shape = K.shape
         eta2, t_eta2, _ = _timed(lambda: base2.eta(K, v))
-        obj2 = _Objective(p2, np.ones(4))
+        obj2 = Objective(p2)
         z2 = obj2.pack(law.K, law.v)
         lib2 = {
             "value": timed_call(lambda: obj2.value(z2), reps=10, min_time=1.0),
