@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import minattention  # noqa: F401  (float64)
-from minattention.density import OUTSIDE, StateGrid, paper_arm_grid
+from minattention.density import OUTSIDE, StateGrid
+from minattention.paper import paper_arm_grid
 
 
 def test_paper_arm_grid_geometry():

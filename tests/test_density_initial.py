@@ -9,14 +9,14 @@ import pytest
 from scipy import stats
 
 import minattention  # noqa: F401
+from minattention.paper import paper_arm_grid, paper_arm_initial_density
 from minattention.density import (
     EmpiricalDensity,
     GaussianDensity,
     InitialDensity,
     SmoothedDelta,
     get_kernel,
-    paper_arm_grid,
-    paper_arm_initial_density,
+    inverse_cdf,
     rejection_sample,
 )
 
@@ -58,11 +58,9 @@ def test_smoothed_delta_samplers_reproduce_moments(kernel, method):
 
 @pytest.mark.parametrize("kernel", ["cosine", "peskin4"])
 def test_inverse_cdf_to_machine_precision(kernel):
-    from minattention.density._initial import _inverse_cdf
-
     k = get_kernel(kernel)
     u = np.concatenate([np.logspace(-15, np.log10(0.5), 300), 1 - np.logspace(-15, np.log10(0.5), 300), [0.0, 0.5]])
-    r = jax.jit(lambda u: _inverse_cdf(k, u))(u)
+    r = jax.jit(lambda u: inverse_cdf(k, u))(u)
     assert np.all(np.abs(np.asarray(r)) <= k.radius)
     np.testing.assert_allclose(np.asarray(jax.jit(k.cdf)(r)), u, rtol=0, atol=2e-15)
     assert np.all(np.diff(np.asarray(r)[:300]) > 0)  # monotone in u

@@ -7,6 +7,7 @@ from scipy import stats
 
 import minattention  # noqa: F401
 from minattention import AffineLaw, LinearSystem, TwoLinkArm, rollout
+from minattention.paper import paper_arm_grid, paper_arm_initial_density
 from minattention.density import (
     GaussianDensity,
     MonteCarloDensity,
@@ -15,8 +16,6 @@ from minattention.density import (
     characteristic_density,
     count_particles,
     monte_carlo_density,
-    paper_arm_grid,
-    paper_arm_initial_density,
 )
 
 # -- a 2-D linear system for the convergence test ----------------------------------------------

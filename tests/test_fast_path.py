@@ -17,19 +17,19 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention.solve import _Objective, spline_basis_matrix
+from minattention import GaussNewton, LBFGS, PaperAlgorithm1, spline_basis_matrix
+from minattention.cost import evaluate
+from minattention.linearization import causal_segments, normal_equations
 
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from conftest import GOAL, X_INIT, coefficients, count_compilations, law_of_coefficients, reference_jacobian
+
 SHIFT = np.array([0.01, 0.0, 0.0, 0.0])  # the re-solve's goal moves 1 cm along X
 
 
 @pytest.fixture(scope="module")
-def arm_setup():
-    arm = ma.TwoLinkArm()
-    init = ma.initial_law(arm, X_INIT, GOAL)
-    problem = ma.AttentionProblem(arm, init.law.ts, ma.paper_arm_initial_density(X_INIT), GOAL, num_particles=16, seed=3)
-    return arm, init, problem
+def arm_setup(arm_initial, arm_problem):
+    arm, init = arm_initial
+    return arm, init, arm_problem(16, 3)
 
 
 @pytest.fixture(scope="module")
@@ -51,22 +51,23 @@ def _profiles(arm, law):
 def test_fused_normal_equations_equal_forward_mode_autodiff_on_the_arm(arm_setup, spline_basis, substeps):
     _, init, problem = arm_setup
     problem = problem.replace(num_particles=6, substeps=substeps)
-    basis = None if spline_basis is None else spline_basis_matrix(problem.ts, spline_basis)
-    obj = _Objective(problem, np.array([1.0, 2.0, 0.5, 0.25]), basis)
+    basis = np.eye(problem.ts.shape[0]) if spline_basis is None else spline_basis_matrix(problem.ts, spline_basis)
     rng = np.random.default_rng(7)
-    z = obj.pack(init.law.K, init.law.v)
+    z = coefficients(basis, init.law.K, init.law.v)
     z = z + 0.01 * rng.normal(size=z.shape) * jnp.abs(z)
-    eta, jtr, jtj = obj.normal_equations(z)
-    eta_ref, jtr_ref, jtj_ref = obj.normal_equations(z, reference=True)
-    assert eta == pytest.approx(eta_ref, rel=1e-13)
+    K, v = law_of_coefficients(basis, z, 2, 4)
+    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
+    r_ref, J_ref = reference_jacobian(problem, basis, z)
+    eta_ref, jtr_ref, jtj_ref = float(jnp.sum(r_ref**2)), J_ref.T @ r_ref, J_ref.T @ J_ref
+    assert float(eta) == pytest.approx(eta_ref, rel=1e-13)
     np.testing.assert_allclose(jtr, jtr_ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(jtr_ref)))
     np.testing.assert_allclose(jtj, jtj_ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(jtj_ref)))
-    assert eta == pytest.approx(obj.value(z)[0], rel=1e-13)
+    assert float(eta) == pytest.approx(float(evaluate(problem, K, v)[0].total), rel=1e-13)
 
 
 def test_fast_jacobian_solve_matches_the_plain_autodiff_solve(arm_setup, fast_solution):
     arm, init, problem = arm_setup
-    plain = ma.solve(problem, init.law, jacobian="autodiff")
+    plain = ma.solve(problem, init.law, GaussNewton(jacobian="autodiff"))
     fast = fast_solution
     assert fast.converged and plain.converged
     assert fast.iterations == plain.iterations and fast.evaluations == plain.evaluations
@@ -79,7 +80,7 @@ def test_fast_jacobian_solve_matches_the_plain_autodiff_solve(arm_setup, fast_so
     assert abs(err_f - err_p) < 1e-9  # m
     np.testing.assert_allclose(ff_f, ff_p, rtol=0, atol=1e-6 * np.max(ff_p))
     np.testing.assert_allclose(fb_f, fb_p, rtol=0, atol=1e-6 * np.max(fb_p))
-    assert plain.options["jacobian"] == "autodiff" and fast.options["jacobian"] == "sensitivity"
+    assert plain.solver.jacobian == "autodiff" and fast.solver.jacobian == "sensitivity"
 
 
 def test_warm_resolve_equals_the_cold_resolve_with_one_evaluation_less(arm_setup, fast_solution):
@@ -103,29 +104,27 @@ def test_model_is_the_gauss_newton_matrix_at_the_final_law_for_any_goal(arm_setu
     assert isinstance(model, ma.GaussNewtonModel) and model.shape == (41, 2, 4) and model.spline_basis == 16
     basis = spline_basis_matrix(problem.ts, 16)
     for goal in (GOAL, GOAL + SHIFT):  # the goal does not enter J, so JᵀJ is the same matrix
-        obj = _Objective(problem.replace(goal=goal), np.ones(4), basis)
-        jtj = obj.normal_equations(obj.pack(fast_solution.law.K, fast_solution.law.v))[2]
+        law = fast_solution.law
+        jtj = normal_equations(problem.replace(goal=goal), law.K, law.v, jnp.asarray(basis), causal_segments(basis))[2]
         np.testing.assert_allclose(model.matrix, jtj, rtol=1e-10, atol=1e-13 * np.max(np.abs(jtj)))
     assert model.prepare() is model and "computed" in repr(model)
 
 
 def test_warm_start_errors_name_what_is_wrong(arm_setup, fast_solution):
     _, init, problem = arm_setup
-    with pytest.raises(ma.InputValueError, match="warm_start applies to method='gradient', optimizer='gauss_newton' only"):
-        ma.solve(problem, fast_solution.law, optimizer="lbfgs", warm_start=fast_solution)
+    with pytest.raises(ma.InputValueError, match="warm_start applies to solver=GaussNewton\\(\\) only, got LBFGS"):
+        ma.solve(problem, fast_solution.law, LBFGS(), warm_start=fast_solution)
     with pytest.raises(ma.InputValueError, match=r"warm_start belongs to a law of shape \(T\+1, m, n\) = \(41, 2, 4\) with spline_basis = 16"):
-        ma.solve(problem, fast_solution.law, spline_basis=None, warm_start=fast_solution)
+        ma.solve(problem, fast_solution.law, GaussNewton(spline_basis=None), warm_start=fast_solution)
     with pytest.raises(TypeError, match="warm_start must be a Solution, a GaussNewtonModel or None, got dict"):
         ma.solve(problem, fast_solution.law, warm_start={})
-    paper = ma.solve(problem, init.law, method="paper", max_iterations=1)
+    paper = ma.solve(problem, init.law, PaperAlgorithm1(), max_iterations=1)
     assert paper.model is None
     with pytest.raises(ma.InputValueError, match="carries no Gauss-Newton model"):
         ma.solve(problem, fast_solution.law, warm_start=paper)
 
 
 def test_causal_segments_cover_every_step_and_every_column_that_has_acted():
-    from minattention.cost import causal_segments
-
     basis = spline_basis_matrix(np.linspace(0.0, 0.5, 41), 16)
     segments = causal_segments(basis, 4)
     assert segments[0][0] == 0 and segments[-1][1] == 40
@@ -144,24 +143,12 @@ def test_causal_segments_cover_every_step_and_every_column_that_has_acted():
 
 
 def test_a_prepared_model_leaves_nothing_to_compile_for_the_re_solve(arm_setup):
-    import jax
-
     _, init, problem = arm_setup
     problem = problem.replace(num_particles=12)  # shapes no other test compiled
     solution = ma.solve(problem, init.law, max_iterations=3)
     solution.model.prepare()
     moved = problem.replace(goal=GOAL + SHIFT)
-    moved.particles
-    compiles = []
-
-    def listener(event, duration, **_):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiles.append(duration)
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with count_compilations() as compiled:
         resolved = ma.solve(moved, solution.law, warm_start=solution, max_iterations=3)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
     assert resolved.iterations >= 1
-    assert compiles == []
+    assert len(compiled) == 0

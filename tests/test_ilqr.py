@@ -9,7 +9,9 @@ from jax.tree_util import Partial
 
 import minattention as ma
 from minattention.errors import InputValueError, ShapeError, SolveError
-from minattention.ilqr import cost_gradient, ilqr, open_loop_rollout, trajectory_cost
+from minattention.initialization import cost_gradient, ilqr, open_loop_rollout, trajectory_cost
+
+from conftest import count_compilations
 
 
 def quad_terminal(target, P, x):
@@ -82,14 +84,12 @@ def test_lq_problem_converges_in_one_iteration_to_the_lq_solution():
 
 
 def test_solver_compiles_once_for_new_matrices_goals_and_weights():
-    from minattention.ilqr import _solve  # the compiled solve (one while_loop)
-
     system, ts, x0, kwargs, _ = _lq_problem(13)
     ilqr(system, ts, x0, **kwargs)
-    size = _solve._cache_size()
     system, ts, x0, kwargs, U_lq = _lq_problem(14)  # new A, B, Q, R, P, target, x0
-    res = ilqr(system, ts * 1.5, x0, **kwargs)  # and a new grid of the same size
-    assert _solve._cache_size() == size
+    with count_compilations() as compiled:
+        res = ilqr(system, ts * 1.5, x0, **kwargs)  # and a new grid of the same size
+    assert len(compiled) == 0
     assert res.converged and res.iterations == 1
 
 

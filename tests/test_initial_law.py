@@ -7,17 +7,19 @@ from jax.tree_util import Partial
 
 import minattention as ma
 from minattention.errors import InputValueError, ShapeError, UnreachableGoalError
-from minattention.ilqr import ilqr, open_loop_rollout
-from minattention.init import (
-    DEFAULT_TERMINAL_WEIGHT,
-    DEFAULT_TS,
+from minattention import paper
+from minattention.initialization import (
     hand_error_cost,
+    ilqr,
+    open_loop_rollout,
     initial_law,
     inverse_dynamics_controls,
     joint_excursion,
     minimum_jerk,
 )
-from minattention.lqr import ARM_P_F_POSITION, ARM_P_F_PRINTED, ARM_R
+
+DEFAULT_TS = paper.time_grid()
+DEFAULT_TERMINAL_WEIGHT = paper.TERMINAL_WEIGHT * np.eye(4)
 
 EXPERIMENTS = {
     1: (np.array([0.0, 0.0, 0.0, 0.0]), np.array([-0.26, 0.40, 0.0, 0.0])),
@@ -77,8 +79,8 @@ def test_default_grid_and_weights(results):
     np.testing.assert_allclose(res.law.ts, np.linspace(0.0, 0.5, 41))
     assert res.law.K.shape == (41, 2, 4) and res.law.v.shape == (41, 2)
     assert res.states.shape == (41, 4) and res.controls.shape == (40, 2)
-    np.testing.assert_allclose(res.P_f, ARM_P_F_POSITION)
-    np.testing.assert_allclose(res.lqr.P[-1], ARM_P_F_POSITION)
+    np.testing.assert_allclose(res.P_f, paper.P_F_POSITION)
+    np.testing.assert_allclose(res.lqr.P[-1], paper.P_F_POSITION)
 
 
 def test_feedback_grows_towards_the_goal(results):
@@ -102,7 +104,7 @@ def test_position_reading_of_P_f_brings_a_particle_cloud_closer_to_the_goal(arms
     assert errors["position"] < 0.1 * errors["printed"]
     assert errors["position"] < errors["end_effector"]
     res = initial_law(arm, x0, goal, P_f="printed")
-    np.testing.assert_allclose(res.P_f, ARM_P_F_PRINTED)
+    np.testing.assert_allclose(res.P_f, paper.P_F_PRINTED)
     custom = np.diag([2e5, 1e5, 3.0, 1.0])
     np.testing.assert_allclose(initial_law(arm, x0, goal, P_f=custom).lqr.P[-1], custom)
 
@@ -112,7 +114,7 @@ def test_zero_torque_start_ends_on_another_branch_and_is_flagged(arms):
     arm = arms[0.0]
     x0, goal = EXPERIMENTS[1]
     term = Partial(hand_error_cost, arm, jnp.asarray(goal), jnp.asarray(DEFAULT_TERMINAL_WEIGHT))
-    ref = ilqr(arm, DEFAULT_TS, x0, terminal_cost=term, control_cost_weight=ARM_R)
+    ref = ilqr(arm, DEFAULT_TS, x0, terminal_cost=term, control_cost_weight=paper.R)
     hand = np.asarray(arm.end_effector(ref.states[-1]))
     assert np.linalg.norm(hand[:2] - goal[:2]) < 1e-3  # it does reach the hand goal ...
     for elbow in ("down", "up"):  # ... but neither elbow's joint goal without a detour
@@ -167,15 +169,12 @@ def test_non_arm_system_is_refused():
         initial_law(ma.LinearSystem(np.eye(4), np.ones((4, 2))), np.zeros(4), [-0.26, 0.4, 0.0, 0.0])
 
 
-def test_extra_turn_is_flagged_and_warned(arms, monkeypatch):
+def test_extra_turn_is_flagged_and_warned(arms):
     # Make initial_law's iLQR start from zero torque (which ends on another branch, see above):
     # the joint-excursion check must flag it.
-    import minattention.init as init_mod
-
-    real_ilqr = init_mod.ilqr
-    monkeypatch.setattr(init_mod, "ilqr", lambda *a, **k: real_ilqr(*a, **{**k, "controls_init": None}))
     x0, goal = EXPERIMENTS[1]
+    zero_torque = np.zeros((DEFAULT_TS.shape[0] - 1, 2))
     with pytest.warns(RuntimeWarning, match=r"deviates .* rad from the straight joint path to the down-elbow goal"):
-        res = init_mod.initial_law(arms[0.0], x0, goal)
+        res = initial_law(arms[0.0], x0, goal, reference_controls=zero_torque)
     assert res.extra_turn and res.joint_excursion.max() > np.pi
     assert np.abs(res.joint_goal_error[:2]).max() > np.pi

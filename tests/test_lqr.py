@@ -6,7 +6,8 @@ import scipy.linalg
 
 import minattention as ma
 from minattention.errors import InputValueError, ShapeError
-from minattention.lqr import ARM_P_F_PRINTED, ARM_R, step_jacobians, tvlqr
+from minattention import paper
+from minattention.lqr import step_jacobians, tvlqr
 
 
 def rk4_discretisation(A, B, dt):
@@ -129,15 +130,16 @@ def test_law_reproduces_reference_controls_and_last_point():
     np.testing.assert_allclose(res.K[-1], -np.linalg.solve(np.eye(2), B.T @ (np.eye(3) * 10)))
 
 
-def test_arm_defaults_are_the_printed_weights():
-    arm = ma.TwoLinkArm()
-    T = 40  # the paper's grid (shares compiled code with the initial-law tests)
+def test_no_weights_are_guessed_from_the_shapes():
+    # A 4-state, 2-control system is not the arm: it gets no arm weights (it used to, silently).
+    T = 40
     ts = np.linspace(0.0, 0.5, T + 1)
     X, U = np.zeros((T + 1, 4)), np.zeros((T, 2))
-    res = tvlqr(arm, ts, X, U)
-    np.testing.assert_allclose(res.P[-1], ARM_P_F_PRINTED)
-    explicit = tvlqr(arm, ts, X, U, P_f=ARM_P_F_PRINTED, R=ARM_R)
-    np.testing.assert_allclose(res.K, explicit.K)
+    four_by_two = ma.LinearSystem(np.eye(4), np.ones((4, 2)))
+    with pytest.raises(TypeError, match="missing 2 required keyword-only arguments: 'P_f' and 'R'"):
+        tvlqr(four_by_two, ts, X, U)
+    res = tvlqr(ma.TwoLinkArm(), ts, X, U, P_f=paper.P_F_PRINTED, R=paper.R)
+    np.testing.assert_allclose(res.P[-1], paper.P_F_PRINTED)
 
 
 @pytest.fixture
@@ -158,7 +160,7 @@ def lq_args():
         (dict(P_f=np.eye(2), R=[[1.0]], Q=-np.eye(2)), InputValueError, r"Q must be positive semi-definite"),
         (dict(P_f=np.diag([1.0, 0.0]), R=[[1.0]], method="continuous"), InputValueError, r"P_f must be positive-definite"),
         (dict(P_f=np.eye(2), R=[[1.0]], method="euler"), InputValueError, r"method must be 'discrete' or 'continuous', got 'euler'"),
-        (dict(R=[[1.0]]), InputValueError, r"P_f has a default only for the two-link arm \(n = 4, m = 2\)"),
+        (dict(R=[[1.0]]), TypeError, r"missing 1 required keyword-only argument: 'P_f'"),
         (dict(P_f=[[1.0, np.nan], [np.nan, 1.0]], R=[[1.0]]), InputValueError, r"P_f contains 2 NaN/inf"),
     ],
 )

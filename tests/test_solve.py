@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention.cost import attention_terms, grid_oscillation
-from minattention.problem import AttentionProblem
-from minattention.solve import exact_gradient, paper_direction, solve
+from minattention import AttentionProblem, Descent, GaussNewton, LBFGS, PaperAlgorithm1, Status, attention_terms
+from minattention import exact_gradient, grid_oscillation, paper_direction, solve
+from minattention._solve import spline_basis_matrix
 
-from test_cost import _Gaussian
+from conftest import Gaussian as _Gaussian
 
 
 def _linear_problem(**kw):
@@ -49,12 +49,13 @@ def test_lbfgs_reaches_first_order_conditions_and_agrees_with_descent():
     problem, law = _linear_problem()
     _, gK0, gv0 = exact_gradient(problem, law)
     g0 = float(jnp.sqrt(jnp.sum(gK0**2) + jnp.sum(gv0**2)))
-    lbfgs = solve(problem, law, tolerance=1e-13, max_iterations=400, rescale=False)
+    lbfgs = solve(problem, law, LBFGS(rescale=False), tolerance=1e-13, max_iterations=400)
+    assert isinstance(lbfgs.solver, LBFGS) and all(isinstance(r, ma.LineSearchRecord) for r in lbfgs.records)
     _, gK, gv = exact_gradient(problem, lbfgs.law)
     g = float(jnp.sqrt(jnp.sum(gK**2) + jnp.sum(gv**2)))
     assert g < 1e-5 * g0
     descent = solve(problem, lbfgs.law.replace(K=lbfgs.law.K + 1e-3, v=lbfgs.law.v - 1e-3),
-                    optimizer="descent", step_size=1e-2, tolerance=1e-14, max_iterations=3000)
+                    Descent(step_size=1e-2), tolerance=1e-14, max_iterations=3000)
     assert descent.eta == pytest.approx(lbfgs.eta, rel=1e-6)
     np.testing.assert_allclose(descent.law.v, lbfgs.law.v, atol=2e-3)
 
@@ -100,28 +101,40 @@ def test_solution_has_no_grid_to_grid_oscillation():
     assert float(grid_oscillation(jnp.asarray(u.mean(axis=0)))) < 0.1
 
 
-@pytest.mark.parametrize("optimizer, split", [("lbfgs", 8), ("gauss_newton", 3), ("descent", 8)])
-def test_checkpoint_resume_equals_uninterrupted(tmp_path, optimizer, split):
+@pytest.mark.parametrize("solver, split", [(LBFGS(), 8), (GaussNewton(), 3), (Descent(), 8)])
+def test_checkpoint_resume_equals_uninterrupted(tmp_path, solver, split):
     problem, law = _linear_problem()
-    full = solve(problem, law, optimizer=optimizer, max_iterations=20, tolerance=1e-14)
+    full = solve(problem, law, solver, max_iterations=20, tolerance=1e-14)
     assert full.iterations > split
     ckpt = tmp_path / "ckpt.npz"
-    part = solve(problem, law, optimizer=optimizer, max_iterations=split, tolerance=1e-14, checkpoint=ckpt,
+    part = solve(problem, law, solver, max_iterations=split, tolerance=1e-14, checkpoint=ckpt,
                  checkpoint_every=2)
-    assert part.iterations == split and ckpt.exists()
-    resumed = solve(problem, law, optimizer=optimizer, max_iterations=20, tolerance=1e-14, resume=ckpt)
+    assert part.iterations == split and ckpt.exists() and part.result is Status.MAX_ITERATIONS
+    resumed = solve(problem, law, solver, max_iterations=20, tolerance=1e-14, resume=ckpt)
     assert resumed.iterations == full.iterations
     assert np.array_equal(np.asarray(resumed.law.K), np.asarray(full.law.K))
     assert np.array_equal(resumed.eta_history, full.eta_history)
-    assert resumed.status == full.status
+    assert resumed.result is full.result and resumed.detail == full.detail
+    assert resumed.records == full.records
 
 
 def test_resume_with_other_optimizer_is_rejected(tmp_path):
     problem, law = _linear_problem()
     ckpt = tmp_path / "ckpt.npz"
-    solve(problem, law, optimizer="lbfgs", max_iterations=2, checkpoint=ckpt)
-    with pytest.raises(ma.InputValueError, match="checkpoint was written with optimizer = 'lbfgs'"):
-        solve(problem, law, optimizer="gauss_newton", resume=ckpt)
+    solve(problem, law, LBFGS(), max_iterations=2, checkpoint=ckpt)
+    with pytest.raises(ma.InputValueError, match=r"ckpt.npz' was written with solver = 'lbfgs', this solve uses 'gauss_newton'"):
+        solve(problem, law, GaussNewton(), resume=ckpt)
+    with pytest.raises(ma.InputValueError, match=r"was written with history = 10, this solve uses 3"):
+        solve(problem, law, LBFGS(history=3), resume=ckpt)
+
+
+def test_truncated_checkpoint_is_a_clear_error(tmp_path):
+    problem, law = _linear_problem()
+    ckpt = tmp_path / "ckpt.npz"
+    solve(problem, law, max_iterations=2, checkpoint=ckpt)
+    ckpt.write_bytes(ckpt.read_bytes()[:100])
+    with pytest.raises(ma.InputValueError, match=r"checkpoint '.*ckpt.npz' is unreadable or truncated .*BadZipFile"):
+        solve(problem, law, resume=ckpt)
 
 
 class _NaNBeyond:
@@ -137,12 +150,11 @@ class _NaNBeyond:
         return jnp.where(x[0] > 1.5, jnp.nan, self.A @ x + self.B @ u)
 
 
-@pytest.mark.parametrize("method", ["gradient", "paper"])
-def test_nan_dynamics_give_rejected_steps_not_a_crash(method):
+@pytest.mark.parametrize("solver", [Descent(step_size=1e3), PaperAlgorithm1(update="corrected", step_size=1e3)])
+def test_nan_dynamics_give_rejected_steps_not_a_crash(solver):
     problem, law = _linear_problem()
     problem = problem.replace(system=_NaNBeyond())
-    sol = solve(problem, law, method=method, optimizer="descent", step_size=1e3, max_iterations=4,
-                paper_update="corrected")
+    sol = solve(problem, law, solver, max_iterations=4)
     assert np.all(np.isfinite(sol.eta_history))
     assert sol.nonfinite_trials > 0
     assert np.all(np.diff(sol.eta_history) < 0)
@@ -152,10 +164,11 @@ def test_nan_dynamics_give_rejected_steps_not_a_crash(method):
 def test_unstable_gains_stop_with_a_reason():
     # Strongly destabilising gains with no room to halve: the solve stops, converged=False, a reason.
     problem, law = _linear_problem(system=_NaNBeyond())
-    sol = solve(problem, law, optimizer="descent", step_size=1e6, max_halvings=2, max_iterations=3)
+    sol = solve(problem, law, Descent(step_size=1e6, max_halvings=2), max_iterations=3)
     assert not sol.converged
-    assert "line search failed" in sol.status and "non-finite" in sol.status
-    assert sol.nonfinite_trials == 3
+    assert sol.result is Status.NONFINITE  # every one of the 3 trials was NaN
+    assert sol.detail == "no decrease of eta after 2 halvings (step 2.500e+05) (3 non-finite trial(s))"
+    assert sol.nonfinite_trials == 3 and sol.iterations == 0
 
 
 def test_nonfinite_initial_law_is_reported():
@@ -167,25 +180,40 @@ def test_nonfinite_initial_law_is_reported():
 
 def test_throw_raises_solve_error_when_not_converged():
     problem, law = _linear_problem()
-    with pytest.raises(ma.SolveError, match="did not converge: reached max_iterations = 2"):
+    with pytest.raises(ma.SolveError, match=r"did not converge: stopped at max_iterations .* \(reached max_iterations = 2\)"):
         solve(problem, law, max_iterations=2, throw=True)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: PaperAlgorithm1(update="flipped"), "update must be one of 'printed', 'corrected'; got 'flipped'"),
+        (lambda: PaperAlgorithm1(density="grid"), "density must be one of 'characteristic', 'monte_carlo'; got 'grid'"),
+        (lambda: Descent(step_size=0.0), "step_size must be > 0, got 0.0"),
+        (lambda: LBFGS(history=0), "history must be >= 1, got 0"),
+        (lambda: GaussNewton(jacobian="numeric"), "jacobian must be one of 'sensitivity', 'autodiff'; got 'numeric'"),
+        (lambda: GaussNewton(spline_basis=3), "spline_basis must be 'auto', None or an integer >= 4"),
+        (lambda: GaussNewton(max_halvings=-1), "max_halvings must be >= 0, got -1"),
+    ],
+)
+def test_solver_options_are_validated_when_made(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
 
 
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(method="newton"), "method must be one of 'gradient', 'paper'; got 'newton'"),
-        (dict(optimizer="adam"), "optimizer must be one of 'gauss_newton', 'lbfgs', 'descent'"),
-        (dict(paper_update="flipped"), "paper_update must be one of"),
-        (dict(step_size=0.0), "step_size must be > 0"),
         (dict(max_iterations=-1), "max_iterations must be >= 0"),
         (dict(tolerance=float("nan")), "tolerance must be finite"),
-        (dict(jacobian="numeric"), "jacobian must be one of 'sensitivity', 'autodiff'; got 'numeric'"),
+        (dict(solver="lbfgs"), "solver must be GaussNewton\\(\\), LBFGS\\(\\), Descent\\(\\) or PaperAlgorithm1\\(\\), got 'lbfgs'"),
+        (dict(progress=3), "progress must be True, False, None or a callable, got int"),
+        (dict(warm_start="previous"), "warm_start must be a Solution, a GaussNewtonModel or None, got str"),
     ],
 )
 def test_solve_argument_validation(kwargs, match):
     problem, law = _linear_problem()
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises((ValueError, TypeError), match=match):
         solve(problem, law, **kwargs)
 
 
@@ -200,6 +228,8 @@ def test_paper_direction_matches_its_formula_on_a_linear_system():
     # For ẋ = Ax + Bu and constant K, v: K̇ = K̈ = v̇ = v̈ = 0, so Δv = −ρBᵀλ_x + K(A + BK)f, ΔK = 0.
     problem, law = _linear_problem()
     dK, dv, q = paper_direction(problem, law)
+    np.testing.assert_allclose(  # ρ: the characteristic density at the nominal states
+        q["rho"], jnp.exp(problem.initial_density.log_pdf(problem.initial_density.mean) + q["log_density_change"]), rtol=1e-12)
     assert float(jnp.max(jnp.abs(dK))) == 0.0
     A, B = problem.system.A, problem.system.B
     K = law.K[0]
@@ -219,10 +249,10 @@ def test_paper_direction_matches_its_formula_on_a_linear_system():
      ("density", "partial", "centred"), ("box", "partial", "difference")],
 )
 def test_sensitivity_jacobian_equals_forward_mode_autodiff(domain, deriv, stencil):
-    from minattention.solve import _Objective
+    from minattention._solve._objective import Objective  # the solver's scaled variables z
 
     problem, law = _linear_problem(attention_domain=domain, time_derivative=deriv, time_stencil=stencil, substeps=2)
-    obj = _Objective(problem, np.array([0.5, 2.0]))
+    obj = Objective(problem, np.array([0.5, 2.0]))
     rng = np.random.default_rng(4)
     z = obj.pack(law.K + 0.1 * rng.normal(size=law.K.shape), law.v)
     r_fast, J_fast = obj.residuals_and_jacobian(z)
@@ -241,16 +271,14 @@ def test_sensitivity_jacobian_equals_forward_mode_autodiff(domain, deriv, stenci
 
 def test_gauss_newton_and_lbfgs_reach_the_same_minimum():
     problem, law = _linear_problem()
-    gn = solve(problem, law, optimizer="gauss_newton", tolerance=1e-14, max_iterations=100)
-    lb = solve(problem, law, optimizer="lbfgs", tolerance=1e-14, max_iterations=400, rescale=False)
+    gn = solve(problem, law, GaussNewton(), tolerance=1e-14, max_iterations=100)
+    lb = solve(problem, law, LBFGS(rescale=False), tolerance=1e-14, max_iterations=400)
     assert gn.eta == pytest.approx(lb.eta, rel=1e-7)
     assert gn.iterations < lb.iterations
     np.testing.assert_allclose(gn.law.v, lb.law.v, atol=1e-3)
 
 
 def test_spline_basis_is_a_partition_of_unity_and_reproduces_cubics():
-    from minattention.solve import spline_basis_matrix
-
     ts = np.linspace(0.0, 0.5, 41)
     basis = spline_basis_matrix(ts, 9)
     assert basis.shape == (41, 9)
@@ -260,15 +288,15 @@ def test_spline_basis_is_a_partition_of_unity_and_reproduces_cubics():
     np.testing.assert_allclose(basis @ coef, cubic, atol=1e-12)
     with pytest.raises(ma.InputValueError, match="spline_basis must be None or an integer >= 4"):
         spline_basis_matrix(ts, 3)
-    with pytest.raises(ma.InputValueError, match="must not exceed the number of grid points"):
+    with pytest.raises(ma.InputValueError, match="spline_basis = 42 exceeds the 41 grid points; use at most 41"):
         spline_basis_matrix(ts, 42)
 
 
 def test_spline_jacobian_equals_forward_mode_autodiff():
-    from minattention.solve import _Objective, spline_basis_matrix
+    from minattention._solve._objective import Objective
 
     problem, law = _linear_problem()
-    obj = _Objective(problem, np.array([0.5, 2.0]), spline_basis_matrix(problem.ts, 5))
+    obj = Objective(problem, np.array([0.5, 2.0]), spline_basis_matrix(problem.ts, 5))
     z = obj.pack(law.K, law.v) + 0.05
     r_fast, J_fast = obj.residuals_and_jacobian(z)
     r_ref, J_ref = obj.residuals_and_jacobian(z, reference=True)
@@ -278,15 +306,16 @@ def test_spline_jacobian_equals_forward_mode_autodiff():
 
 def test_spline_solve_gives_a_smooth_law_that_lowers_eta():
     problem, law = _linear_problem()
-    sol = solve(problem, law, spline_basis=5, tolerance=1e-12, max_iterations=100)
+    sol = solve(problem, law, GaussNewton(spline_basis=5), tolerance=1e-12, max_iterations=100)
     assert np.all(np.diff(sol.eta_history) < 0)
-    assert sol.options["spline_basis"] == 5
+    assert sol.solver.options() == {"solver": "gauss_newton", "spline_basis": 5, "jacobian": "sensitivity",
+                                    "initial_damping": 1e-3, "max_halvings": 30}
     assert float(grid_oscillation(sol.law.v)) < 0.05
     # The spline space is a subspace: the grid optimum is at least as good.
-    grid = solve(problem, law, tolerance=1e-12, max_iterations=100)
+    grid = solve(problem, law, GaussNewton(spline_basis=None), tolerance=1e-12, max_iterations=100)
     assert grid.eta <= sol.eta * (1 + 1e-9)
-    with pytest.raises(ma.InputValueError, match="spline_basis applies to method='gradient' only"):
-        solve(problem, law, method="paper", spline_basis=5)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'spline_basis'"):
+        PaperAlgorithm1(spline_basis=5)  # Algorithm 1 updates grid values: no such option
 
 
 def test_resuming_a_converged_checkpoint_does_no_more_work(tmp_path):
@@ -295,7 +324,8 @@ def test_resuming_a_converged_checkpoint_does_no_more_work(tmp_path):
     done = solve(problem, law, checkpoint=ckpt, max_iterations=100)
     assert done.converged
     again = solve(problem, law, resume=ckpt, max_iterations=100)
-    assert again.iterations == done.iterations and again.status == done.status
+    assert again.iterations == done.iterations and again.result is done.result is Status.CONVERGED
+    assert again.evaluations == done.evaluations  # nothing was evaluated again
     assert np.array_equal(np.asarray(again.law.K), np.asarray(done.law.K))
 
 
@@ -312,10 +342,11 @@ def test_sigint_is_deferred_to_the_end_of_the_iteration(tmp_path):
         if record.iteration == 3:
             os.kill(os.getpid(), signal.SIGINT)
 
-    with pytest.raises(KeyboardInterrupt, match="interrupted by SIGINT"):
-        solve(problem, law, optimizer="lbfgs", checkpoint=ckpt, checkpoint_every=100, progress=interrupt_on_third,
+    with pytest.raises(ma.SolveInterrupted, match="interrupted by SIGINT; checkpoint .*ckpt.npz written") as info:
+        solve(problem, law, LBFGS(), checkpoint=ckpt, checkpoint_every=100, progress=interrupt_on_third,
               tolerance=1e-14, max_iterations=50)
+    assert info.value.signal == "SIGINT" and info.value.exit_code == 130 and info.value.status is Status.INTERRUPTED
     assert seen[-1] == 3  # the iteration in progress finished, no further one started
-    resumed = solve(problem, law, optimizer="lbfgs", resume=ckpt, tolerance=1e-14, max_iterations=50)
-    full = solve(problem, law, optimizer="lbfgs", tolerance=1e-14, max_iterations=50)
+    resumed = solve(problem, law, LBFGS(), resume=ckpt, tolerance=1e-14, max_iterations=50)
+    full = solve(problem, law, LBFGS(), tolerance=1e-14, max_iterations=50)
     assert np.array_equal(resumed.eta_history, full.eta_history)

@@ -56,6 +56,7 @@ from ._solve import (
     exact_gradient,
     paper_direction,
     solve,
+    spline_basis_matrix,
 )
 from .simulate import RolloutResult, rollout
 from .systems import (
@@ -89,6 +90,7 @@ __all__ = [
     "LineSearchRecord",
     "exact_gradient",
     "paper_direction",
+    "spline_basis_matrix",
     "AttentionTerms",
     "attention_terms",
     "grid_oscillation",

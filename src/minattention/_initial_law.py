@@ -233,6 +233,7 @@ def initial_law(
     substeps: int = 1,
     max_iterations: int = 100,
     tolerance: float = 1e-10,
+    reference_controls: Any = None,
     throw: bool = False,
 ) -> InitialLawResult:
     """iLQR reference (x*, u*) to an end-effector goal, then TV-LQR: the initial law (K0, v0).
@@ -253,7 +254,10 @@ def initial_law(
         lqr_method: ``"discrete"`` (default; exact for the sampled-data rollout) or
             ``"continuous"``.
         substeps: RK4 steps per interval, for iLQR, TV-LQR and any rollout of the law.
-        max_iterations, tolerance: iLQR settings (:func:`~minattention.ilqr.ilqr`).
+        max_iterations, tolerance: iLQR settings (:func:`~minattention.ilqr`).
+        reference_controls: iLQR's starting controls u [T, 2] (N·m); default (None) the
+            inverse dynamics of the minimum-jerk joint path to the chosen elbow's goal. Zero torque,
+            for one, can end a full forearm turn further (flagged by ``extra_turn``).
         throw: raise :class:`~minattention.errors.SolveError` if iLQR does not converge.
 
     Returns:
@@ -280,7 +284,10 @@ def initial_law(
     x_goal[0] = x_init[0] + np.remainder(x_goal[0] - x_init[0] + np.pi, 2 * np.pi) - np.pi
 
     ts_np = np.asarray(ts)
-    u_init = inverse_dynamics_controls(system, ts_np, x_init, x_goal)
+    if reference_controls is None:
+        u_init = inverse_dynamics_controls(system, ts_np, x_init, x_goal)
+    else:
+        u_init = np.asarray(as_float_array(reference_controls, "reference_controls", (ts_np.shape[0] - 1, 2)))
     q_mj, dq_mj, _ = minimum_jerk(ts_np, x_init, x_goal)
 
     # The system rides in a _SystemBox: a pytree arm is traced, a plain (hashable) class static.

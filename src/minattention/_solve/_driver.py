@@ -174,7 +174,8 @@ def solve(
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
-    reason = None if state.result is None else (state.result, state.detail)  # a finished checkpoint
+    # a converged checkpoint has nothing left to do; any other goes on (more iterations allowed now)
+    reason = (state.result, state.detail) if state.result is not None and state.result.converged else None
     try:
         with single_threaded_blas():  # see minattention._threads: 700× faster small solves
             while reason is None:

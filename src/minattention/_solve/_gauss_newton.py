@@ -112,4 +112,6 @@ class GaussNewtonRunner(Runner):
     def load(self, data, source):
         super().load(data, source)
         self.mu = float(data["mu"])
-        self._linearize()
+        counted = self.obj.evaluations
+        self._linearize()  # rebuilds the state the checkpoint left out; the count stays the run's
+        self.obj.evaluations = counted

@@ -100,7 +100,7 @@ class Runner:
                 f"{CHECKPOINT_VERSION}; solve without resume"
             )
         theirs, ours = meta["solver"], self.solver.options()
-        for key in sorted(set(theirs) | set(ours)):
+        for key in ["solver"] + sorted((set(theirs) | set(ours)) - {"solver"}):  # the solver first
             if theirs.get(key) != ours.get(key):
                 raise InputValueError(
                     f"checkpoint {source!r} was written with {key} = {theirs.get(key)!r}, "

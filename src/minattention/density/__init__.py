@@ -16,6 +16,7 @@ from ._initial import (
     GaussianDensity,
     InitialDensity,
     SmoothedDelta,
+    inverse_cdf,
     rejection_sample,
 )
 from ._kernels import (
@@ -37,6 +38,7 @@ __all__ = [
     "GaussianDensity",
     "EmpiricalDensity",
     "rejection_sample",
+    "inverse_cdf",
     "Kernel",
     "get_kernel",
     "peskin4_kernel",

@@ -43,6 +43,7 @@ __all__ = [
     "GaussianDensity",
     "EmpiricalDensity",
     "rejection_sample",
+    "inverse_cdf",
 ]
 
 
@@ -332,7 +333,7 @@ class SmoothedDelta(InitialDensity):
             key: ``jax.random`` key.
             num: number of samples.
             method: ``"exact"`` — each 1-D factor by inverting its closed-form CDF (Newton on
-                ``F^{1/3}`` to machine precision, :func:`_inverse_cdf`; jit-able, fixed cost);
+                ``F^{1/3}`` to machine precision, :func:`inverse_cdf`; jit-able, fixed cost);
                 ``"rejection"`` — the paper's Algorithm 2 sampler (:func:`rejection_sample`,
                 uniform proposals on the support box, accept when ``r < ρ0(x)/max ρ0``;
                 expected acceptance ``2^−n``, as ``φ(0) · 2R = 2`` for both kernels).
@@ -360,7 +361,7 @@ def _sample_product_kernel(key, num, center, spacing, name, half_width):
     return _sample_product_kernel_jit(key, center, spacing, num=num, name=name, half_width=half_width)
 
 
-def _inverse_cdf(kern, u: jax.Array, iterations: int = 6) -> jax.Array:
+def inverse_cdf(kern, u: jax.Array, iterations: int = 6) -> jax.Array:
     """Solve ``F(r) = u`` for a symmetric kernel's CDF F on ``[−R, R]`` (elementwise).
 
     By symmetry only the left half is solved (``v = min(u, 1 − u)``, exact in float64 for
@@ -389,7 +390,7 @@ def _inverse_cdf(kern, u: jax.Array, iterations: int = 6) -> jax.Array:
 def _sample_product_kernel_jit(key, center, spacing, *, num, name, half_width):
     kern = get_kernel(name, half_width)
     u = jax.random.uniform(key, (num, center.shape[0]), dtype=jnp.float64)
-    r = _inverse_cdf(kern, u)
+    r = inverse_cdf(kern, u)
     return center + spacing * r
 
 

@@ -59,10 +59,12 @@ __all__ = [
     "parse_config",
     "config_to_dict",
     "config_from_dict",
+    "config_to_toml",
     "config_hash",
     "experiment_config",
     "experiment_path",
     "with_overrides",
+    "build_solver",
     "build_experiment",
     "SHIPPED_EXPERIMENTS",
 ]
@@ -543,6 +545,29 @@ def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
         section = getattr(cfg, table)
         out[table] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)}
     return out
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value) if isinstance(value, int) or math.isfinite(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string is a JSON string
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} to TOML")
+
+
+def config_to_toml(cfg: ExperimentConfig) -> str:
+    """The config as TOML text that :func:`load_config` reads back to an equal config (keys whose
+    value is None, i.e. resolved defaults, are left out)."""
+    data = config_to_dict(cfg)
+    lines = [f"name = {_toml_value(data['name'])}", f"description = {_toml_value(data['description'])}"]
+    for table in _SCHEMA:
+        lines += ["", f"[{table}]"]
+        lines += [f"{key} = {_toml_value(value)}" for key, value in data[table].items() if value is not None]
+    return "\n".join(lines) + "\n"
 
 
 def config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ExperimentConfig:
