@@ -3,8 +3,9 @@ against the number of particles N and of time steps T, and a profile of one GN i
 
 Every point runs in a fresh subprocess (so that its memory is its own): the initial law of
 Experiment 1 on ``np.linspace(0, 0.5, T+1)`` (built once per T by the driver and passed in a
-file), ``AttentionProblem`` with N particles, then the jitted ``_Objective`` call of the point's
-kind, timed warm (first call = compile + run, then the median of repeated calls):
+file), ``AttentionProblem`` with N particles, then the jitted call of the point's kind in the
+solvers' variables (``_common.Objective``: ``minattention.cost.evaluate`` and
+``minattention.linearization.normal_equations``, unscaled), timed warm (first call = compile + run, then the median of repeated calls):
 
 * ``value_and_grad``: η and its exact gradient (reverse mode through the particle rollouts);
 * ``normal_equations``: (η, Jᵀr, JᵀJ), J from the state sensitivities — for the grid
@@ -20,8 +21,8 @@ growth exponents are least-squares slopes of log(time) and log(memory) against l
 log T (1 = linear).
 
 The profile (``--profile``, on by default) times the jitted pieces of one normal-equations
-evaluation at N = 256, T = 40: the rollout alone, ``cost.state_sensitivities``,
-``cost.residual_jacobian`` (sensitivities + one jvp of the residuals per column of J), JᵀJ and
+evaluation at N = 256, T = 40: the rollout alone, ``linearization.state_sensitivities``,
+``linearization.residual_jacobian`` (sensitivities + one jvp of the residuals per column of J), JᵀJ and
 Jᵀr on a J of the same size, the whole generic normal equations built from them, and the
 library's ``normal_equations`` (the fused scan for the default η, J never formed); shares are of
 the generic path, and ``fused_speedup`` = generic / fused; and one Gauss–Newton iteration
@@ -47,12 +48,19 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from run_all import RESULTS, fit_exponent, loadavg, machine_info, timed_call, write_json  # noqa: E402
-
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from _common import (
+    GOAL,
+    RESULTS,
+    X_INIT,
+    Objective,
+    check_spline_basis,
+    fit_exponent,
+    loadavg,
+    machine_info,
+    spline_basis,
+    timed_call,
+    write_json,
+)
 MARKER = "RESULT-JSON "
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -108,16 +116,14 @@ def _setup(point: dict):
     import jax.numpy as jnp
 
     import minattention as ma
-    from minattention.solve import _Objective, spline_basis_matrix
 
     data = np.load(point["law_file"])
     ts = data["ts"]
     law = ma.AffineLaw(jnp.asarray(ts), jnp.asarray(data["K"]), jnp.asarray(data["v"]))
     problem = ma.AttentionProblem(ma.TwoLinkArm(), law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
                                   num_particles=point["N"], seed=0)
-    problem.particles
-    basis = None if point.get("basis") in (None, "grid") else spline_basis_matrix(law.ts, int(point["basis"]))
-    obj = _Objective(problem, np.ones(4), basis) if basis is not None else _Objective(problem, np.ones(4))
+    basis = None if point.get("basis") in (None, "grid") else spline_basis(law.ts, int(point["basis"]))
+    obj = Objective(problem, basis)
     return ma, problem, law, obj, obj.pack(law.K, law.v)
 
 
@@ -160,26 +166,27 @@ def worker_profile(point: dict) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from minattention.cost import problem_parts, residual_jacobian, state_sensitivities
-    from minattention.simulate import _rollout
+    from minattention.linearization import residual_jacobian, state_sensitivities
 
     ma, problem, law, obj, z = _setup(point)
-    static, arrays = problem_parts(problem)
     K, v = obj.unpack(z)
     x0s = problem.particles
     system, ts, sub = problem.system, problem.ts, problem.substeps
     basis = obj.basis
     out: dict = {"point": point}
+    if point.get("basis") not in (None, "grid"):  # the benchmark's spline basis is the solver's
+        out["spline_basis_rel_diff_vs_solver"] = check_spline_basis(problem, law, int(point["basis"]))
 
-    rollout = jax.jit(lambda K, v, x0s: _rollout(system, ma.AffineLaw(ts, K, v), x0s, sub, False).states)
+    # the public rollout inside our own jit: the compiled rollout without its Python front end
+    rollout = jax.jit(lambda K, v, x0s: ma.rollout(system, ma.AffineLaw(ts, K, v), x0s, substeps=sub).states)
     sens = jax.jit(lambda K, v, x0s: state_sensitivities(system, ts, K, v, x0s, sub, basis))
-    rjac = jax.jit(lambda K, v, x0s: residual_jacobian(static, arrays, K, v, x0s, basis))
+    rjac = jax.jit(lambda K, v, x0s: residual_jacobian(problem.with_particles(x0s), K, v, basis))
     r, J = rjac(K, v, x0s)
     jtj = jax.jit(lambda J: J.T @ J)
     jtr = jax.jit(lambda J, r: J.T @ r)
 
     def generic(K, v, x0s):
-        r_, J_ = residual_jacobian(static, arrays, K, v, x0s, basis)
+        r_, J_ = residual_jacobian(problem.with_particles(x0s), K, v, basis)
         return jnp.sum(r_**2), J_.T @ r_, J_.T @ J_
 
     generic = jax.jit(generic)
@@ -195,7 +202,7 @@ def worker_profile(point: dict) -> dict:
         "normal_equations": lambda: obj.normal_equations(z),
     }
     times = {name: timed_call(fn, reps=3, min_time=0.3) for name, fn in pieces.items()}
-    # one GN iteration as _GaussNewtonRunner runs it: linearise, damped solve, one trial eta
+    # one GN iteration as the Gauss–Newton solver runs it: linearise, damped solve, one trial eta
     _, g, H = obj.normal_equations(z)
     d = np.maximum(np.diag(H), 1e-12 * np.diag(H).max())
 
