@@ -9,14 +9,16 @@ against the library's) on 20 particles gives the speed-up ratio, measured in the
 
 "Before" is measured in the same run: the arm written with ``jnp.sin``/``jnp.cos`` (scalar libm
 calls on XLA's CPU backend) on the generic vmap-of-scan rollout, i.e. the implementation before
-the fast path; the library's arm uses ``minattention._fastmath.sincos`` and the
-structure-of-arrays rollout (``simulate._rollout_components``).
+the fast path (``_common.JnpTrigArm``, checked against ``TwoLinkArm.dynamics`` to 1e-12); the
+library's arm uses vectorisable trigonometry and a structure-of-arrays rollout.
 
 A diagnostic section measures what limits the speed: the cost per element of float64 libm
-``sin``/``cos``, of the library's vectorisable ``sincos`` and of a plain multiply-add; the cost
-of one arm dynamics evaluation on [N] arrays (4 per particle-step); the rollout kernel without
-the Python front end; the three paths (jnp trig + generic, fast trig + generic, fast trig +
-structure-of-arrays); and the layout variants of the generic path.
+``sin``/``cos`` and of a plain multiply-add; the cost of one arm dynamics evaluation on [N]
+arrays (4 per particle-step), with the library's trigonometry and with ``jnp.sin``/``cos``; the
+rollout kernel without the Python front end (the public rollout inside our own ``jit``); the
+three paths (jnp trig + generic, fast trig + generic, fast trig + structure-of-arrays); and the
+layout variants of the generic path. (The library's ``sincos`` alone is not public: its cost
+per element is not measured here, only through the arm's dynamics.)
 
 Run: ``.venv/bin/python benchmarks/rollout.py [--quick] [--max-n N]``.
 Writes ``benchmarks/results/rollout.json``.
@@ -26,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -35,33 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
-from minattention._fastmath import sincos
-from minattention.simulate import _rollout
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_all import loadavg  # noqa: E402
-from run_all import machine_info as _run_all_machine_info  # noqa: E402
+from _common import RESULTS, JnpTrigArm, check_jnp_trig_arm, loadavg, machine_info, numpy_rollout
 
 T_END, INTERVALS = 0.5, 40
 GAIN = -np.array([[2.0, 0.0, 0.2, 0.0], [0.0, 1.0, 0.0, 0.1]])
 FEEDFORWARD = np.array([0.5, -0.5])
-RESULTS = Path(__file__).resolve().parent / "results" / "rollout.json"
-
-
-# ---------------------------------------------------------------------------------------------
-# machine
-
-
-def machine_info() -> dict:
-    """run_all's machine record plus the SIMD flags that matter for the trig cost."""
-    flags = ""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-        f = next(line for line in text.splitlines() if line.startswith("flags"))
-        flags = " ".join(x for x in ("avx2", "avx512f", "fma") if f" {x}" in f)
-    except (OSError, StopIteration):
-        pass
-    return {**_run_all_machine_info(), "cpu_flags": flags}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -166,52 +145,8 @@ def layout_variants(system, law, x0s):
 
 
 # ---------------------------------------------------------------------------------------------
-# the plain Python baseline: NumPy RK4 per particle and step, TwoLinkArm.dynamics' arithmetic
-
-
-def numpy_dynamics(p: ma.ArmParams, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    q, dq = x[:2], x[2:]
-    c2 = np.cos(q[1])
-    m11 = p.I1 + p.I2 + 2.0 * p.M2 * p.L1 * p.S2 * c2 + p.M2 * p.L1**2
-    m12 = p.I2 + p.M2 * p.L1 * p.S2 * c2
-    M = np.array([[m11, m12], [m12, p.I2 + 0.0 * c2]])
-    h = p.M2 * p.L1 * p.S2
-    s2, s12 = np.sin(q[1]), np.sin(q[0] + q[1])
-    (b11, b12), (b21, b22) = p.viscosity
-    b1 = (
-        -h * (2.0 * dq[0] + dq[1]) * dq[1] * s2
-        + b11 * dq[0]
-        + b12 * dq[1]
-        + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * np.sin(q[0]) + p.M2 * p.S2 * s12)
-    )
-    b2 = h * dq[0] ** 2 * s2 + b22 * dq[1] + b21 * dq[0] + p.gravity * p.M2 * p.S2 * s12
-    rhs = u - np.array([b1, b2])
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    ddq = np.array([M[1, 1] * rhs[0] - M[0, 1] * rhs[1], -M[1, 0] * rhs[0] + M[0, 0] * rhs[1]]) / det
-    return np.concatenate([dq, ddq])
-
-
-def numpy_rollout(p: ma.ArmParams, ts: np.ndarray, K: np.ndarray, v: np.ndarray, x0s: np.ndarray) -> np.ndarray:
-    out = np.empty((x0s.shape[0], ts.size, 4))
-    for i, x in enumerate(x0s):  # per particle
-        out[i, 0] = x
-        for k in range(ts.size - 1):  # per step
-            dt = ts[k + 1] - ts[k]
-            u = K[k] @ x + v[k]
-            k1 = numpy_dynamics(p, x, u)
-            k2 = numpy_dynamics(p, x + 0.5 * dt * k1, u)
-            k3 = numpy_dynamics(p, x + 0.5 * dt * k2, u)
-            k4 = numpy_dynamics(p, x + dt * k3, u)
-            x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            out[i, k + 1] = x
-    return out
-
-
-# ---------------------------------------------------------------------------------------------
-# the implementation before the fast path, for the before/after ratio of the same run
-
-
-from minattention.systems._arm import LibmTrigArm as JnpTrigArm  # noqa: E402  (the arm before the fast path)
+# the library's arm on the generic path (the plain Python baseline and the arm before the fast
+# path, JnpTrigArm, are in _common)
 
 
 class GenericPathArm(ma.TwoLinkArm):
@@ -230,17 +165,23 @@ class GenericPathArm(ma.TwoLinkArm):
 
 def elementwise_costs(arm, n: int = 2_000_000) -> dict:
     """Wall and CPU nanoseconds per element of a few float64 kernels (median of 5), and of one
-    arm dynamics evaluation on [n] arrays (the structure-of-arrays rollout does 4 per step)."""
+    arm dynamics evaluation on [n] arrays (the structure-of-arrays rollout does 4 per step):
+    ``dynamics`` of a state given as 4 arrays [n] and a control as 2 arrays [n] evaluates
+    componentwise, as the structure-of-arrays rollout does, for the library's arm and for the
+    jnp-trig one. Its output is unstacked again (``tuple(...)``), so that XLA computes each
+    component as its own vectorised fusion: a stacked [4, n] output is built by a concatenate
+    fusion that is not vectorised and costs several times more than the arithmetic."""
     rng = np.random.default_rng(0)
     x = jnp.asarray(rng.uniform(-3.0, 3.0, n))
     state = tuple(jnp.asarray(rng.uniform(-1.0, 1.0, n)) for _ in range(4))
     control = tuple(jnp.asarray(rng.uniform(-1.0, 1.0, n)) for _ in range(2))
+    before = JnpTrigArm(arm.params)
     kernels = {
         "multiply_add": lambda x: x * 1.0001 + 0.5,
         "xla_sin": jnp.sin,
         "xla_cos": jnp.cos,
-        "fastmath_sincos (both)": lambda x: sum(sincos(x)),
-        "arm_dynamics_components (one evaluation)": lambda x: arm._dynamics_components(state, control),
+        "arm_dynamics (one evaluation, library trigonometry)": lambda x: tuple(arm.dynamics(state, control)),
+        "arm_dynamics (one evaluation, jnp trigonometry)": lambda x: tuple(before.dynamics(state, control)),
     }
     out = {}
     for name, fn in kernels.items():
@@ -253,11 +194,9 @@ def elementwise_costs(arm, n: int = 2_000_000) -> dict:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         out[name] = {"wall_ns": 1e9 * float(np.median(wall)) / n, "cpu_ns": 1e9 * float(np.median(cpu)) / n}
-    s, c = jax.jit(sincos)(x)
-    xn = np.asarray(x)
-    out["fastmath_sincos_max_ulp_error_vs_numpy"] = float(max(
-        np.max(np.abs(np.asarray(s) - np.sin(xn)) / np.spacing(np.abs(np.sin(xn)))),
-        np.max(np.abs(np.asarray(c) - np.cos(xn)) / np.spacing(np.abs(np.cos(xn))))))
+    ref = np.asarray(jax.jit(before.dynamics)(state, control))
+    out["arm_dynamics_max_abs_diff_library_vs_jnp_trig"] = float(np.max(np.abs(
+        np.asarray(jax.jit(arm.dynamics)(state, control)) - ref)))
     return out
 
 
@@ -268,7 +207,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="N up to 10^5, fewer repetitions")
     parser.add_argument("--max-n", type=int, default=None, help="largest N (default 10^6, 10^5 with --quick)")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, default=RESULTS / "rollout.json")
     args = parser.parse_args()
     max_n = args.max_n or (10**5 if args.quick else 10**6)
     sizes = [n for n in (10**3, 10**4, 10**5, 10**6) if n <= max_n]
@@ -320,6 +259,7 @@ def main() -> None:
 
     # --- the library, and the implementation before the fast path (JnpTrigArm), same run
     before_arm = JnpTrigArm(arm.params)
+    record["jnp_trig_arm_max_rel_diff_vs_library"] = check_jnp_trig_arm(arm, atol=1e-12)
     print(f"{'N':>8} {'log-density':>11} {'compile s':>10} {'run s':>9} {'steps/s':>10} "
           f"{'per cpu-s':>10} {'x python':>9} {'before':>10} {'x before':>9}")
     for n in sizes:
@@ -370,12 +310,16 @@ def main() -> None:
             diag["paths"].append(e)
             print(f"  {label:42s} N={n_diag} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "
                   f"particle-steps/s ({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
-    # the compiled kernel alone (no argument checks), at every N: Python front-end overhead
+    # the compiled kernel alone (no argument checks), at every N: Python front-end overhead.
+    # The public rollout inside our own jit: its checks run once, at tracing; the call is the
+    # compiled program.
+    kernels = {with_ld: jax.jit(lambda law_, x_, with_ld=with_ld: ma.rollout(arm, law_, x_, with_log_density=with_ld))
+               for with_ld in (False, True)}
     diag["kernel_only"] = []
     for n in sizes:
         xk = particles(n)
         for with_ld in (False, True):
-            stats = timed(lambda: _rollout(arm, law, xk, 1, with_ld), reps_for)
+            stats = timed(lambda: kernels[with_ld](law, xk), reps_for)
             e = {"N": n, "with_log_density": with_ld, **stats, **throughput(n, stats)}
             diag["kernel_only"].append(e)
             print(f"  kernel only N={n} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "
