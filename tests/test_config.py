@@ -76,7 +76,22 @@ def test_build_uses_the_papers_density_and_problem_settings():
     kw = built.initial_law_kwargs
     assert kw["elbow"] == "down" and kw["P_f"] == "position"
     np.testing.assert_array_equal(kw["R"], np.diag([0.4, 1.3565]))
-    assert built.solve_kwargs["step_size"] == 2e-3 and built.solve_kwargs["tolerance"] == 5e-5
+    assert built.solve_kwargs == dict(solver=ma.GaussNewton(spline_basis="auto", max_halvings=30), tolerance=5e-5,
+                                      max_iterations=500)
+    assert tuple(p.grid_cells) == (256, 256, 256, 256) and p.grid == ma.paper.paper_arm_grid()
+
+
+@pytest.mark.parametrize(
+    "overrides, solver",
+    [
+        (dict(method="paper"), ma.PaperAlgorithm1(update="printed", line_search_exit="accepted", density="characteristic",
+                                                  step_size=2e-3, max_halvings=30)),
+        (dict(optimizer="lbfgs"), ma.LBFGS(history=10, rescale=True, step_size=2e-3, spline_basis="auto")),
+        (dict(optimizer="descent", step_size=1e-3), ma.Descent(step_size=1e-3, rescale=True, spline_basis="auto")),
+    ],
+)
+def test_the_solver_table_builds_the_solver_object(overrides, solver):
+    assert build_experiment(with_overrides(experiment_config(1), **overrides)).solve_kwargs["solver"] == solver
 
 
 def test_dict_round_trip_and_hash_are_stable():
@@ -164,10 +179,10 @@ def test_spline_basis_is_for_the_gradient_method_only(tmp_path):
     with pytest.raises(ConfigError, match=r"\[solver\] spline_basis = 16: B-spline coefficients apply to method = 'gradient' only"):
         load_config(write(tmp_path, text))
     cfg = load_config(write(tmp_path, edited(r'^spline_basis = "auto"', "spline_basis = 16")))
-    assert build_experiment(cfg).solve_kwargs["spline_basis"] == 16
-    assert build_experiment(experiment_config(1)).solve_kwargs["spline_basis"] == "auto"  # 16 coefficients
+    assert build_experiment(cfg).solve_kwargs["solver"].spline_basis == 16
+    assert build_experiment(experiment_config(1)).solve_kwargs["solver"].spline_basis == "auto"  # 16 coefficients
     none = load_config(write(tmp_path, edited(r'^spline_basis = "auto"', 'spline_basis = "none"')))
-    assert build_experiment(none).solve_kwargs["spline_basis"] is None  # "none": grid values
+    assert build_experiment(none).solve_kwargs["solver"].spline_basis is None  # "none": grid values
 
 
 def test_table_given_as_a_value(tmp_path):

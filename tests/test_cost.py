@@ -6,23 +6,10 @@ import numpy as np
 import pytest
 
 import minattention as ma
+from minattention import AttentionProblem
 from minattention.cost import attention_terms, box_moments, grid_oscillation, trapezoid_weights
-from minattention.problem import AttentionProblem
 
-
-class _Gaussian:
-    """Minimal isotropic Gaussian ρ0 for tests (sample + log_pdf)."""
-
-    def __init__(self, mean, std):
-        self.mean = jnp.asarray(mean, jnp.float64)
-        self.std = jnp.asarray(std, jnp.float64)
-
-    def sample(self, key, num):
-        return self.mean + self.std * jax.random.normal(key, (num, self.mean.shape[0]))
-
-    def log_pdf(self, x):
-        z = (x - self.mean) / self.std
-        return -0.5 * jnp.sum(z**2, -1) - jnp.sum(jnp.log(self.std)) - 0.5 * self.mean.shape[0] * jnp.log(2 * jnp.pi)
+from conftest import Gaussian as _Gaussian, count_compilations
 
 
 def _problem(**kw):
@@ -159,6 +146,11 @@ def test_grid_oscillation_measure():
         (dict(goal=[1.0, 0.0, 0.0]), r"goal must have shape \(2\), got shape \(3,\)"),
         (dict(goal=[np.nan, 0.0]), "goal contains 1 NaN/inf"),
         (dict(terminal_matrix=[[1.0, 2.0], [0.0, 1.0]]), "terminal_matrix must be symmetric"),
+        (dict(seed=-1), r"seed = -1 is out of range; accepted: integers 0 <= seed < 2\*\*63"),
+        (dict(seed=2**63), r"seed = 9223372036854775808 is out of range"),
+        (dict(seed=1.5), r"seed must be an integer 0 <= seed < 2\*\*63, got 1.5 \(float\)"),
+        (dict(grid_cells=0), r"grid_cells must be an integer >= 1 or \[n\] = \[2\] such integers, got 0"),
+        (dict(grid_cells=[4, 4, 4]), r"grid_cells must be an integer >= 1 or \[n\] = \[2\] such integers"),
     ],
 )
 def test_problem_validation(kwargs, match):
@@ -167,6 +159,40 @@ def test_problem_validation(kwargs, match):
 
 
 def test_initial_state_outside_box_is_rejected():
-    problem, _, _ = _problem(state_lower=[5.0, -1.0], state_upper=[6.0, 1.0])
-    with pytest.raises(ma.InputValueError, match="initial particles lie outside the state box"):
-        problem.particles
+    with pytest.raises(ma.InputValueError, match="32 of 32 initial particles lie outside the state box"):
+        _problem(state_lower=[5.0, -1.0], state_upper=[6.0, 1.0])
+
+
+def test_a_system_without_a_state_box_needs_one():
+    system = ma.LinearSystem(np.eye(4), np.ones((4, 2)))  # 4 states, 2 controls: not the arm
+    with pytest.raises(ma.InputValueError, match=r"LinearSystem has no state_box: pass state_lower and state_upper .*\[n\] = \[4\]"):
+        AttentionProblem(system, jnp.linspace(0, 1, 5), _Gaussian(np.zeros(4), np.ones(4)), np.zeros(4), output=lambda x: x)
+    arm = ma.TwoLinkArm()  # the arm knows its box: the paper's
+    problem = AttentionProblem(arm, jnp.linspace(0, 0.5, 5), ma.paper_arm_initial_density(), ma.paper.EXPERIMENT1_GOAL,
+                               num_particles=4)
+    np.testing.assert_array_equal(problem.state_upper, ma.paper.STATE_UPPER)
+    assert problem.grid == ma.paper.paper_arm_grid()
+
+
+def test_problem_is_a_pytree_whose_arrays_are_traced_and_choices_static():
+    problem, _, _ = _problem()
+    leaves, treedef = jax.tree_util.tree_flatten(problem)
+    assert any(leaf is problem.particles for leaf in leaves) and any(leaf is problem.goal for leaf in leaves)
+    again = jax.tree_util.tree_unflatten(treedef, leaves)
+    assert again.attention_domain == problem.attention_domain and again.seed == problem.seed
+    moved = problem.replace(goal=[0.5, 0.0], terminal_weight=3.0, attention_weight=0.5)
+    assert jax.tree_util.tree_structure(moved) == treedef  # same compiled code
+    assert np.array_equal(np.asarray(moved.particles), np.asarray(problem.particles))  # not redrawn
+    assert jax.tree_util.tree_structure(problem.replace(time_stencil="centred")) != treedef
+    other_seed = problem.replace(seed=4)
+    assert jax.tree_util.tree_structure(other_seed) == treedef  # provenance is not compared
+    assert not np.array_equal(np.asarray(other_seed.particles), np.asarray(problem.particles))
+    law = ma.AffineLaw.constant(problem.ts, jnp.zeros((1, 2)), jnp.zeros(1))
+    attention_terms(problem, law)
+    with count_compilations() as compiled:
+        terms = attention_terms(moved, law)
+    assert len(compiled) == 0
+    assert float(terms.terminal) == pytest.approx(3.0 * float(np.mean(np.sum(
+        (np.asarray(ma.rollout(problem.system, law, problem.particles).states[:, -1]) - [0.5, 0.0]) ** 2, axis=1))), rel=1e-12)
+    fresh = problem.with_particles(np.zeros((5, 2)))
+    assert fresh.num_particles == 5 and jax.tree_util.tree_structure(fresh) == treedef

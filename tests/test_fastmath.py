@@ -1,4 +1,4 @@
-"""The vectorisable float64 sin/cos (minattention._fastmath) against NumPy's libm, its
+"""The vectorisable float64 sin/cos (minattention.fastmath) against NumPy's libm, its
 derivatives, and the two-link arm built on it against the same arm written with jnp.sin/cos."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from minattention import TwoLinkArm
-from minattention._fastmath import cos, sin, sincos
-from minattention.systems._arm import libm_trig_dynamics
+from minattention.fastmath import cos, sin, sincos
+from minattention.systems import LibmTrigArm
 
-ULP_BOUND = 2.0  # the accuracy stated in minattention._fastmath's docstring, |x| <= 1e5
+ULP_BOUND = 2.0  # the accuracy stated in minattention.fastmath's docstring, |x| <= 1e5
 
 
 def ulp_error(got, want):
@@ -88,7 +88,7 @@ def test_sincos_derivatives_of_all_orders():
 # trigonometry), against TwoLinkArm.dynamics, mass_matrix and bias and their derivatives.
 
 
-reference_dynamics = libm_trig_dynamics  # the paper's formulas with jnp.sin/cos
+reference_dynamics = lambda params, x, u: LibmTrigArm(params).dynamics(x, u)  # jnp.sin/cos
 
 
 @pytest.mark.parametrize("gravity", [0.0, 9.81])

@@ -1,4 +1,4 @@
-"""The structure-of-arrays rollout (simulate._rollout_components, used for systems with
+"""The structure-of-arrays rollout (``rollout(..., path="components")``, used for systems with
 ``_dynamics_components`` such as TwoLinkArm) against the generic vmap-of-scan rollout and against
 the arm written with jnp.sin/cos; its pivoted log|det| against NumPy's slogdet."""
 
@@ -9,9 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import minattention as ma
+
 from minattention import AffineLaw, TwoLinkArm, rollout
-from minattention.systems._arm import LibmTrigArm
-from minattention.simulate import _has_components, _log_abs_det_components, _rollout_components, _rollout_vmap
+from minattention.simulate import has_components, log_abs_det_columns
+from minattention.systems import LibmTrigArm
 
 
 JnpTrigArm = LibmTrigArm  # the arm before the fast path: jnp.sin/cos dynamics, generic rollout only
@@ -29,10 +31,11 @@ def arm_case(rng, T=15, N=37):
 @pytest.mark.parametrize("substeps", [1, 3])
 def test_fast_rollout_equals_generic_and_jnp_trig_rollouts(rng, gravity, substeps):
     arm = TwoLinkArm(gravity=gravity)
-    assert _has_components(arm) and not _has_components(JnpTrigArm(arm.params))
+    assert has_components(arm) and not has_components(JnpTrigArm(arm.params))
     law, x0s = arm_case(rng)
-    fast = jax.jit(_rollout_components, static_argnums=(3, 4))(arm, law, x0s, substeps, True)
-    generic = jax.jit(_rollout_vmap, static_argnums=(3, 4))(arm, law, x0s, substeps, True)
+    fast = rollout(arm, law, x0s, substeps=substeps, with_log_density=True, path="components")
+    generic = rollout(arm, law, x0s, substeps=substeps, with_log_density=True, path="generic")
+    assert np.array_equal(np.asarray(rollout(arm, law, x0s, substeps=substeps).states), np.asarray(fast.states))
     old = rollout(JnpTrigArm(arm.params), law, x0s, substeps=substeps, with_log_density=True)
     public = rollout(arm, law, x0s, substeps=substeps, with_log_density=True)
     for other in (generic, old):
@@ -52,29 +55,29 @@ def test_grad_through_fast_rollout_equals_generic(rng):
     arm = TwoLinkArm(gravity=9.81)
     law, x0s = arm_case(rng, T=8, N=5)
 
-    def loss(impl, v):  # the solver's use: states only (reverse mode through the log density
+    def loss(path, v):  # the solver's use: states only (reverse mode through the log density
         # compiles for minutes and is not used)
-        res = impl(arm, AffineLaw(law.ts, law.K, v), x0s, 1, False)
+        res = rollout(arm, AffineLaw(law.ts, law.K, v), x0s, path=path)
         return jnp.sum(res.states[:, -1] ** 2) + jnp.sum(jnp.sin(res.controls))
 
-    g_fast = jax.grad(lambda v: loss(_rollout_components, v))(law.v)
-    g_gen = jax.grad(lambda v: loss(_rollout_vmap, v))(law.v)
+    g_fast = jax.grad(lambda v: loss("components", v))(law.v)
+    g_gen = jax.grad(lambda v: loss("generic", v))(law.v)
     np.testing.assert_allclose(np.asarray(g_fast), np.asarray(g_gen), rtol=1e-11, atol=1e-11)
     assert np.max(np.abs(np.asarray(g_fast))) > 1e-3
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 6])
-def test_log_abs_det_components_equals_slogdet(n):
+def testlog_abs_det_columns_equals_slogdet(n):
     rng = np.random.default_rng(100 + n)
     J = rng.normal(size=(500, n, n))
     J[:50] += 10.0 * np.eye(n)  # near the step maps' I + O(dt)
     J[50:100, 0, :] *= 1e-9  # a tiny leading row: pivoting is needed
     cols = [[jnp.asarray(J[:, i, j]) for i in range(n)] for j in range(n)]
-    got = np.asarray(jax.jit(_log_abs_det_components)(cols))
+    got = np.asarray(jax.jit(log_abs_det_columns)(cols))
     _, want = np.linalg.slogdet(J)
     assert np.all(np.abs(got - want) <= 1e-12 * np.maximum(1.0, np.abs(want)))
     singular = [[jnp.zeros(2) if i == 0 else jnp.ones(2) for i in range(n)] for _ in range(n)]
-    assert np.all(np.isneginf(np.asarray(_log_abs_det_components(singular))))
+    assert np.all(np.isneginf(np.asarray(log_abs_det_columns(singular))))
 
 
 def test_validation_is_remembered_per_system_and_failures_are_not():
@@ -117,9 +120,11 @@ def test_subclass_overriding_dynamics_takes_the_generic_path(rng):
             return super().dynamics(x, u, t) - jnp.concatenate([jnp.zeros(2), 3.0 * x[2:]])
 
     arm, damped = TwoLinkArm(), Damped()
-    assert not _has_components(damped) and _has_components(arm)
+    assert not has_components(damped) and has_components(arm)
     law, x0s = arm_case(rng, T=6, N=4)
     got = rollout(damped, law, x0s).states
-    want = jax.jit(_rollout_vmap, static_argnums=(0, 3, 4))(damped, law, x0s, 1, False).states
+    want = rollout(damped, law, x0s, path="generic").states
+    with pytest.raises(ma.InputValueError, match="path='components' needs a system with _dynamics_components .* Damped has none"):
+        rollout(damped, law, x0s, path="components")
     np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     assert np.max(np.abs(np.asarray(got) - np.asarray(rollout(arm, law, x0s).states))) > 1e-3

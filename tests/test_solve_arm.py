@@ -6,16 +6,15 @@ import pytest
 
 import minattention as ma
 
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from minattention import PaperAlgorithm1, Status
+
+from conftest import GOAL, X_INIT
 
 
 @pytest.fixture(scope="module")
-def arm_setup():
-    arm = ma.TwoLinkArm()
-    init = ma.initial_law(arm, X_INIT, GOAL)
-    problem = ma.AttentionProblem(arm, init.law.ts, ma.paper_arm_initial_density(X_INIT), GOAL, num_particles=32, seed=0)
-    return arm, init, problem
+def arm_setup(arm_initial, arm_problem):
+    arm, init = arm_initial
+    return arm, init, arm_problem(32, 0)
 
 
 def test_gradient_method_decreases_eta_monotonically_and_reaches_goal(arm_setup):
@@ -32,20 +31,51 @@ def test_gradient_method_decreases_eta_monotonically_and_reaches_goal(arm_setup)
     assert float(ma.grid_oscillation(jnp.asarray(u[:-1]))) < 0.05
 
 
-@pytest.mark.parametrize("update", ["printed", "corrected"])
-def test_paper_method_never_accepts_an_increase(arm_setup, update):
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "update, density, iterations, result, eta_after",
+    [  # Experiment 1 at the paper's N = 256 (docs/paper-errata-and-choices.md#printed-method-measured)
+        ("printed", "characteristic", 0, Status.LINE_SEARCH_FAILED, None),  # no step lowers η
+        ("printed", "monte_carlo", 1, Status.CONVERGED, 65663.57058418),  # a step of 4e-15, "converged"
+        ("corrected", "characteristic", 1, Status.LINE_SEARCH_FAILED, 65625.0706),
+        ("corrected", "monte_carlo", 1, Status.LINE_SEARCH_FAILED, 63979.9834),
+    ],
+)
+def test_algorithm1_as_measured_at_the_papers_particle_count(arm_problem, arm_initial, update, density, iterations,
+                                                              result, eta_after):
+    _, init = arm_initial
+    problem = arm_problem(256, 0)
+    sol = ma.solve(problem, init.law, PaperAlgorithm1(update=update, density=density, max_halvings=60), max_iterations=5)
+    assert sol.eta_history[0] == pytest.approx(65663.57058418, rel=1e-9)  # the TV-LQR law
+    assert sol.iterations == iterations and sol.result is result
+    assert np.all(np.diff(sol.eta_history) <= 0) and np.all(np.isfinite(sol.eta_history))
+    if eta_after is not None:
+        assert sol.eta_history[1] == pytest.approx(eta_after, rel=1e-8)
+    if result is Status.LINE_SEARCH_FAILED:
+        assert not sol.records[-1].accepted and sol.records[-1].halvings == 60
+
+
+def test_monte_carlo_density_counts_particles_on_the_problems_grid(arm_setup):
+    # Algorithm 2: ρ at the nominal state = N_pass / (N |cell|) of the cell holding it, on the
+    # grid of the problem's box and grid_cells (a coarser grid: larger cells, other counts).
     _, init, problem = arm_setup
-    sol = ma.solve(problem, init.law, method="paper", paper_update=update, max_iterations=5, max_halvings=60)
-    assert np.all(np.diff(sol.eta_history) < 0)
-    assert np.all(np.isfinite(sol.eta_history))
-    assert sol.status  # it says why it stopped
+    for cells in (256, 64):
+        p = problem.replace(grid_cells=cells)
+        _, _, q = ma.paper_direction(p, init.law, PaperAlgorithm1(density="monte_carlo"))
+        cloud = np.asarray(ma.rollout(p.system, init.law, p.particles).states)  # [N, T+1, n]
+        h = (np.asarray(p.state_upper) - np.asarray(p.state_lower)) / cells
+        idx = lambda x: np.floor((x - np.asarray(p.state_lower)) / h)
+        same = np.all(idx(cloud) == idx(np.asarray(q["states"]))[None], axis=-1)  # [N, T+1]
+        np.testing.assert_allclose(q["rho"], same.sum(axis=0) / (p.num_particles * np.prod(h)), rtol=1e-12)
+        assert q["rho"][0] > 0  # the centre of ρ0 shares its cell with particles at t = 0
 
 
 def test_printed_line_search_exit_can_accept_an_increase(arm_setup):
-    # NOTES.md: "until η_m ≤ η_(m−1)" compares two trials; it accepts η above the current iterate.
+    # docs/paper-errata-and-choices.md#line-search-exit: "until η_m ≤ η_(m−1)" compares two trials;
+    # it accepts η above the current iterate.
     _, init, problem = arm_setup
-    sol = ma.solve(problem, init.law, method="paper", paper_update="printed", line_search_exit="printed",
-                   max_iterations=1, max_halvings=60)
+    sol = ma.solve(problem, init.law, PaperAlgorithm1(update="printed", line_search_exit="printed", max_halvings=60),
+                   max_iterations=1)
     assert sol.iterations == 1
     assert sol.eta_history[1] > sol.eta_history[0]
 

@@ -9,7 +9,7 @@ import pytest
 
 import minattention  # noqa: F401
 from minattention import AffineLaw, LinearSystem, TwoLinkArm, rollout
-from minattention._terminal_cost import (
+from minattention.terminal_cost import (
     density_matching_cost,
     density_matching_cost_particles,
     expected_terminal_cost,
@@ -139,7 +139,7 @@ def test_particle_costs_are_differentiable_through_a_rollout():
     assert np.all(np.asarray(jac[:, 3, 0]) == 0.0)  # v_T acts on no interval
 
 
-def test_terminal_cost_errors():
+def testterminal_cost_errors():
     x = np.zeros((5, 4))
     arm = TwoLinkArm()
     with pytest.raises(ValueError, match=r"target must have shape \(4,\) like the features, got shape \(2,\)"):

@@ -23,7 +23,7 @@ from .errors import (
     UnreachableGoalError,
 )
 from . import density, paper
-from ._terminal_cost import density_matching_cost, expected_terminal_cost
+from .terminal_cost import density_matching_cost, expected_terminal_cost
 from .cost import AttentionTerms, attention_terms, grid_oscillation
 from .density import (
     EmpiricalDensity,

@@ -40,6 +40,7 @@ from jaxtyping import Array, Float
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
 from .simulate import _rollout
+from .terminal_cost import terminal_residuals
 
 __all__ = [
     "AttentionTerms",
@@ -144,8 +145,8 @@ def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array,
 
 def _terminal_residuals(problem: AttentionProblem, final_states, num: int) -> jax.Array:
     """[N', p] residuals sqrt(γ/N) W^{1/2}(φ(x_T) − φ_f) of final states [N', n], N particles in all."""
-    err = jax.vmap(problem.output)(final_states) - problem.goal[None]
-    return jnp.sqrt(problem.terminal_weight / num) * err @ problem.terminal_matrix_sqrt
+    return terminal_residuals(final_states, problem.output, problem.goal, problem.terminal_weight,
+                              problem.terminal_matrix_sqrt, num)
 
 
 def _state_residuals(problem: AttentionProblem, K) -> jax.Array:

@@ -22,12 +22,15 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._checks import as_float_array, check_positive, check_shape
-from .errors import ShapeError
+from ._checks import as_float_array, check_choice, check_positive, check_shape
+from .errors import InputValueError, ShapeError
 from .law import AffineLaw
 from .systems import System, validate_system
 
-__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step"]
+__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step", "ROLLOUT_PATHS", "has_components", "log_abs_det_columns"]
+
+#: Accepted ``path`` values of :func:`rollout`.
+ROLLOUT_PATHS = ("auto", "components", "generic")
 
 
 class RolloutResult(NamedTuple):
@@ -85,8 +88,8 @@ def step(
     return held_step(system, x, gain @ x + feedforward, t, dt, substeps)
 
 
-def _rollout_impl(system, law, x0s, substeps, with_log_density):
-    if _has_components(system):
+def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto"):
+    if path == "components" or (path == "auto" and has_components(system)):
         return _rollout_components(system, law, x0s, substeps, with_log_density)
     return _rollout_vmap(system, law, x0s, substeps, with_log_density)
 
@@ -134,7 +137,7 @@ def _rollout_vmap(system, law, x0s, substeps, with_log_density):
 # to rounding (tests/test_rollout_soa.py).
 
 
-def _has_components(system) -> bool:
+def has_components(system) -> bool:
     """Whether ``system`` offers ``_dynamics_components`` *for its own* ``dynamics``: a subclass
     that overrides ``dynamics`` (but not ``_dynamics_components``) takes the generic path, so
     its own dynamics are the ones integrated."""
@@ -167,7 +170,7 @@ def _step_components(f, x, u, t, dt, substeps):
     return jax.lax.fori_loop(0, substeps, lambda i, y: _rk4_components(f, y, u, t + i * h, h), x)
 
 
-def _log_abs_det_components(cols):
+def log_abs_det_columns(cols):
     """log|det J| for J given as columns ``cols[j][i]`` = J_ij, each an array (any common shape).
 
     Gaussian elimination with partial pivoting, unrolled for the static n, elementwise over the
@@ -218,7 +221,7 @@ def _rollout_components(system, law, x0s, substeps, with_log_density):
             for j in range(n):
                 x_next, col = jax.jvp(flow, (x,), (tuple(ones if i == j else zeros for i in range(n)),))
                 cols.append(col)
-            logdet = logdet - _log_abs_det_components(cols)
+            logdet = logdet - log_abs_det_columns(cols)
         else:
             x_next = flow(x)
         return (x_next, logdet), (jnp.stack(x_next, -1), jnp.stack(u, -1), logdet)
@@ -233,18 +236,18 @@ def _rollout_components(system, law, x0s, substeps, with_log_density):
 # A registered pytree system (LinearSystem, TwoLinkArm) is traced: new instances of the same
 # shapes reuse the compiled code. Any other object is a static argument (hashable, e.g. a user's
 # plain class hashed by identity) and its parameters are compiled in as constants.
-_rollout_traced = jax.jit(_rollout_impl, static_argnames=("substeps", "with_log_density"))
-_rollout_static = jax.jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density"))
+_rollout_traced = jax.jit(_rollout_impl, static_argnames=("substeps", "with_log_density", "path"))
+_rollout_static = jax.jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density", "path"))
 
 
 def _is_pytree(system) -> bool:
     return not jax.tree_util.all_leaves([system])
 
 
-def _rollout(system, law, x0s, substeps, with_log_density):
+def _rollout(system, law, x0s, substeps, with_log_density, path="auto"):
     """Compiled rollout (no input checks); dispatches on whether ``system`` is a pytree."""
     fn = _rollout_traced if _is_pytree(system) else _rollout_static
-    return fn(system, law, x0s, substeps, with_log_density)
+    return fn(system, law, x0s, substeps, with_log_density, path)
 
 
 @functools.lru_cache(maxsize=64)
@@ -272,6 +275,7 @@ def rollout(
     *,
     substeps: int = 1,
     with_log_density: bool = False,
+    path: str = "auto",
 ) -> RolloutResult:
     """Roll particles ``x0s`` [N, n] (or one state [n]) forward under the sampled-data ``law``.
 
@@ -282,6 +286,10 @@ def rollout(
         substeps: RK4 steps per grid interval (>= 1).
         with_log_density: also return ``log_density_change`` [N, T+1] (costs one forward-mode
             Jacobian of the step per particle and interval, about n extra passes).
+        path: ``"auto"`` (default): the structure-of-arrays path for a system that offers
+            ``_dynamics_components`` for its own dynamics (:func:`has_components`, e.g.
+            :class:`~minattention.TwoLinkArm`), else the generic one; ``"components"`` or
+            ``"generic"`` forces one (the two agree to rounding; tested).
 
     Returns:
         :class:`RolloutResult` with states [N, T+1, n], controls [N, T, m] and optionally the
@@ -304,4 +312,10 @@ def rollout(
     if x0s.shape[0] < 1:
         raise ShapeError("x0s must hold at least one particle, got shape (0, n)")
     substeps = check_positive(substeps, "substeps", integer=True)
-    return _rollout(system, law, x0s, substeps, bool(with_log_density))
+    check_choice(path, "path", ROLLOUT_PATHS)
+    if path == "components" and not has_components(system):
+        raise InputValueError(
+            f"path='components' needs a system with _dynamics_components for its own dynamics; "
+            f"{type(system).__name__} has none: use path='auto' or 'generic'"
+        )
+    return _rollout(system, law, x0s, substeps, bool(with_log_density), path)

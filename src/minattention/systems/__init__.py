@@ -1,6 +1,6 @@
 """Controlled systems: the protocol, linear systems and the two-link arm."""
 
-from ._arm import ArmParams, TwoLinkArm
+from ._arm import ArmParams, LibmTrigArm, TwoLinkArm
 from ._protocol import (
     Linearization,
     LinearSystem,
@@ -11,6 +11,7 @@ from ._protocol import (
 )
 
 __all__ = [
+    "LibmTrigArm",
     "System",
     "LinearSystem",
     "Linearization",

@@ -25,7 +25,7 @@ import numpy as np
 from .. import paper
 
 from .._checks import as_float_array, check_shape
-from .._fastmath import cos, sincos
+from ..fastmath import cos, sincos
 from ..errors import InputValueError, UnreachableGoalError
 
 __all__ = ["ArmParams", "TwoLinkArm"]
@@ -119,7 +119,7 @@ class TwoLinkArm:
     # -- dynamics
     # One component-wise implementation serves mass_matrix, bias, dynamics and the rollout's
     # structure-of-arrays fast path (simulate._rollout_soa), so they agree to the last bit. It
-    # uses minattention._fastmath's vectorisable sin/cos (jnp.sin/cos are scalar libm calls on
+    # uses minattention.fastmath's vectorisable sin/cos (jnp.sin/cos are scalar libm calls on
     # XLA's CPU backend), evaluates sin q2 and cos q2 once, and leaves the gravity terms (and
     # their sin q1, cos q1) out of the traced program when the static gravity is 0.
     def _mass_terms(self, c2):
@@ -235,7 +235,7 @@ class TwoLinkArm:
 def libm_trig_dynamics(params: ArmParams, x: jax.Array, u: jax.Array) -> jax.Array:
     """ẋ [4] of the arm written straight from the formulas above with XLA's ``jnp.sin``/``cos``
     (scalar libm calls on CPU) and sin(q1 + q2) evaluated directly: the implementation before
-    the vectorisable trigonometry of :mod:`minattention._fastmath`. Kept as an independent
+    the vectorisable trigonometry of :mod:`minattention.fastmath`. Kept as an independent
     reference for tests and for the before/after ratio of ``benchmarks/rollout.py``; on a GPU,
     where ``jnp.sin`` is vectorised, it is also a fair alternative."""
     p = params

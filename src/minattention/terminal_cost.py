@@ -29,6 +29,7 @@ __all__ = [
     "density_matching_cost_particles",
     "expected_terminal_cost",
     "grid_sq_integral",
+    "terminal_residuals",
 ]
 
 
@@ -204,17 +205,27 @@ def expected_terminal_cost(
         w = check_spd(weight, "weight", semi=True)
         if w.shape != (p, p):
             raise ShapeError(f"weight must have shape ({p}, {p}), got shape {w.shape}")
-        weight = jnp.asarray(w)
+        eigval, eigvec = np.linalg.eigh(w)
+        weight = jnp.asarray((eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T)
+    elif weight is not None:  # traced: W^{1/2} by eigh in jax
+        eigval, eigvec = jnp.linalg.eigh(weight)
+        weight = (eigvec * jnp.sqrt(jnp.clip(eigval, 0.0, None))) @ eigvec.T
     return _expected_cost(x, target, gamma, weight, feature_fn)
 
 
+def terminal_residuals(final_states: Any, output: Callable, goal: Any, gamma: Any, weight_sqrt: Any, num: int) -> jax.Array:
+    """[N', p] residuals ``sqrt(γ/N) W^{1/2}(φ(x_T) − φ_f)`` of final states [N', n] (N particles in
+    all): their squares sum to the terminal term ``γ · mean_i ‖φ(x_i) − φ_f‖²_W``. The one
+    definition of the terminal term: the solver's η (:mod:`minattention.cost`) and
+    :func:`expected_terminal_cost` both use it. ``weight_sqrt`` is the symmetric square root of W
+    (None: identity)."""
+    err = jax.vmap(output)(final_states) - goal[None]
+    residuals = jnp.sqrt(gamma / num) * err
+    return residuals if weight_sqrt is None else residuals @ weight_sqrt
+
+
 @partial(jax.jit, static_argnums=(4,))
-def _expected_cost(x, target, gamma, weight, feature_fn):
+def _expected_cost(x, target, gamma, weight_sqrt, feature_fn):
     # Jitted with φ static so that eager calls compile once instead of op by op.
-    feats = x if feature_fn is None else jax.vmap(feature_fn)(x)
-    d = feats - target
-    if weight is None:
-        sq = jnp.sum(d * d, axis=1)
-    else:
-        sq = jnp.einsum("ip,pq,iq->i", d, weight, d)
-    return gamma * jnp.mean(sq)
+    output = (lambda y: y) if feature_fn is None else feature_fn
+    return jnp.sum(terminal_residuals(x, output, target, gamma, weight_sqrt, x.shape[0]) ** 2)
