@@ -22,7 +22,6 @@ Run: ``.venv/bin/python benchmarks/particles.py [--quick]``. Writes
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -30,13 +29,18 @@ import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
-from minattention.solve import _Objective, spline_basis_matrix
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_all import RESULTS, fit_exponent, loadavg, machine_info, write_json  # noqa: E402
-
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from _common import (
+    GOAL,
+    RESULTS,
+    X_INIT,
+    check_spline_basis,
+    fit_exponent,
+    loadavg,
+    machine_info,
+    project_law,
+    spline_basis,
+    write_json,
+)
 EVAL_PARTICLES, EVAL_SEED = 4096, 10_000
 
 
@@ -54,15 +58,20 @@ def main() -> None:
     init = ma.initial_law(arm, X_INIT, GOAL)
     density = ma.paper_arm_initial_density(X_INIT)
     evaluation = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=EVAL_PARTICLES, seed=EVAL_SEED)
-    basis = spline_basis_matrix(init.law.ts, 16)
+    basis = spline_basis(init.law.ts, 16)  # the solver's default parametrisation (16 B-splines)
+    start_law, _, _ = project_law(init.law, basis)  # the start of the spline solve
+    small = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=sizes[0], seed=0)
+    record["spline_basis_rel_diff_vs_solver"] = check_spline_basis(small, init.law, 16)
 
     rows = []
     for N in sizes:
         grads, solves = [], []
         for seed in seeds:
             problem = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=N, seed=seed)
-            obj = _Objective(problem, np.ones(4), basis)
-            grads.append(np.asarray(obj.value_and_grad(obj.pack(init.law.K, init.law.v))[2]))
+            # ∇η with respect to the spline coefficients: Φᵀ (∇η with respect to the grid values)
+            _, gK, gv = ma.exact_gradient(problem, start_law)
+            grads.append(np.concatenate([np.einsum("kb,kmn->bmn", basis, np.asarray(gK)).ravel(),
+                                         (basis.T @ np.asarray(gv)).ravel()]))
             if seed == seeds[0]:
                 ma.solve(problem, init.law, max_iterations=1)  # compile for this N outside the timing
             t0 = time.perf_counter()
