@@ -6,25 +6,21 @@
    the solved law's terminal hand error and terms.
 3. Particle count: spread over seeds of η and of its gradient at the initial law, vs N.
 
-Run: ``.venv/bin/python benchmarks/variants.py [--quick]``.
+Run: ``.venv/bin/python benchmarks/variants.py [--quick] [--out PATH]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
-
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from _common import GOAL, RESULTS, X_INIT, describe_solution, loadavg, machine_info, write_json
 
 
 def hand_errors(arm, law, problem):
@@ -41,48 +37,47 @@ def hand_errors(arm, law, problem):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer seeds and iterations")
+    parser.add_argument("--out", type=Path, default=RESULTS / "variants.json")
     args = parser.parse_args()
     arm = ma.TwoLinkArm()
     init = ma.initial_law(arm, X_INIT, GOAL)
     rho0 = ma.paper_arm_initial_density(X_INIT)
     base = ma.AttentionProblem(arm, init.law.ts, rho0, GOAL, num_particles=256, seed=0)
-    out: dict = {"machine": {"cpus": __import__("os").cpu_count(), "processor": platform.processor(),
-                             "jax": jax.__version__, "backend": jax.default_backend()}}
+    out: dict = {"machine": machine_info(), "loadavg_start": loadavg(), "quick": args.quick}
 
     # 1. Algorithm 1 as printed
     _, gK, gv = ma.exact_gradient(base, init.law)
     g = np.concatenate([np.ravel(gK), np.ravel(gv)])
     paper = {}
     for solver in ("characteristic", "monte_carlo"):
-        dK, dv, q = ma.paper_direction(base, init.law, density_solver=solver)
+        dK, dv, q = ma.paper_direction(base, init.law, ma.PaperAlgorithm1(density=solver))
         d = np.concatenate([np.ravel(dK), np.ravel(dv)])
         paper[f"cos_printed_step_vs_neg_gradient_{solver}"] = float(np.dot(-d, -g) / (np.linalg.norm(d) * np.linalg.norm(g)))
         paper[f"rho_nominal_end_{solver}"] = float(q["rho"][-1])
         for update in ("printed", "corrected"):
             for exit_rule in ("accepted", "printed"):
-                sol = ma.solve(base, init.law, method="paper", paper_update=update, density_solver=solver,
-                               line_search_exit=exit_rule, max_iterations=20 if args.quick else 40, max_halvings=60)
+                algorithm = ma.PaperAlgorithm1(update=update, density=solver, line_search_exit=exit_rule,
+                                               max_halvings=60)
+                sol = ma.solve(base, init.law, algorithm, max_iterations=20 if args.quick else 40)
                 paper[f"{update}/{solver}/exit={exit_rule}"] = {
-                    "iterations": sol.iterations, "eta_initial": sol.initial_terms["total"],
+                    **describe_solution(sol), "eta_initial": sol.initial_terms["total"],
                     "eta_final": sol.final_terms["total"],
                     "accepted_increases": int(np.sum(np.diff(sol.eta_history) > 0)),
-                    "status": sol.status,
                 }
     out["paper_algorithm"] = paper
 
     # 2a. parametrisation and optimiser on the default η (density-weighted, total derivative)
     optimisers = {}
-    for label, kwargs in (
-        ("spline16/gauss_newton (default)", dict()),
-        ("grid/gauss_newton", dict(spline_basis=None)),
-        ("grid/lbfgs", dict(spline_basis=None, optimizer="lbfgs")),
-        ("spline16/lbfgs", dict(optimizer="lbfgs")),
+    for label, solver in (
+        ("spline16/gauss_newton (default)", ma.GaussNewton()),
+        ("grid/gauss_newton", ma.GaussNewton(spline_basis=None)),
+        ("grid/lbfgs", ma.LBFGS(spline_basis=None)),
+        ("spline16/lbfgs", ma.LBFGS()),
     ):
         t0 = time.perf_counter()
-        sol = ma.solve(base, init.law, max_iterations=150 if args.quick else 400, **kwargs)
+        sol = ma.solve(base, init.law, solver, max_iterations=150 if args.quick else 400)
         optimisers[label] = {
-            "iterations": sol.iterations, "evaluations": sol.evaluations, "converged": sol.converged,
-            "status": sol.status, "wall_s": time.perf_counter() - t0,
+            **describe_solution(sol), "wall_s": time.perf_counter() - t0,
             "eta_start": sol.initial_terms["total"], "final_terms": sol.final_terms,
             **hand_errors(arm, sol.law, base),
         }
@@ -119,9 +114,10 @@ def main() -> None:
             "grad_rel_spread": float(np.mean(np.linalg.norm(grads - mean_g, axis=1)) / np.linalg.norm(mean_g)),
         }
     out["particle_count"] = counts
-    path = Path(__file__).parent / "results" / "variants.json"
-    path.write_text(json.dumps(out, indent=2))
-    print(json.dumps(out, indent=2))
+    out["loadavg_end"] = loadavg()
+    write_json(args.out, out)
+    print(json.dumps(out, indent=2, default=str))
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
