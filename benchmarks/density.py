@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
-from minattention.density import characteristic_density, count_particles, paper_arm_grid, paper_arm_initial_density
+from minattention.density import characteristic_density, count_particles
+from minattention.paper import paper_arm_grid, paper_arm_initial_density, time_grid
 
 GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
 KP, KD = 150.0, 24.0
@@ -45,7 +46,7 @@ def pd_law(arm: ma.TwoLinkArm) -> ma.AffineLaw:
     q_goal = arm.inverse_kinematics(GOAL)[:2]
     Mg = np.asarray(arm.mass_matrix(jnp.asarray(q_goal)))
     K = -Mg @ np.hstack([KP * np.eye(2), KD * np.eye(2)])
-    return ma.AffineLaw.constant(np.linspace(0.0, 0.5, 41), K, Mg @ (KP * q_goal))
+    return ma.AffineLaw.constant(time_grid(), K, Mg @ (KP * q_goal))
 
 
 def rss() -> int:
