@@ -21,16 +21,12 @@ import numpy as np
 from jax.tree_util import Partial
 
 import minattention as ma
-from minattention.ilqr import ilqr
-from minattention.init import (
-    DEFAULT_TERMINAL_WEIGHT,
-    DEFAULT_TS,
-    P_F_READINGS,
-    hand_error_cost,
-    initial_law,
-    inverse_dynamics_controls,
-)
-from minattention.lqr import ARM_P_F_POSITION, ARM_R, tvlqr
+from minattention import paper
+
+initial_law, ilqr, tvlqr = ma.initial_law, ma.ilqr, ma.tvlqr
+DEFAULT_TS = paper.time_grid()  # the paper's 40 intervals of 12.5 ms
+DEFAULT_TERMINAL_WEIGHT = paper.TERMINAL_WEIGHT * np.eye(4)  # initial_law's iLQR hand-error weight
+P_F_READINGS = ("printed", "position", "end_effector")  # the names initial_law accepts for P_f
 
 EXPERIMENTS = {
     1: (np.array([0.0, 0.0, 0.0, 0.0]), np.array([-0.26, 0.40, 0.0, 0.0])),
@@ -63,11 +59,17 @@ def norms_at(values: np.ndarray) -> str:
     return ", ".join(f"t={DEFAULT_TS[i]:.4f}: {values[i]:.4g}" for i in idx)
 
 
+def hand_error_cost(system, goal, weight, x):
+    """(φ(x) − φ_f)ᵀ W (φ(x) − φ_f): the iLQR terminal cost of initial_law (bound with
+    ``Partial`` so that the goal and the weight are traced)."""
+    e = system.end_effector(x) - goal
+    return e @ weight @ e
+
+
 def warm_start(arm, x0, goal, elbow):
-    """The minimum-jerk / inverse-dynamics controls initial_law starts iLQR from."""
-    x_goal = np.asarray(arm.inverse_kinematics(goal, elbow=elbow))
-    x_goal[0] = x0[0] + np.remainder(x_goal[0] - x0[0] + np.pi, 2 * np.pi) - np.pi
-    return inverse_dynamics_controls(arm, DEFAULT_TS, x0, x_goal)
+    """The minimum-jerk / inverse-dynamics controls [T, 2] initial_law starts iLQR from (its
+    ``initial_controls``)."""
+    return np.asarray(initial_law(arm, x0, goal, elbow=elbow).initial_controls)
 
 
 def timing_section(arm) -> None:
@@ -78,11 +80,11 @@ def timing_section(arm) -> None:
             u0 = warm_start(arm, x0, goal, elbow)
             term = Partial(hand_error_cost, arm, jnp.asarray(goal), jnp.asarray(DEFAULT_TERMINAL_WEIGHT))
             call = lambda: ilqr(
-                arm, DEFAULT_TS, x0, terminal_cost=term, control_cost_weight=ARM_R, controls_init=u0
+                arm, DEFAULT_TS, x0, terminal_cost=term, control_cost_weight=paper.R, controls_init=u0
             )
             _, t_first = timed(call)
             ref, t_run = timed(call)
-            lq = lambda: tvlqr(arm, DEFAULT_TS, ref.states, ref.controls, P_f=ARM_P_F_POSITION, R=ARM_R)
+            lq = lambda: tvlqr(arm, DEFAULT_TS, ref.states, ref.controls, P_f=paper.P_F_POSITION, R=paper.R)
             _, tl_first = timed(lq)
             law, tl_run = timed(lq)
             K = np.linalg.norm(np.asarray(law.law.K), axis=(1, 2))
