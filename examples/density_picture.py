@@ -11,10 +11,12 @@ fine particle histogram and as the Monte Carlo (Algorithm 2) density on the pape
 (steps of 10/256 rad): the cloud shrinks to a few grid cells, which is what the grid can resolve.
 
     .venv/bin/python examples/density_picture.py        # writes docs/figures/density.png
+    .venv/bin/python examples/density_picture.py --out /tmp/density.png --particles 2000
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import jax
@@ -26,12 +28,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import minattention as ma  # noqa: E402
-from minattention.density import (  # noqa: E402
-    characteristic_density,
-    count_particles,
-    paper_arm_grid,
-    paper_arm_initial_density,
-)
+from minattention.density import characteristic_density, count_particles  # noqa: E402
+from minattention.paper import paper_arm_grid, paper_arm_initial_density, time_grid  # noqa: E402
 
 GOAL = np.array([-0.26, 0.40, 0.0, 0.0])  # Experiment 1's hand state (X, Y, Ẋ, Ẏ)
 KP, KD = 150.0, 24.0  # 1/s², 1/s (closed loop ≈ critically damped near the goal)
@@ -41,15 +39,21 @@ OUT = Path(__file__).resolve().parents[1] / "docs" / "figures" / "density.png"
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=OUT, help=f"the figure (default {OUT})")
+    parser.add_argument("--particles", type=int, default=NUM, help=f"particles drawn from rho0 (default {NUM})")
+    args = parser.parse_args()
+    num = args.particles
+
     arm = ma.TwoLinkArm()
     q_goal = arm.inverse_kinematics(GOAL)[:2]
     Mg = np.asarray(arm.mass_matrix(jnp.asarray(q_goal)))
     K = -Mg @ np.hstack([KP * np.eye(2), KD * np.eye(2)])
-    ts = np.linspace(0.0, 0.5, 41)
+    ts = time_grid()  # the paper's 40 intervals on [0, 0.5] s
     law = ma.AffineLaw.constant(ts, K, Mg @ (KP * q_goal))
 
     rho0 = paper_arm_initial_density()
-    x0s = rho0.sample(jax.random.key(0), NUM)
+    x0s = rho0.sample(jax.random.key(0), num)
     res = ma.rollout(arm, law, x0s, with_log_density=True)
     char = characteristic_density(rho0, res)
     grid = paper_arm_grid()
@@ -88,14 +92,14 @@ def main() -> None:
             if col == 0:
                 ax.legend(fontsize=8, loc="upper right")
     fig.suptitle(
-        f"Arm density under u = M_g (kp (q_goal − q) − kd q̇), kp = {KP:g}, kd = {KD:g}; N = {NUM} particles "
+        f"Arm density under u = M_g (kp (q_goal − q) − kd q̇), kp = {KP:g}, kd = {KD:g}; N = {num} particles "
         f"from the paper's ρ0 (cosine, 8 cells across); mass inside the box at T: "
         f"{mc.mass_inside()[-1]:.3f}, outside: {int(mc.outside[-1])}",
         fontsize=11,
     )
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(OUT, dpi=110)
-    print(f"wrote {OUT}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=110)
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

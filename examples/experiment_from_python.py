@@ -1,10 +1,11 @@
 """Run an experiment from Python instead of the command line, and read its numbers.
 
-    .venv/bin/python examples/experiment_from_python.py [CONFIG.toml] [--particles 64]
+    .venv/bin/python examples/experiment_from_python.py [CONFIG.toml] [--particles 64] [--out FOLDER]
 
 Without CONFIG.toml it runs the paper's Experiment 1 (the shipped experiment1.toml). The
 command-line equivalent, which also writes result.json, law.npz and the figures, is
-``minattention reproduce --experiment 1 --out out/experiment1``.
+``minattention reproduce --experiment 1 --out out/experiment1``; ``--out FOLDER`` (an existing
+folder) writes the same files from here.
 """
 
 from __future__ import annotations
@@ -13,30 +14,34 @@ import argparse
 
 import numpy as np
 
-import minattention as ma
-from minattention.experiments import build_experiment, experiment_config, load_config, with_overrides
+from minattention.experiments import experiment_config, load_config, with_overrides
+from minattention.run import run_experiment
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", nargs="?", help="experiment TOML (default: the paper's Experiment 1)")
     parser.add_argument("--particles", type=int, default=64)
+    parser.add_argument("--out", default=None, help="existing folder for result.json, law.npz and the figures")
     args = parser.parse_args()
 
     cfg = load_config(args.config) if args.config else experiment_config(1)
     cfg = with_overrides(cfg, particles=args.particles)
-    built = build_experiment(cfg)  # system, rho0, AttentionProblem, initial-law and solve arguments
 
-    init = ma.initial_law(**built.initial_law_kwargs)
-    solution = ma.solve(built.problem, init.law, progress=True, **built.solve_kwargs)
+    # problem, initial law (iLQR + TV-LQR), solve, and the rollouts of both laws
+    run = run_experiment(cfg, args.out, progress=True, log=print, figures=args.out is not None)
+    solution = run.solution
 
-    x_init = np.asarray(cfg.task.x_init)
-    final = ma.rollout(built.system, solution.law, x_init[None]).states[0, -1]
-    hand = np.asarray(built.system.end_effector(final))
-    print(f"{cfg.name}: {solution.status}")
-    print(f"eta {solution.eta_history[0]:.5e} -> {solution.eta:.5e} in {solution.iterations} iterations")
+    hand = np.asarray(run.built.system.end_effector(run.final.nominal_states[-1]))
+    err, err0 = run.terminal_errors("final"), run.terminal_errors("start")
+    print(f"{cfg.name}: {solution.result.message} ({solution.detail})")
+    print(f"solver {type(solution.solver).__name__}: eta {solution.eta_history[0]:.5e} -> {solution.eta:.5e} "
+          f"in {solution.iterations} iterations ({run.runtime_s['solve']:.1f} s)")
     print(f"hand at T: {hand.round(5).tolist()}  goal: {list(cfg.task.goal)}  "
-          f"error {1e3 * np.linalg.norm(hand[:2] - np.asarray(cfg.task.goal[:2])):.3f} mm")
+          f"error {1e3 * err['position']:.3f} mm (initial law {1e3 * err0['position']:.3f} mm; "
+          f"particle mean {1e3 * err['cloud_position'].mean():.3f} mm)")
+    if run.files:
+        print(f"wrote {', '.join(run.files)} into {args.out}")
 
 
 if __name__ == "__main__":

@@ -23,9 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import minattention as ma
-
-X_INIT = np.zeros(4)
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+from minattention.experiments import experiment_config, with_overrides
+from minattention.run import run_experiment
 
 
 def main() -> None:
@@ -35,20 +34,21 @@ def main() -> None:
     parser.add_argument("--step-cm", type=float, default=1.0)
     args = parser.parse_args()
 
-    arm = ma.TwoLinkArm()
-    init = ma.initial_law(arm, X_INIT, GOAL)
-    problem = ma.AttentionProblem(arm, init.law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
-                                  num_particles=args.particles, seed=0)
+    # Experiment 1 once: problem, initial law, Gauss–Newton solve (the experiment's solver)
+    cfg = with_overrides(experiment_config(1), particles=args.particles)
     start = time.perf_counter()
-    solution = ma.solve(problem, init.law)
+    run = run_experiment(cfg, figures=False, gif=False)
+    problem, solution, solve_kwargs = run.built.problem, run.solution, run.built.solve_kwargs
+    arm, x_init = run.built.system, np.asarray(cfg.task.x_init)
     print(f"first solve: {solution.iterations} iterations, eta {solution.eta:.1f}, "
-          f"{time.perf_counter() - start:.1f} s (compilation included)")
+          f"{run.runtime_s['solve']:.1f} s ({time.perf_counter() - start:.1f} s with the initial law, "
+          "compilation included)")
 
     def hand_error_mm(law, goal):
-        end = ma.rollout(arm, law, jnp.asarray(X_INIT)).states[0, -1]
+        end = ma.rollout(arm, law, jnp.asarray(x_init)).states[0, -1]
         return 1e3 * float(np.linalg.norm(np.asarray(arm.end_effector(end))[:2] - goal[:2]))
 
-    goal = GOAL.copy()
+    goal = np.asarray(problem.goal).copy()
     for step in range(1, args.steps + 1):
         t0 = time.perf_counter()
         solution.model.prepare()  # JᵀJ at the current law: ahead of time, before the goal moves
@@ -56,7 +56,7 @@ def main() -> None:
         goal = goal + np.array([args.step_cm / 100.0, 0.0, 0.0, 0.0])
         moved = problem.replace(goal=goal)
         t0 = time.perf_counter()
-        solution = ma.solve(moved, solution.law, warm_start=solution)
+        solution = ma.solve(moved, solution.law, warm_start=solution, **solve_kwargs)
         replan_ms = 1e3 * (time.perf_counter() - t0)
         print(f"goal X = {goal[0]:+.3f} m: re-plan {replan_ms:6.1f} ms (model prepared in {prepare_ms:5.1f} ms), "
               f"{solution.iterations} iterations, converged {solution.converged}, eta {solution.eta:8.1f}, "
