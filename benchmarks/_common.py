@@ -13,8 +13,12 @@ only.
   at a time (:func:`numpy_dynamics`, :func:`numpy_rollout`, :class:`NumpyArm`), and the arm
   written with ``jnp.sin``/``jnp.cos`` (:class:`JnpTrigArm`: the implementation before the
   library's vectorisable trigonometry, on the generic rollout path);
+* :func:`describe_solution`: the outcome of a solve as JSON;
+* :class:`Objective`: η, its gradient and the Gauss–Newton normal equations in the solvers'
+  variables, from :mod:`minattention.cost` and :mod:`minattention.linearization`;
 * :func:`spline_basis`: the clamped cubic B-spline basis of the solvers' ``spline_basis=b``
-  parametrisation, and :func:`check_spline_basis`, which checks it against a solve.
+  parametrisation, :func:`project_law` on it, and :func:`check_spline_basis`, which checks it
+  against a solve.
 """
 
 from __future__ import annotations
