@@ -22,11 +22,17 @@ from jax.tree_util import Partial
 
 import minattention as ma
 from minattention import paper
+from minattention.initialization import (
+    P_F_READINGS,
+    hand_error_cost,
+    ilqr,
+    initial_law,
+    inverse_dynamics_controls,
+)
+from minattention.lqr import tvlqr
 
-initial_law, ilqr, tvlqr = ma.initial_law, ma.ilqr, ma.tvlqr
 DEFAULT_TS = paper.time_grid()  # the paper's 40 intervals of 12.5 ms
 DEFAULT_TERMINAL_WEIGHT = paper.TERMINAL_WEIGHT * np.eye(4)  # initial_law's iLQR hand-error weight
-P_F_READINGS = ("printed", "position", "end_effector")  # the names initial_law accepts for P_f
 
 EXPERIMENTS = {
     1: (np.array([0.0, 0.0, 0.0, 0.0]), np.array([-0.26, 0.40, 0.0, 0.0])),
@@ -59,17 +65,11 @@ def norms_at(values: np.ndarray) -> str:
     return ", ".join(f"t={DEFAULT_TS[i]:.4f}: {values[i]:.4g}" for i in idx)
 
 
-def hand_error_cost(system, goal, weight, x):
-    """(φ(x) − φ_f)ᵀ W (φ(x) − φ_f): the iLQR terminal cost of initial_law (bound with
-    ``Partial`` so that the goal and the weight are traced)."""
-    e = system.end_effector(x) - goal
-    return e @ weight @ e
-
-
 def warm_start(arm, x0, goal, elbow):
-    """The minimum-jerk / inverse-dynamics controls [T, 2] initial_law starts iLQR from (its
-    ``initial_controls``)."""
-    return np.asarray(initial_law(arm, x0, goal, elbow=elbow).initial_controls)
+    """The minimum-jerk / inverse-dynamics controls initial_law starts iLQR from."""
+    x_goal = np.asarray(arm.inverse_kinematics(goal, elbow=elbow))
+    x_goal[0] = x0[0] + np.remainder(x_goal[0] - x0[0] + np.pi, 2 * np.pi) - np.pi
+    return inverse_dynamics_controls(arm, DEFAULT_TS, x0, x_goal)
 
 
 def timing_section(arm) -> None:
