@@ -25,8 +25,7 @@ FIGURES = ("fig1", "fig2", "fig3", "fig5_feedforward_feedback")
 
 def run_cli(args, cache_dir: Path, timeout: float = 400) -> subprocess.CompletedProcess:
     cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache_dir),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, MINATTENTION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu")
     return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout, env=env)
 
 
@@ -47,6 +46,7 @@ def run1(tmp_path_factory, cache_dir):
 
 
 # ----------------------------------------------------------------------------- a full run
+@pytest.mark.slow
 def test_reproduce_exits_0_and_writes_every_file(run1):
     out, proc = run1
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -58,6 +58,7 @@ def test_reproduce_exits_0_and_writes_every_file(run1):
     assert not [n for n in names if n.endswith(".tmp") or ".part" in n]
 
 
+@pytest.mark.slow
 def test_progress_is_one_line_per_iteration_and_claims_are_printed(run1):
     out, proc = run1
     result = json.loads((out / "result.json").read_text())
@@ -70,11 +71,12 @@ def test_progress_is_one_line_per_iteration_and_claims_are_printed(run1):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_result_json_schema(run1):
     out, _ = run1
     r = json.loads((out / "result.json").read_text())
-    assert r["experiment"] == "experiment1" and r["method"] == "gradient"
-    assert r["converged"] is True and r["status"].startswith("converged")
+    assert r["experiment"] == "experiment1" and r["solver"]["solver"] == "gauss_newton"
+    assert r["converged"] is True and r["result"] == "converged" and r["status"].startswith(ma.Status.CONVERGED.message)
     assert isinstance(r["iterations"], int) and r["iterations"] >= 1
     eta = np.array(r["cost_history"])
     assert eta.shape == (r["iterations"] + 1,) and np.all(np.diff(eta) < 0)
@@ -90,7 +92,7 @@ def test_result_json_schema(run1):
     ff = r["feedforward_feedback"]
     assert len(ff["t_s"]) == len(ff["v_norm"]) == len(ff["Kx_norm"]) == 41
     assert ff["crossing_time_s"] is None or 0.0 <= ff["crossing_time_s"] <= 0.5
-    assert set(r["runtime_s"]) == {"initial_law", "solve", "figures"} and min(r["runtime_s"].values()) > 0
+    assert set(r["runtime_s"]) == {"initial_law", "solve", "rollouts", "figures"} and min(r["runtime_s"].values()) > 0
     assert r["particles"] == 16 and r["seed"] == 3
     assert set(r["versions"]) >= {"minattention", "jax", "numpy", "python"}
     assert r["versions"]["minattention"] == ma.__version__
@@ -103,6 +105,7 @@ def test_result_json_schema(run1):
     assert json.loads((out / "config.json").read_text())["solver"]["epsilon_tol"] == 3e-3
 
 
+@pytest.mark.slow
 def test_law_npz_matches_a_fresh_rollout_and_result_json(run1):
     out, _ = run1
     with np.load(out / "law.npz") as data:
@@ -122,6 +125,7 @@ def test_law_npz_matches_a_fresh_rollout_and_result_json(run1):
     np.testing.assert_allclose(arm.end_effector(law["joint_goal"]), [-0.26, 0.40, 0, 0], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_plot_redraws_the_same_figures_from_saved_files(run1, capsys):
     out, _ = run1
     before = {s: (out / f"{s}.png").read_bytes() for s in FIGURES}
@@ -146,6 +150,7 @@ def one_line(err: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_bad_config_exits_2_with_one_line_naming_file_and_key(tmp_path, cache_dir):
     cfg = tmp_path / "bad.toml"
     cfg.write_text('[task]\nx_init = [0, 0, 0, 0]\ngoal = [-0.26, 0.40, 0, 0]\nspeed = 3\n')
@@ -216,10 +221,11 @@ def test_help_on_every_command(capsys, command):
                  "solve": ("CONFIG.toml", "--out", "--resume"), "plot": ("DIR",),
                  "sweep": ("--goals", "--out", "--seed")}.get(command[0] if command else "", ("reproduce", "sweep")):
         assert flag in text
-    assert "--iteration-delay" not in text  # test-only options stay hidden
+    assert "--pause-after" not in text  # test-only options stay hidden
 
 
 # ---------------------------------------------------------------------------------- sweep
+@pytest.mark.slow
 def test_sweep_writes_json_table_and_figure(tmp_path, cache_dir):
     out = tmp_path / "sweep"
     proc = run_cli(["sweep", "--goals", 2, "--out", out, "--particles", 8, "--max-iterations", 3, "--seed", 5], cache_dir)

@@ -16,7 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from minattention.experiments import experiment_path
+import minattention as ma
+from minattention.experiments import config_to_toml, experiment_config, with_overrides
+
+pytestmark = pytest.mark.slow
 
 EXE = Path(sys.executable).with_name("minattention")
 
@@ -25,16 +28,15 @@ def start(args) -> subprocess.Popen:
     cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     env["JAX_PLATFORMS"] = "cpu"
+    env["MINATTENTION_CACHE_DIR"] = "off"  # each process compiles for itself
     return subprocess.Popen(cmd + [str(a) for a in args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
 
 
 def small_config(tmp: Path) -> Path:
-    text = experiment_path(1).read_text()
-    text = text.replace("particles = 256", "particles = 16").replace("max_iterations = 500", "max_iterations = 4")
-    text = text.replace("epsilon_tol = 5e-5", "epsilon_tol = 1e-12")
+    cfg = with_overrides(experiment_config(1), particles=16, max_iterations=4, tolerance=1e-12)
     path = tmp / "small.toml"
-    path.write_text(text)
+    path.write_text(config_to_toml(cfg))
     return path
 
 
@@ -53,12 +55,14 @@ def test_an_unconverged_solve_exits_1_with_every_file_written(two_runs):
     for i, (proc, (out, err)) in enumerate(zip(procs, outs)):
         assert proc.returncode == 1, err[-2000:]
         lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-        assert lines == [lines[-1]] and "did not converge: reached max_iterations = 4" in lines[-1]
+        assert lines == [lines[-1]]
+        assert f"did not converge: {ma.Status.MAX_ITERATIONS.message} (reached max_iterations = 4)" in lines[-1]
         r = json.loads((tmp / f"run{i}" / "result.json").read_text())
-        assert r["converged"] is False and r["iterations"] == 4 and r["status"] == "reached max_iterations = 4"
+        assert r["converged"] is False and r["iterations"] == 4 and r["result"] == "max_iterations"
+        assert r["status"] == f"{ma.Status.MAX_ITERATIONS.message} (reached max_iterations = 4)"
         assert (tmp / f"run{i}" / "law.npz").exists()
         assert not (tmp / f"run{i}" / "checkpoint.npz").exists()  # --checkpoint-every 0: none
-        assert "experiment1: reached max_iterations = 4; 4 iterations" in out
+        assert "experiment1: max_iterations; 4 iterations" in out
 
 
 def test_law_npz_is_bitwise_identical_across_processes(two_runs):

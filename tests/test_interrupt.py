@@ -1,10 +1,12 @@
 """Interruption: SIGTERM and SIGKILL during a solve leave a loadable checkpoint; --resume finishes
 with a law.npz bitwise equal to an uninterrupted run's.
 
-Three processes start together (16 particles, 8 iterations, a checkpoint after every iteration,
-and a hidden 0.4 s pause per iteration so a signal can land mid-solve): an uninterrupted
-reference, one stopped with SIGTERM and one with SIGKILL once their checkpoint holds at least
-two iterations. Both stopped runs are then resumed.
+Three processes start together (16 particles, 8 iterations, a checkpoint after every
+iteration): an uninterrupted reference, and two victims run with the hidden ``--pause-after 3``
+hook. A victim pauses inside iteration 3 (its checkpoint then holds iteration 2) and announces it
+with ``DIR/.paused``; the test signals it only then, and lets it go on (``DIR/.continue``) only
+after the signal was sent. No clock is raced: the victim cannot finish before it is signalled,
+however busy the machine.
 """
 
 from __future__ import annotations
@@ -21,16 +23,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from minattention.experiments import experiment_path
+from minattention.experiments import config_to_toml, experiment_config, with_overrides
+
+pytestmark = pytest.mark.slow
 
 EXE = Path(sys.executable).with_name("minattention")
 MAX_ITERATIONS = 8
+PAUSE_AFTER = 3
 
 
 def start(args, cache_dir: Path) -> subprocess.Popen:
     cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
-    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache_dir),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, MINATTENTION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu")
     return subprocess.Popen(cmd + [str(a) for a in args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
 
@@ -43,17 +47,15 @@ def checkpoint_iteration(path: Path) -> int | None:
         return None
 
 
-def wait_for_checkpoint(proc: subprocess.Popen, path: Path, iteration: int, timeout: float = 400) -> int:
+def wait_until_paused(proc: subprocess.Popen, out: Path, timeout: float = 600) -> None:
+    """Block until the victim announces its pause (it writes the file, then waits for us)."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        it = checkpoint_iteration(path) if path.exists() else None
-        if it is not None and it >= iteration:
-            return it
+    while not (out / ".paused").exists():
         if proc.poll() is not None:
-            raise AssertionError(f"the run ended (rc {proc.returncode}) before checkpoint iteration {iteration}: "
-                                 f"{proc.stderr.read()[-2000:]}")
-        time.sleep(0.05)
-    raise AssertionError(f"no checkpoint with iteration >= {iteration} within {timeout} s")
+            raise AssertionError(f"the run ended (rc {proc.returncode}) before pausing: {proc.stderr.read()[-2000:]}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the run did not pause within {timeout} s")
+        time.sleep(0.02)
 
 
 @pytest.fixture(scope="module")
@@ -61,22 +63,22 @@ def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("interrupt")
     cache = tmp_path_factory.getbasetemp() / "jax-cache"
     cache.mkdir(exist_ok=True)
-    text = experiment_path(1).read_text()
-    text = text.replace("particles = 256", "particles = 16")
-    text = text.replace("max_iterations = 500", f"max_iterations = {MAX_ITERATIONS}")
-    text = text.replace("epsilon_tol = 5e-5", "epsilon_tol = 1e-12")
+    small = with_overrides(experiment_config(1), particles=16, max_iterations=MAX_ITERATIONS, tolerance=1e-12)
     cfg = tmp / "small.toml"
-    cfg.write_text(text)
+    cfg.write_text(config_to_toml(small))
     common = ["--checkpoint-every", 1, "--no-figures", "--quiet"]
     ref = start(["solve", cfg, "--out", tmp / "reference", *common], cache)
-    victims = {sig: start(["solve", cfg, "--out", tmp / sig.name, *common, "--iteration-delay", 0.4], cache)
+    victims = {sig: start(["solve", cfg, "--out", tmp / sig.name, *common, "--pause-after", PAUSE_AFTER], cache)
                for sig in (signal.SIGTERM, signal.SIGKILL)}
     stopped = {}
     for sig, proc in victims.items():
-        ckpt = tmp / sig.name / "checkpoint.npz"
-        seen = wait_for_checkpoint(proc, ckpt, 2)
+        out_dir = tmp / sig.name
+        ckpt = out_dir / "checkpoint.npz"
+        wait_until_paused(proc, out_dir)
+        seen = checkpoint_iteration(ckpt)
         proc.send_signal(sig)
-        out, err = proc.communicate(timeout=120)
+        (out_dir / ".continue").write_text("")  # SIGTERM is deferred to the iteration's end: let it get there
+        out, err = proc.communicate(timeout=300)
         snapshot = tmp / f"{sig.name}-checkpoint-after-signal.npz"
         shutil.copyfile(ckpt, snapshot)  # the resume below overwrites the checkpoint
         stopped[sig] = dict(rc=proc.returncode, err=err, seen=seen, snapshot=snapshot,
@@ -93,8 +95,12 @@ def test_sigterm_writes_the_checkpoint_and_exits_143_with_one_line(runs):
     lines = [ln for ln in s["err"].strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in s["err"]
     assert "interrupted by SIGTERM" in lines[0] and "--resume" in lines[0]
-    it = checkpoint_iteration(s["snapshot"])
-    assert it is not None and s["seen"] <= it < MAX_ITERATIONS
+    assert s["seen"] == PAUSE_AFTER - 1  # the checkpoint of the iteration before the pause
+    assert checkpoint_iteration(s["snapshot"]) == PAUSE_AFTER  # written at the signal, after the iteration
+
+
+def meta_iteration_of(stopped) -> int | None:
+    return checkpoint_iteration(stopped["snapshot"])
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
@@ -102,6 +108,7 @@ def test_checkpoint_is_intact_after_the_signal(runs, sig):
     s = runs["stopped"][sig]
     if sig == signal.SIGKILL:
         assert s["rc"] == -signal.SIGKILL
+        assert meta_iteration_of(s) == PAUSE_AFTER - 1  # killed while paused: the last checkpoint
     with np.load(s["snapshot"]) as data:
         meta = json.loads(bytes(data["meta"]).decode())
         z = data["z"]

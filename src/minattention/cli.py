@@ -77,7 +77,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tolerance", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--no-figures", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--no-gif", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--iteration-delay", type=float, default=0.0, help=argparse.SUPPRESS)
+    # Test hook: after accepted iteration K, write DIR/.paused and wait until DIR/.continue exists
+    # (tests synchronise with the process through these files instead of racing its clock).
+    p.add_argument("--pause-after", type=int, default=None, help=argparse.SUPPRESS)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -175,7 +177,7 @@ class RunOptions:
     quiet: bool = False
     figures: bool = True
     gif: bool = True
-    iteration_delay: float = 0.0
+    pause_after: int | None = None
 
 
 def _overrides(args) -> dict[str, Any]:
@@ -186,10 +188,18 @@ def _overrides(args) -> dict[str, Any]:
 def _run_options(args, out: Path) -> RunOptions:
     if args.checkpoint_every < 0:
         raise UsageError(f"--checkpoint-every must be >= 0 (0: no checkpoint), got {args.checkpoint_every}")
-    if args.iteration_delay < 0:
-        raise UsageError("--iteration-delay must be >= 0")
+    if args.pause_after is not None and args.pause_after < 1:
+        raise UsageError(f"--pause-after must be >= 1, got {args.pause_after}")
     return RunOptions(out=out, checkpoint_every=args.checkpoint_every, resume=args.resume, quiet=args.quiet,
-                      figures=not args.no_figures, gif=not args.no_gif, iteration_delay=args.iteration_delay)
+                      figures=not args.no_figures, gif=not args.no_gif, pause_after=args.pause_after)
+
+
+def _pause(out: Path, limit_s: float = 600.0) -> None:
+    """The ``--pause-after`` hook: announce the pause, then wait for the test to say go."""
+    (out / ".paused").write_text(str(os.getpid()))
+    deadline = time.monotonic() + limit_s
+    while not (out / ".continue").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def run_config(cfg, opts: RunOptions) -> dict:
@@ -206,8 +216,8 @@ def run_config(cfg, opts: RunOptions) -> dict:
     def progress(record):
         if not opts.quiet:
             print(f"[{name}] {record.line()}", file=sys.stderr, flush=True)
-        if opts.iteration_delay:
-            time.sleep(opts.iteration_delay)
+        if opts.pause_after is not None and record.accepted and record.iteration == opts.pause_after:
+            _pause(opts.out)
 
     run = run_experiment(
         cfg, opts.out, progress=progress, log=lambda line: _info(line, opts.quiet),
