@@ -1,5 +1,5 @@
 """Two-link arm: mass matrix, dynamics against an independent Euler–Lagrange derivation, the
-errata of NOTES.md, energy, kinematics and inverse kinematics, parameter validation."""
+errata (docs/paper-errata-and-choices.md#errata), energy, kinematics and inverse kinematics, parameter validation."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def _com_positions(p: ArmParams, q):
 def reference_lagrangian(p: ArmParams, q, dq):
     """L = T − V written from the links' centre-of-mass velocities (no mass matrix used).
 
-    ``I1, I2`` are inertias about the joints (NOTES erratum 5), so the centroidal inertias are
+    ``I1, I2`` are inertias about the joints (docs/paper-errata-and-choices.md#erratum-joint-inertias), so the centroidal inertias are
     ``I1 − M1 S1²`` and ``I2 − M2 S2²`` (parallel-axis theorem).
     """
     (c1, c2), (v1, v2) = jax.jvp(lambda qq: _com_positions(p, qq), (q,), (dq,))
@@ -138,7 +138,7 @@ def test_dynamics_equal_independent_euler_lagrange(rng, g):
     ref = np.asarray(batched_reference_dynamics(arm.params, x, u))
     scale = np.maximum(1.0, np.abs(ref))
     assert np.max(np.abs(got - ref) / scale) < 1e-10
-    # the same check with a non-symmetric viscosity matrix (B12 ≠ B21, NOTES erratum 3)
+    # the same check with a non-symmetric viscosity matrix (B12 ≠ B21, docs/paper-errata-and-choices.md#erratum-viscosity)
     p = ArmParams(viscosity=((0.07, 0.01), (0.03, 0.02)), gravity=g)
     arm2 = TwoLinkArm(p)
     got2 = np.asarray(jax.vmap(arm2.dynamics)(x, u, jnp.zeros(300)))

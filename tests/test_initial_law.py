@@ -110,7 +110,7 @@ def test_position_reading_of_P_f_brings_a_particle_cloud_closer_to_the_goal(arms
 
 
 def test_zero_torque_start_ends_on_another_branch_and_is_flagged(arms):
-    # NOTES.md, "Reference motion for iLQR": why initial_law starts from a minimum-jerk path.
+    # docs/paper-errata-and-choices.md#ilqr-reference: why initial_law starts from a minimum-jerk path.
     arm = arms[0.0]
     x0, goal = EXPERIMENTS[1]
     term = Partial(hand_error_cost, arm, jnp.asarray(goal), jnp.asarray(DEFAULT_TERMINAL_WEIGHT))

@@ -97,7 +97,7 @@ def test_stencil_on_arrays_is_entrywise_and_two_points(rng):
 
 
 def test_centred_stencil_blind_spot_on_alternating_sequence():
-    """NOTES: the centred stencil is zero on (−1)^i inside (why the cost uses neighbour differences)."""
+    """docs/paper-errata-and-choices.md#centred-stencil: the centred stencil is zero on (−1)^i inside (why the cost uses neighbour differences)."""
     ts = np.linspace(0, 1, 11)
     d = np.asarray(time_derivative(jnp.asarray((-1.0) ** np.arange(11)), jnp.asarray(ts)))
     np.testing.assert_array_equal(d[1:-1], 0.0)

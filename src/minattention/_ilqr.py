@@ -13,8 +13,8 @@ for the arm), R is ``control_cost_weight`` [m, m] and ℓ the optional ``running
 (a rate, integrated with the left-point rule like the controls).
 
 ``S_k`` is *the same discretisation as the rollout*: :func:`minattention.simulate.step` with zero
-gain, i.e. ``u_k`` held over ``[t_k, t_{k+1})`` and ``substeps`` classical RK4 steps (NOTES.md,
-"Control between grid points"). Hence a closed-loop :func:`~minattention.simulate.rollout` of a
+gain, i.e. ``u_k`` held over ``[t_k, t_{k+1})`` and ``substeps`` classical RK4 steps
+(docs/paper-errata-and-choices.md#sampled-data-hold). Hence a closed-loop :func:`~minattention.simulate.rollout` of a
 law with ``K_k x*_k + v_k = u*_k`` reproduces the iLQR trajectory to rounding.
 
 Controls have shape **[T, m]**, states [T+1, n]: a sampled-data control is one held value per

@@ -12,11 +12,11 @@ The goal is an end-effector state φ_f = (X, Y, Ẋ, Ẏ) (m, m/s) at ``t_T``.
    a minimum-jerk joint path from ``x_init`` to the inverse-kinematics solution of the chosen
    ``elbow`` (controls by inverse dynamics u = M(q) q̈ + b(q, q̇) at interval midpoints), not from
    zero torque: from zero torque iLQR can converge to a motion in which the forearm makes an extra
-   full turn (NOTES.md, "Reference motion for iLQR"). The result's joint excursion is checked.
+   full turn (docs/paper-errata-and-choices.md#ilqr-reference). The result's joint excursion is checked.
 2. *Initial law*: :func:`~minattention.lqr.tvlqr` around (x*, u*) with the paper's P_f and R:
    ``K0 = −R⁻¹BᵀP`` (discrete analogue), ``v0 = u* − K0 x*``.
 
-P_f reading (NOTES.md, "P_f ordering")
+P_f reading (docs/paper-errata-and-choices.md#pf-ordering)
 -------------------------------------
 ``P_f`` accepts a matrix [4, 4] (used as given) or a name:
 

@@ -15,7 +15,7 @@ controls extended to the last grid point, ``u_{i,k} = K_k x_{i,k} + v_k`` [N, T+
   - ``time_derivative="total"``: du/dt = K̇x + K f + v̇ along each trajectory. With
     ``time_stencil="difference"`` (default) it is integrated exactly for a control that is
     linear between grid points, ``Σ_k ‖u_{k+1} − u_k‖² / Δt_k``, averaged over particles.
-    The centred stencil of the paper cannot see grid-to-grid zig-zag (NOTES.md); it is
+    The centred stencil of the paper cannot see grid-to-grid zig-zag (docs/paper-errata-and-choices.md#centred-stencil); it is
     available as ``time_stencil="centred"`` (trapezoid of the squared centred derivative).
   - ``time_derivative="partial"``: ∂u/∂t = K̇x + v̇ at fixed x, ``Σ_k ½(‖ΔK_k x_k + Δv_k‖² +
     ‖ΔK_k x_{k+1} + Δv_k‖²)/Δt_k`` over particles (difference stencil), or the centred variant.

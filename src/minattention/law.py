@@ -9,7 +9,7 @@ Shapes: ``T`` intervals, ``T + 1`` grid points ``ts``; ``n`` states, ``m`` contr
 **Between grid points the law is sampled-data**: over ``[t_k, t_{k+1})`` the control is held at
 ``u_k = K_k x_k + v_k``, with ``x_k`` the state at ``t_k`` (as a robot controller would run it).
 Re-evaluating ``K x`` inside every Runge–Kutta stage with gains of 10³ and more is unworkable at
-the paper's Δt = 12.5 ms (NOTES.md, "Control between grid points"), and with the hold the discrete
+the paper's Δt = 12.5 ms (docs/paper-errata-and-choices.md#sampled-data-hold), and with the hold the discrete
 Riccati recursion matches the rollout exactly. The gains at the last grid point ``K_T, v_T`` are
 part of the law (Algorithm 1 updates them, the attention cost sees them) but act on no interval.
 

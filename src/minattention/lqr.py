@@ -26,7 +26,7 @@ Two discretisations (``method``):
       P_k = Q Δt_k + (A_k + B_k K_k)ᵀ P_{k+1} (A_k + B_k K_k) + K_kᵀ R Δt_k K_k   (Joseph form)
 
   As Δt → 0 this is the paper's Riccati ODE and K_k → −R⁻¹BᵀP (its "discrete analogue"), and it
-  is the exact optimum for the law the rollout runs (NOTES.md, "Control between grid points").
+  is the exact optimum for the law the rollout runs (docs/paper-errata-and-choices.md#sampled-data-hold).
 * ``"continuous"``: the paper's Riccati ODE −Ṗ = PA + AᵀP − PBR⁻¹BᵀP + Q, P(T) = P_f, with
   A(t), B(t) the continuous Jacobians of ``dynamics`` (linear in t over each interval between
   their values at (x*_k, u*_k) and (x*_{k+1}, u*_k)), and K_k = −R⁻¹B(t_k)ᵀP(t_k). With

@@ -3,7 +3,7 @@
 Shapes: N particles, T intervals (T+1 grid times), n states.
 
 Along a trajectory of the sampled-data flow ``x_{k+1} = S_k(x_k)`` the density obeys
-``ρ_{k+1}(S_k(x)) = ρ_k(x) / |det ∂S_k/∂x|`` (NOTES.md, "Density of a sampled-data law";
+``ρ_{k+1}(S_k(x)) = ρ_k(x) / |det ∂S_k/∂x|`` (docs/paper-errata-and-choices.md#sampled-data-density;
 the Jacobian includes the feedback K_k), so
 
     log ρ(x_k, t_k) = log ρ0(x_0) + log_density_change[k],

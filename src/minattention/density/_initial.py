@@ -18,7 +18,7 @@ Peskin kernels on the grid spacing), :class:`GaussianDensity`, :class:`Empirical
 :func:`minattention.paper.paper_arm_initial_density`.
 
 The paper's rejection sampler (Algorithm 2) is :func:`rejection_sample`; see its docstring for
-the fix to the printed acceptance test (NOTES.md, "ρ from Algorithm 2").
+the fix to the printed acceptance test (docs/paper-errata-and-choices.md#algorithm2-density).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def rejection_sample(
     The printed test ``r < ρ0(x_r) Δx Δt`` is not a probability (its right side has units and
     can exceed 1 or be tiny, which biases or starves the sampler); dividing by ``pdf_max ≥ max ρ0``
     makes it the textbook acceptance probability, and the accepted points are then exact draws
-    from ``ρ0`` (NOTES.md, "ρ from Algorithm 2"). The expected acceptance rate is
+    from ``ρ0`` (docs/paper-errata-and-choices.md#algorithm2-density). The expected acceptance rate is
     ``1 / (pdf_max · |box|)`` (1/16 for the 4-D smoothed deltas).
 
     Args:
@@ -225,7 +225,7 @@ class SmoothedDelta(InitialDensity):
     """The paper's smoothed Dirac delta: ``ρ0(x) = Π_i φ((x_i − c_i) / h_i) / h_i``.
 
     A tensor product of a 1-D kernel φ (:mod:`._kernels`) scaled to the grid spacing ``h`` of
-    each dimension (NOTES.md, "Smoothed Dirac delta").
+    each dimension (docs/paper-errata-and-choices.md#smoothed-delta).
 
     Args:
         center: c [n] (state units).

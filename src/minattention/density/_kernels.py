@@ -4,7 +4,7 @@ Shapes: every function maps ``r`` of any shape (a distance measured in *cells*, 
 the grid spacing) to an array of the same shape. A kernel is a probability density in ``r``:
 ``∫ φ(r) dr = 1``, even, with compact support ``|r| ≤ radius``.
 
-* :func:`peskin4_kernel` — Peskin's 4-point kernel (NOTES.md, "Smoothed Dirac delta")::
+* :func:`peskin4_kernel` — Peskin's 4-point kernel (docs/paper-errata-and-choices.md#smoothed-delta)::
 
       φ(r) = (3 − 2|r| + √(1 + 4|r| − 4r²)) / 8     for |r| ≤ 1,
       φ(r) = (5 − 2|r| − √(−7 + 12|r| − 4r²)) / 8   for 1 ≤ |r| ≤ 2,   0 beyond.

@@ -11,7 +11,7 @@ the cell centred at ``x_i`` at time ``t_i``. Here:
   ``t_k`` is counted once in the cell that holds it (so every particle inside the box adds
   exactly 1 to each time slice, and mass is conserved);
 * the printed ``ρ = N_pass / trackmax`` is a probability per cell; the density is
-  ``ρ(x_i, t_k) = N_pass(i, k) / (N · |cell|)`` (NOTES.md, "ρ from Algorithm 2"), piecewise
+  ``ρ(x_i, t_k) = N_pass(i, k) / (N · |cell|)`` (docs/paper-errata-and-choices.md#algorithm2-density), piecewise
   constant on the cells, an unbiased estimate of the cell average of ρ with standard error
   ``√(p(1 − p)/N) / |cell|`` (p the cell's probability);
 * particles outside the box are not wrapped or clipped: they are counted per time in

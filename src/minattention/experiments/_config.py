@@ -2,7 +2,7 @@
 
 An experiment file has seven tables; every key is listed below with its type and default. Only
 ``[task] x_init`` and ``[task] goal`` are required; everything else defaults to the paper's
-Experiment 1 setting (Section IV; values the paper leaves out follow NOTES.md). The shipped
+Experiment 1 setting (Section IV; values the paper leaves out: docs/paper-errata-and-choices.md#missing-values). The shipped
 files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
 
 ::

@@ -1,7 +1,7 @@
-"""Two-link planar arm of the paper's Appendix A, with the errata of NOTES.md fixed.
+"""Two-link planar arm of the paper's Appendix A, with its errata fixed (docs/paper-errata-and-choices.md#errata).
 
 State ``x = (q1, q2, q̇1, q̇2)`` (rad, rad/s), control ``u = τ`` joint torques (N·m).
-Dynamics ``M(q) q̈ + b(q, q̇) = τ`` with (I1, I2 inertias *about the joints*, NOTES.md #5)::
+Dynamics ``M(q) q̈ + b(q, q̇) = τ`` with (I1, I2 inertias *about the joints*, docs/paper-errata-and-choices.md#erratum-joint-inertias)::
 
     m11 = I1 + I2 + 2 M2 L1 S2 cos q2 + M2 L1²      m12 = m21 = I2 + M2 L1 S2 cos q2
     m22 = I2
