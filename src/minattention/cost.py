@@ -28,7 +28,6 @@ Everything here is a pure JAX function, differentiable with respect to K and v.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Any, NamedTuple
 
 import jax

@@ -1,0 +1,102 @@
+"""From a validated configuration to the objects of a run: system, ρ0, problem, solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ._schema import ExperimentConfig, SolverConfig
+
+__all__ = ["BuiltExperiment", "build_experiment", "build_solver", "arm_params"]
+
+
+@dataclass(frozen=True)
+class BuiltExperiment:
+    """What :func:`build_experiment` makes from a config.
+
+    Attributes:
+        config: the :class:`ExperimentConfig`.
+        system: the :class:`~minattention.TwoLinkArm`.
+        ts: time grid [T+1] (s).
+        density: ρ0, a :class:`~minattention.density.SmoothedDelta` at x_init.
+        problem: the :class:`~minattention.AttentionProblem`.
+        initial_law_kwargs: keyword arguments of :func:`~minattention.initial_law`
+            (``initial_law(**initial_law_kwargs)``).
+        solve_kwargs: keyword arguments of :func:`~minattention.solve` (``solver``, the solver
+            object of ``[solver]``; ``tolerance``; ``max_iterations``).
+    """
+
+    config: ExperimentConfig
+    system: Any
+    ts: np.ndarray
+    density: Any
+    problem: Any
+    initial_law_kwargs: dict
+    solve_kwargs: dict
+
+
+def arm_params(cfg: ExperimentConfig):
+    from ..systems import ArmParams
+
+    a = cfg.arm
+    return ArmParams(
+        M1=a.M1, M2=a.M2, L1=a.L1, L2=a.L2, S1=a.S1, S2=a.S2, I1=a.I1, I2=a.I2,
+        viscosity=a.viscosity, gravity=a.gravity,
+    )
+
+
+def build_solver(s: SolverConfig):
+    """The solver object of a ``[solver]`` table (:class:`~minattention.GaussNewton`, ...)."""
+    from .._solve import LBFGS, Descent, GaussNewton, PaperAlgorithm1
+
+    basis = None if s.spline_basis == "none" else s.spline_basis
+    if s.method == "paper":
+        return PaperAlgorithm1(update=s.paper_update, line_search_exit=s.line_search_exit,
+                               density=s.density_solver, step_size=s.epsilon0, max_halvings=s.max_halvings)
+    if s.optimizer == "gauss_newton":
+        return GaussNewton(spline_basis=basis, max_halvings=s.max_halvings)
+    if s.optimizer == "lbfgs":
+        return LBFGS(history=s.history_size, rescale=s.rescale, step_size=s.epsilon0, spline_basis=basis,
+                     max_halvings=s.max_halvings)
+    return Descent(step_size=s.epsilon0, rescale=s.rescale, spline_basis=basis, max_halvings=s.max_halvings)
+
+
+def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
+    """Build (system, ρ0, AttentionProblem, initial-law and solve arguments) from a config.
+
+    ρ0 is the smoothed delta at ``x_init`` with the spacing ``(state_upper − state_lower) /
+    cells`` of ``[grid]`` (for the paper's grid: exactly :func:`~minattention.paper_arm_initial_density`).
+    The iLQR terminal weight of the initial law is ``gamma · I`` on (X, Y, Ẋ, Ẏ), the same γ as η.
+    """
+    from ..density import SmoothedDelta
+    from ..problem import AttentionProblem
+    from ..systems import TwoLinkArm
+
+    system = TwoLinkArm(arm_params(cfg))
+    ts = cfg.ts
+    lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
+    spacing = (hi - lo) / np.array(cfg.grid.cells, dtype=float)
+    density = SmoothedDelta(np.array(cfg.task.x_init), spacing, kernel=cfg.density.kernel,
+                            half_width=cfg.density.half_width)
+    c = cfg.cost
+    problem = AttentionProblem(
+        system, ts, density, np.array(cfg.task.goal),
+        terminal_weight=c.gamma, state_lower=lo, state_upper=hi, grid_cells=tuple(cfg.grid.cells),
+        attention_weight=c.attention_weight, state_attention_weight=c.state_attention_weight,
+        time_attention_weight=c.time_attention_weight, attention_domain=c.attention_domain,
+        time_derivative=c.time_derivative, time_stencil=c.time_stencil,
+        num_particles=cfg.density.particles, seed=cfg.density.seed, substeps=c.substeps,
+    )
+    il = cfg.initial_law
+    P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)
+    initial_law_kwargs = dict(
+        system=system, x_init=np.array(cfg.task.x_init), goal=np.array(cfg.task.goal), ts=ts,
+        elbow=cfg.task.elbow, P_f=P_f, R=np.array(il.R), terminal_weight=c.gamma * np.eye(4),
+        lqr_method=il.lqr_method, substeps=c.substeps, max_iterations=il.max_iterations,
+        tolerance=il.tolerance,
+    )
+    solve_kwargs = dict(solver=build_solver(cfg.solver), tolerance=cfg.solver.epsilon_tol,
+                        max_iterations=cfg.solver.max_iterations)
+    return BuiltExperiment(cfg, system, ts, density, problem, initial_law_kwargs, solve_kwargs)

@@ -1,0 +1,338 @@
+"""The schema of experiment configurations: value checkers, the frozen dataclasses of the seven
+tables, and the table → (dataclass, key → checker) map that parsing, overrides and the config
+reference all read (see :mod:`._config` for the file format)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import paper
+
+# ------------------------------------------------------------------------------------- checkers
+class _Bad(Exception):
+    """A value that does not fit; ``str`` is what is accepted."""
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _float(lo: float | None = None, hi: float | None = None, *, open_lo: bool = False) -> Callable:
+    if lo is None:
+        desc = "a finite number"
+    elif open_lo:
+        desc = f"a finite number > {lo:g}"
+    else:
+        desc = f"a finite number >= {lo:g}"
+    if hi is not None:
+        desc += f" and <= {hi:g}"
+
+    def check(x):
+        if not _is_number(x) or not math.isfinite(x):
+            raise _Bad(desc)
+        if lo is not None and (x <= lo if open_lo else x < lo):
+            raise _Bad(desc)
+        if hi is not None and x > hi:
+            raise _Bad(desc)
+        return float(x)
+
+    check.desc = desc
+    return check
+
+
+def _int(lo: int | None = None, hi: int | None = None, hi_text: str | None = None) -> Callable:
+    desc = "an integer" if lo is None else f"an integer >= {lo}"
+    if hi is not None:
+        desc += f" and <= {hi_text or hi}"
+
+    def check(x):
+        if isinstance(x, bool) or not isinstance(x, int):
+            raise _Bad(desc)
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
+            raise _Bad(desc)
+        return int(x)
+
+    check.desc = desc
+    return check
+
+
+def _bool() -> Callable:
+    def check(x):
+        if not isinstance(x, bool):
+            raise _Bad("true or false")
+        return x
+
+    check.desc = "true or false"
+    return check
+
+
+def _choice(*allowed: str) -> Callable:
+    desc = "one of " + ", ".join(repr(a) for a in allowed)
+
+    def check(x):
+        if not isinstance(x, str) or x not in allowed:
+            raise _Bad(desc)
+        return x
+
+    check.desc = desc
+    return check
+
+
+def _vector(n: int, item: Callable | None = None, what: str = "numbers") -> Callable:
+    item = item or _float()
+    desc = f"a list of {n} {what}"
+
+    def check(x):
+        if not isinstance(x, list) or len(x) != n:
+            raise _Bad(desc)
+        try:
+            return tuple(item(e) for e in x)
+        except _Bad:
+            raise _Bad(desc) from None
+
+    check.desc = desc
+    return check
+
+
+def _matrix(n: int, *, semi: bool, allow_diagonal: bool = True) -> Callable:
+    kind = "positive semi-definite" if semi else "positive-definite"
+    desc = f"a symmetric {kind} {n}x{n} matrix (a list of {n} lists of {n} numbers)"
+    if allow_diagonal:
+        desc += f" or its diagonal (a list of {n} numbers)"
+
+    def check(x):
+        if not isinstance(x, list) or len(x) != n:
+            raise _Bad(desc)
+        if allow_diagonal and all(_is_number(e) for e in x):
+            rows = [[float(x[i]) if i == j else 0.0 for j in range(n)] for i in range(n)]
+        elif all(isinstance(r, list) and len(r) == n and all(_is_number(e) for e in r) for r in x):
+            rows = [[float(e) for e in r] for r in x]
+        else:
+            raise _Bad(desc)
+        arr = np.array(rows)
+        if not np.all(np.isfinite(arr)) or not np.allclose(arr, arr.T, rtol=0, atol=1e-12 * max(1.0, np.abs(arr).max())):
+            raise _Bad(desc)
+        eig = float(np.min(np.linalg.eigvalsh(arr)))
+        if (semi and eig < -1e-12 * max(1.0, np.abs(arr).max())) or (not semi and eig <= 0):
+            raise _Bad(desc + f" (smallest eigenvalue here: {eig:.4g})")
+        return tuple(tuple(r) for r in rows)
+
+    check.desc = desc
+    return check
+
+
+def _p_f() -> Callable:
+    names = ("position", "printed", "end_effector")
+    matrix = _matrix(4, semi=True)
+    desc = "one of " + ", ".join(repr(a) for a in names) + ", or " + matrix.desc
+
+    def check(x):
+        if isinstance(x, str):
+            if x in names:
+                return x
+            raise _Bad(desc)
+        try:
+            return matrix(x)
+        except _Bad:
+            raise _Bad(desc) from None
+
+    check.desc = desc
+    return check
+
+
+def _spline() -> Callable:
+    desc = "'auto', 'none' or an integer >= 4 (clamped cubic B-spline coefficients per entry of K, v)"
+
+    def check(x):
+        if isinstance(x, str) and x in ("auto", "none"):
+            return x
+        if isinstance(x, int) and not isinstance(x, bool) and x >= 4:
+            return int(x)
+        raise _Bad(desc)
+
+    check.desc = desc
+    return check
+
+
+def _optional(inner: Callable) -> Callable:
+    def check(x):
+        return None if x is None else inner(x)
+
+    check.desc = inner.desc
+    return check
+
+
+# --------------------------------------------------------------------------------- dataclasses
+_ARM_DEFAULTS = paper.ARM_PARAMETERS
+_PAPER_LOWER = tuple(paper.STATE_LOWER.tolist())
+_PAPER_UPPER = tuple(paper.STATE_UPPER.tolist())
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """``[arm]``: the two-link arm (:class:`~minattention.ArmParams`, SI units)."""
+
+    gravity: float = 0.0
+    M1: float = _ARM_DEFAULTS["M1"]
+    M2: float = _ARM_DEFAULTS["M2"]
+    L1: float = _ARM_DEFAULTS["L1"]
+    L2: float = _ARM_DEFAULTS["L2"]
+    S1: float = _ARM_DEFAULTS["S1"]
+    S2: float = _ARM_DEFAULTS["S2"]
+    I1: float = _ARM_DEFAULTS["I1"]
+    I2: float = _ARM_DEFAULTS["I2"]
+    viscosity: tuple = paper.ARM_VISCOSITY
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """``[task]``: start state, goal φ_f = (X, Y, Ẋ, Ẏ), horizon T, grid intervals, IK branch."""
+
+    x_init: tuple
+    goal: tuple
+    horizon: float = paper.HORIZON
+    intervals: int = paper.INTERVALS
+    elbow: str = "down"
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """``[grid]``: the state box X and its cells (the density's grid spacing h = box / cells)."""
+
+    state_lower: tuple = _PAPER_LOWER
+    state_upper: tuple = _PAPER_UPPER
+    cells: tuple = paper.GRID_CELLS
+
+
+@dataclass(frozen=True)
+class DensityConfig:
+    """``[density]``: the smoothed Dirac delta ρ0 at x_init and its Monte Carlo particles."""
+
+    kernel: str = "cosine"
+    half_width: float | None = None  # None: the kernel's default (4 cosine, 2 peskin4), resolved on load
+    particles: int = 256
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class InitialLawConfig:
+    """``[initial_law]``: TV-LQR weights of (K0, v0) and the iLQR settings."""
+
+    P_f: Any = "position"
+    R: tuple = tuple(tuple(r) for r in paper.R.tolist())
+    lqr_method: str = "discrete"
+    max_iterations: int = 100
+    tolerance: float = 1e-10
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """``[cost]``: the attention functional η (:class:`~minattention.AttentionProblem`)."""
+
+    gamma: float = paper.TERMINAL_WEIGHT
+    attention_domain: str = "density"
+    time_derivative: str = "total"
+    time_stencil: str = "difference"
+    attention_weight: float = 1.0
+    state_attention_weight: float = 1.0
+    time_attention_weight: float = 1.0
+    substeps: int = 1
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """``[solver]``: :func:`~minattention.solve` options (ε0 = step_size, ε_tol = tolerance)."""
+
+    method: str = "gradient"
+    optimizer: str = "gauss_newton"
+    epsilon0: float = paper.EPSILON0
+    epsilon_tol: float = paper.EPSILON_TOL
+    max_iterations: int = 500
+    max_halvings: int = 30
+    rescale: bool = True
+    spline_basis: Any = "auto"
+    history_size: int = 10
+    paper_update: str = "printed"
+    line_search_exit: str = "accepted"
+    density_solver: str = "characteristic"
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """A whole experiment (see the module docstring). ``source`` is the file it came from."""
+
+    name: str
+    description: str
+    arm: ArmConfig
+    task: TaskConfig
+    grid: GridConfig
+    density: DensityConfig
+    initial_law: InitialLawConfig
+    cost: CostConfig
+    solver: SolverConfig
+    source: str = "<dict>"
+
+    @property
+    def ts(self) -> np.ndarray:
+        """The time grid [intervals + 1] on [0, horizon] (s)."""
+        return np.linspace(0.0, self.task.horizon, self.task.intervals + 1)
+
+
+_SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
+    "arm": (ArmConfig, {
+        "gravity": _float(),
+        **{k: _float(0.0, open_lo=True) for k in ("M1", "M2", "L1", "L2", "I1", "I2")},
+        "S1": _float(), "S2": _float(),
+        "viscosity": _matrix(2, semi=True, allow_diagonal=False),
+    }),
+    "task": (TaskConfig, {
+        "x_init": _vector(4), "goal": _vector(4),
+        "horizon": _float(0.0, open_lo=True), "intervals": _int(1),
+        "elbow": _choice("down", "up"),
+    }),
+    "grid": (GridConfig, {
+        "state_lower": _vector(4), "state_upper": _vector(4),
+        "cells": _vector(4, _int(1), "integers >= 1"),
+    }),
+    "density": (DensityConfig, {
+        "kernel": _choice("cosine", "peskin4"), "half_width": _optional(_float(1.0)),
+        "particles": _int(1), "seed": _int(0, 2**63 - 1, "2**63 - 1"),
+    }),
+    "initial_law": (InitialLawConfig, {
+        "P_f": _p_f(), "R": _matrix(2, semi=False),
+        "lqr_method": _choice("discrete", "continuous"),
+        "max_iterations": _int(1), "tolerance": _float(0.0, open_lo=True),
+    }),
+    "cost": (CostConfig, {
+        "gamma": _float(0.0, open_lo=True),
+        "attention_domain": _choice("density", "box"),
+        "time_derivative": _choice("total", "partial"),
+        "time_stencil": _choice("difference", "centred"),
+        "attention_weight": _float(0.0), "state_attention_weight": _float(0.0),
+        "time_attention_weight": _float(0.0), "substeps": _int(1),
+    }),
+    "solver": (SolverConfig, {
+        "method": _choice("gradient", "paper"), "optimizer": _choice("gauss_newton", "lbfgs", "descent"),
+        "epsilon0": _float(0.0, open_lo=True), "epsilon_tol": _float(0.0, open_lo=True),
+        "max_iterations": _int(0), "max_halvings": _int(0), "rescale": _bool(), "spline_basis": _spline(),
+        "history_size": _int(1), "paper_update": _choice("printed", "corrected"),
+        "line_search_exit": _choice("accepted", "printed"),
+        "density_solver": _choice("characteristic", "monte_carlo"),
+    }),
+}
+_TOP_LEVEL = ("name", "description", *_SCHEMA)
+
+
+def _fmt(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 120 else text[:117] + "..."
+
+
+def _keys(names) -> str:
+    return ", ".join(sorted(names))
+
+
