@@ -441,6 +441,12 @@ def _rollout_jit(problem, U, substeps):
     return _rollout(problem, substeps, U)
 
 
+def _checked(system, ts, x0, controls, terminal_cost, control_cost_weight, running_state_cost, substeps):
+    """(problem, U, substeps) of :func:`trajectory_cost` and :func:`cost_gradient`, validated."""
+    problem = _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_state_cost)
+    return problem, _check_controls(controls, problem, "controls"), check_positive(substeps, "substeps", integer=True)
+
+
 def trajectory_cost(
     system: System,
     ts: Any,
@@ -453,10 +459,7 @@ def trajectory_cost(
     substeps: int = 1,
 ) -> jax.Array:
     """The iLQR objective J(U) (scalar) for controls [T, m]; arguments as in :func:`ilqr`."""
-    problem = _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_state_cost)
-    U = _check_controls(controls, problem, "controls")
-    substeps = check_positive(substeps, "substeps", integer=True)
-    return _cost_jit(problem, U, substeps)
+    return _cost_jit(*_checked(system, ts, x0, controls, terminal_cost, control_cost_weight, running_state_cost, substeps))
 
 
 @partial(jax.jit, static_argnames=("substeps",))
@@ -485,10 +488,7 @@ def cost_gradient(
 
     Units: cost per unit of control (e.g. per N·m). Arguments as in :func:`ilqr`.
     """
-    problem = _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_state_cost)
-    U = _check_controls(controls, problem, "controls")
-    substeps = check_positive(substeps, "substeps", integer=True)
-    return _gradient_jit(problem, U, substeps)
+    return _gradient_jit(*_checked(system, ts, x0, controls, terminal_cost, control_cost_weight, running_state_cost, substeps))
 
 
 def ilqr(

@@ -37,6 +37,15 @@ def _check_spline_basis(value, allow_spline: bool = True):
     return value
 
 
+def _check_gradient_options(solver) -> None:
+    """The options L-BFGS and descent share: basis, ε0, max halvings, rescale."""
+    _check_spline_basis(solver.spline_basis)
+    object.__setattr__(solver, "step_size", check_positive(solver.step_size, "step_size"))
+    object.__setattr__(solver, "max_halvings", check_positive(solver.max_halvings, "max_halvings", integer=True, minimum=0))
+    if not isinstance(solver.rescale, bool):
+        raise InputValueError(f"rescale must be True or False, got {solver.rescale!r}")
+
+
 class Solver:
     """Base of the solver option objects (see the module docstring)."""
 
@@ -108,12 +117,8 @@ class LBFGS(Solver):
     name = "lbfgs"
 
     def __post_init__(self) -> None:
-        _check_spline_basis(self.spline_basis)
         object.__setattr__(self, "history", check_positive(self.history, "history", integer=True))
-        object.__setattr__(self, "step_size", check_positive(self.step_size, "step_size"))
-        object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))
-        if not isinstance(self.rescale, bool):
-            raise InputValueError(f"rescale must be True or False, got {self.rescale!r}")
+        _check_gradient_options(self)
 
 
 @dataclass(frozen=True)
@@ -135,11 +140,7 @@ class Descent(Solver):
     name = "descent"
 
     def __post_init__(self) -> None:
-        _check_spline_basis(self.spline_basis)
-        object.__setattr__(self, "step_size", check_positive(self.step_size, "step_size"))
-        object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))
-        if not isinstance(self.rescale, bool):
-            raise InputValueError(f"rescale must be True or False, got {self.rescale!r}")
+        _check_gradient_options(self)
 
 
 @dataclass(frozen=True)
