@@ -19,6 +19,8 @@ nav:
   - Getting started: getting-started.md
   - Concepts: concepts.md
   - Paper errata and choices: paper-errata-and-choices.md
+  - Architecture: architecture.md
+  - Compilation cache: compilation-cache.md
   - Troubleshooting: troubleshooting.md
   - GPU: gpu.md
   - Sweep over goals: sweep.md
