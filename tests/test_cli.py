@@ -82,8 +82,8 @@ def test_result_json_schema(run1):
     assert eta.shape == (r["iterations"] + 1,) and np.all(np.diff(eta) < 0)
     for when in ("initial", "final"):
         t = r["cost_terms"][when]
-        assert set(t) == {"total", "terminal", "state_attention", "time_attention"}
-        assert t["total"] == pytest.approx(t["terminal"] + t["state_attention"] + t["time_attention"], rel=1e-12)
+        assert set(t) == {"total", "terminal", "state_attention", "time_attention", "bounds"}
+        assert t["total"] == pytest.approx(t["terminal"] + t["state_attention"] + t["time_attention"] + t["bounds"], rel=1e-12)
     assert r["cost_terms"]["initial"]["total"] == eta[0] and r["cost_terms"]["final"]["total"] == eta[-1]
     for key in ("terminal_error_position_m", "terminal_error_velocity_mps"):
         e = r[key]

@@ -24,7 +24,7 @@ from .errors import (
 )
 from . import density, paper
 from .terminal_cost import density_matching_cost, expected_terminal_cost
-from .cost import AttentionTerms, attention_terms, grid_oscillation
+from .cost import AttentionTerms, attention_terms, bound_violations, grid_oscillation
 from .density import (
     EmpiricalDensity,
     GaussianDensity,
@@ -93,6 +93,7 @@ __all__ = [
     "spline_basis_matrix",
     "AttentionTerms",
     "attention_terms",
+    "bound_violations",
     "grid_oscillation",
     "expected_terminal_cost",
     "density_matching_cost",

@@ -110,3 +110,29 @@ def check_seed(value: Any, name: str = "seed") -> int:
     if not 0 <= int(value) < SEED_LIMIT:
         raise InputValueError(f"{name} = {int(value)} is out of range; accepted: integers 0 <= {name} < 2**63")
     return int(value)
+
+
+def check_bound_pair(lower: Any, upper: Any, size: int, lower_name: str, upper_name: str, dim: str):
+    """Bounds ``(lower [size], upper [size])`` as float arrays (None: ±inf everywhere). Entries may be
+    ±inf (no bound on that component) but not NaN; lower < upper in every component."""
+    import jax.numpy as jnp
+
+    out = []
+    for value, name, fill in ((lower, lower_name, -np.inf), (upper, upper_name, np.inf)):
+        if value is None:
+            out.append(jnp.asarray(np.full((size,), fill)))  # not jnp.full: weak-typed, a retrace later
+            continue
+        arr = np.asarray(value, dtype=float) if not _is_tracer(value) else None
+        if arr is None:
+            raise InputValueError(f"{name} must be concrete numbers, not a traced value")
+        if arr.shape != (size,):
+            raise ShapeError(f"{name} must have shape [{dim}] = ({size},), got shape {arr.shape}")
+        if np.any(np.isnan(arr)):
+            raise InputValueError(f"{name} contains NaN at index {int(np.argmax(np.isnan(arr)))}; use -inf/inf for no bound")
+        out.append(jnp.asarray(arr))
+    lo, hi = np.asarray(out[0]), np.asarray(out[1])
+    bad = np.nonzero(lo >= hi)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise InputValueError(f"{lower_name}[{i}] = {lo[i]:g} must be < {upper_name}[{i}] = {hi[i]:g}")
+    return out[0], out[1]

@@ -47,6 +47,9 @@ __all__ = [
     "evaluate",
     "evaluate_residuals",
     "residual_blocks",
+    "bound_residuals",
+    "bound_violations",
+    "violation",
     "trapezoid_weights",
     "box_moments",
     "grid_oscillation",
@@ -54,12 +57,14 @@ __all__ = [
 
 
 class AttentionTerms(NamedTuple):
-    """The terms of η (each a scalar). ``total = terminal + state_attention + time_attention``."""
+    """The terms of η (each a scalar). ``total = terminal + state_attention + time_attention +
+    bounds``; ``bounds`` (the penalty on control and state bounds) is 0 for an unbounded problem."""
 
     total: jax.Array
     terminal: jax.Array
     state_attention: jax.Array
     time_attention: jax.Array
+    bounds: jax.Array = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in self._asdict().items()}
@@ -130,16 +135,39 @@ def _time_residuals(problem: AttentionProblem, K, v, states) -> jax.Array:
     return (rate * jnp.sqrt(trapezoid_weights(ts) / num)[None, :, None]).ravel()
 
 
-def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """η as a sum of squares: flat residuals (terminal, state attention, time attention).
+def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """η as a sum of squares: flat residuals (terminal, state attention, time attention, bounds).
 
-    ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² = η``; the Gauss–Newton solver uses the Jacobian
-    of their concatenation. Every term of η is defined here, once.
+    ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² + ‖r_bounds‖² = η``; the Gauss–Newton solver uses
+    the Jacobian of their concatenation. Every term of η is defined here, once. ``r_bounds`` is
+    empty for a problem without bounds.
     """
     r_terminal = _terminal_residuals(problem, states[:, -1], states.shape[0]).ravel()
     r_state = _state_residuals(problem, K).ravel()
     r_time = jnp.sqrt(problem.time_attention_scale) * _time_residuals(problem, K, v, states)
-    return r_terminal, r_state, r_time
+    return r_terminal, r_state, r_time, bound_residuals(problem, K, v, states)
+
+
+def violation(values, lower, upper):
+    """How far ``values [..., d]`` lie outside [lower, upper] [d] per component (0 inside)."""
+    return jnp.maximum(values - upper, 0.0) + jnp.maximum(lower - values, 0.0)
+
+
+def bound_residuals(problem: AttentionProblem, K, v, states) -> jax.Array:
+    """Flat residuals of the bound penalty: ``sqrt(w Δt_k / N) · violation(u_{i,k})`` of the applied
+    controls (k < T) and ``sqrt(w Δt_{k-1} / N) · violation(x_{i,k})`` of the limited states
+    (k >= 1), so that their squares sum to ``w Σ_k Δt_k mean_i ‖violation‖²`` (units of η).
+    Smooth where no particle sits exactly on a bound (a squared hinge: C¹, exact gradient)."""
+    blocks = []
+    num, dts = states.shape[0], jnp.diff(problem.ts)
+    if problem.has_control_bounds:
+        u = _closed_loop_controls(K[:-1], v[:-1], states[:, :-1])  # [N, T, m]: the applied samples
+        scale = jnp.sqrt(problem.bound_weight * dts / num)[None, :, None]
+        blocks.append((scale * violation(u, problem.control_lower, problem.control_upper)).ravel())
+    if problem.has_state_bounds:
+        scale = jnp.sqrt(problem.bound_weight * dts / num)[None, :, None]
+        blocks.append((scale * violation(states[:, 1:], problem.state_limit_lower, problem.state_limit_upper)).ravel())
+    return jnp.concatenate(blocks) if blocks else jnp.zeros((0,), states.dtype)
 
 
 def _terminal_residuals(problem: AttentionProblem, final_states, num: int) -> jax.Array:
@@ -157,9 +185,9 @@ def _state_residuals(problem: AttentionProblem, K) -> jax.Array:
 
 
 def _terms_from_states(problem: AttentionProblem, K, v, states) -> AttentionTerms:
-    r_terminal, r_state, r_time = residual_blocks(problem, K, v, states)
-    terminal, state_att, time_att = (jnp.sum(r**2) for r in (r_terminal, r_state, r_time))
-    return AttentionTerms(terminal + state_att + time_att, terminal, state_att, time_att)
+    r_terminal, r_state, r_time, r_bounds = residual_blocks(problem, K, v, states)
+    terminal, state_att, time_att, bounds = (jnp.sum(r**2) for r in (r_terminal, r_state, r_time, r_bounds))
+    return AttentionTerms(terminal + state_att + time_att + bounds, terminal, state_att, time_att, bounds)
 
 
 def evaluate_residuals(problem: AttentionProblem, K: Float[Array, "T+1 m n"], v: Float[Array, "T+1 m"]) -> Float[Array, "R"]:
@@ -191,6 +219,31 @@ def attention_terms(problem: AttentionProblem, law: AffineLaw, x0s: Any | None =
     if x0s is not None:
         problem = problem.with_particles(x0s)
     return _terms_jit(problem, law.K, law.v)
+
+
+def bound_violations(problem: AttentionProblem, law: AffineLaw, x0s: Any | None = None) -> dict[str, Any]:
+    """How far ``law`` breaks the problem's bounds over a cloud (default the problem's particles;
+    pass fresh ``x0s`` [N', n] to judge it out of sample).
+
+    Returns a dict of NumPy values: ``control_max`` [m] and ``state_max`` [n], the largest
+    violation per component (units of u and x; 0 where the component has no bound or is never
+    violated), ``control_fraction`` and ``state_fraction``, the fraction of (particle, grid time)
+    pairs where any component is violated (controls at the applied times k < T, states at k >= 1).
+    """
+    import numpy as np
+
+    if x0s is not None:
+        problem = problem.with_particles(x0s)
+    states = np.asarray(_rollout(problem.system, law, problem.particles, problem.substeps, False).states)
+    u = np.einsum("kmn,ikn->ikm", np.asarray(law.K)[:-1], states[:, :-1]) + np.asarray(law.v)[None, :-1]
+    cv = np.asarray(violation(u, problem.control_lower, problem.control_upper))
+    sv = np.asarray(violation(states[:, 1:], problem.state_limit_lower, problem.state_limit_upper))
+    return {
+        "control_max": cv.max(axis=(0, 1)), "state_max": sv.max(axis=(0, 1)),
+        "control_fraction": float(np.mean(np.any(cv > 0, axis=2))),
+        "state_fraction": float(np.mean(np.any(sv > 0, axis=2))),
+        "particles": int(states.shape[0]),
+    }
 
 
 def grid_oscillation(values: jax.Array) -> jax.Array:

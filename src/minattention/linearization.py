@@ -106,7 +106,8 @@ def _fused_applies(problem: AttentionProblem) -> bool:
     """The fused normal equations cover the default η (density domain, total derivative,
     difference stencil); the other variants take the generic Jacobian path."""
     return (
-        problem.attention_domain == "density"
+        not (problem.has_control_bounds or problem.has_state_bounds)  # TODO(bounds): fused rows
+        and problem.attention_domain == "density"
         and problem.time_derivative == "total"
         and problem.time_stencil == "difference"
     )

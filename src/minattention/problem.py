@@ -46,10 +46,11 @@ TIME_STENCILS = ("difference", "centred")
 # Fields that are leaves of the pytree (arrays; traced under jit), in flattening order.
 _LEAVES = ("ts", "goal", "terminal_weight", "terminal_matrix", "state_lower", "state_upper",
            "attention_weight", "state_attention_weight", "time_attention_weight",
+           "control_lower", "control_upper", "state_limit_lower", "state_limit_upper", "bound_weight",
            "_terminal_matrix_sqrt", "_particles")
 # Fields that select the compiled program (hashed).
 _STATIC = ("system", "output", "attention_domain", "time_derivative", "time_stencil", "substeps",
-           "grid_cells")
+           "grid_cells", "_bounded")
 # Provenance of the particles: carried along, never compared (compiled code does not read it).
 _PROVENANCE = ("initial_density", "num_particles", "seed")
 
@@ -102,6 +103,15 @@ class AttentionProblem:
             common random numbers make η a smooth deterministic function of (K, v)).
         seed: integer seed of the particle draw, 0 <= seed < 2⁶³.
         substeps: RK4 steps per grid interval in every rollout.
+        control_lower, control_upper: bounds [m] on each control component u_k = K_k x + v_k
+            (N·m for the arm) at every applied grid time k < T and over the whole cloud; a
+            component without a bound is ±inf; None: no bound.
+        state_limit_lower, state_limit_upper: bounds [n] on chosen state components (joint
+            angles, velocities) at the grid times k >= 1, over the whole cloud (±inf: none).
+        bound_weight: w > 0 of the bound penalty ``w Σ_k Δt_k mean_i ‖violation‖²`` added to η
+            (the ``bounds`` term; see :mod:`minattention.cost`). The law stays affine: a bound is
+            honoured by this smooth penalty on the particles (exact gradient); how closely it
+            holds on fresh particles is reported by :func:`minattention.bound_violations`.
     """
 
     system: Any
@@ -123,7 +133,13 @@ class AttentionProblem:
     num_particles: int = 256
     seed: int = 0
     substeps: int = 1
+    control_lower: Any = None
+    control_upper: Any = None
+    state_limit_lower: Any = None
+    state_limit_upper: Any = None
+    bound_weight: float = 1e6
     _particles: Any = field(default=None, repr=False)
+    _bounded: Any = field(default=(False, False), init=False, repr=False)
     _terminal_matrix_sqrt: Any = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -190,10 +206,35 @@ class AttentionProblem:
         set_("num_particles", check_positive(self.num_particles, "num_particles", integer=True))
         set_("seed", check_seed(self.seed))
         set_("substeps", check_positive(self.substeps, "substeps", integer=True))
+        self._check_bounds(set_)
         if self._particles is None:
             set_("_particles", self._draw_particles())
         else:
             check_shape(self._particles, "particles", (self.num_particles, n))
+
+    def _check_bounds(self, set_) -> None:
+        """Validate the control and state bounds; absent ones become ±inf arrays."""
+        from ._checks import check_bound_pair
+
+        m, n = self.control_dim, self.state_dim
+        cl, cu = check_bound_pair(self.control_lower, self.control_upper, m, "control_lower", "control_upper", "m")
+        sl, su = check_bound_pair(self.state_limit_lower, self.state_limit_upper, n, "state_limit_lower",
+                                  "state_limit_upper", "n")
+        set_("control_lower", cl)
+        set_("control_upper", cu)
+        set_("state_limit_lower", sl)
+        set_("state_limit_upper", su)
+        set_("bound_weight", check_positive(self.bound_weight, "bound_weight"))
+        bounded = lambda lo, hi: bool(np.any(np.isfinite(np.asarray(lo))) or np.any(np.isfinite(np.asarray(hi))))
+        set_("_bounded", (bounded(cl, cu), bounded(sl, su)))
+
+    @property
+    def has_control_bounds(self) -> bool:
+        return self._bounded[0]
+
+    @property
+    def has_state_bounds(self) -> bool:
+        return self._bounded[1]
 
     def _draw_particles(self) -> jax.Array:
         key = jax.random.PRNGKey(int(self.seed))

@@ -17,7 +17,7 @@ from ._solution import GaussNewtonModel, IterationRecord, Solution
 from ._status import Status
 
 CHECKPOINT_VERSION = 2
-_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention")
+_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention", "bounds")
 
 
 class Runner:
