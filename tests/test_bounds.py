@@ -96,3 +96,24 @@ def test_gauss_newton_pulls_the_cloud_inside_the_bounds():
 def test_bad_bounds_are_clear_errors(kwargs, error, match):
     with pytest.raises(error, match=match):
         _problem(**kwargs)
+
+
+@pytest.mark.parametrize("bounds", [dict(control_lower=[-0.3], control_upper=[0.4]),
+                                    dict(state_limit_lower=[-np.inf, 0.02], state_limit_upper=[0.05, np.inf])])
+def test_fused_normal_equations_with_bounds_equal_forward_mode_autodiff(bounds):
+    from minattention.linearization import causal_segments, normal_equations
+
+    from conftest import coefficients, law_of_coefficients, reference_jacobian
+
+    problem = _problem(bound_weight=300.0, **bounds)
+    basis = ma.spline_basis_matrix(problem.ts, 5)
+    rng = np.random.default_rng(3)
+    law = ma.AffineLaw.constant(problem.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    z = coefficients(basis, law.K, law.v) + 0.2 * rng.normal(size=5 * 3)
+    K, v = law_of_coefficients(basis, z, 1, 2)
+    assert float(attention_terms(problem, ma.AffineLaw(problem.ts, K, v)).bounds) > 0  # active
+    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
+    r, J = reference_jacobian(problem, basis, z)
+    assert float(eta) == pytest.approx(float(jnp.sum(r**2)), rel=1e-12)
+    np.testing.assert_allclose(jtr, J.T @ r, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ r))))
+    np.testing.assert_allclose(jtj, J.T @ J, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ J))))

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .cost import _state_residuals, _terminal_residuals, residual_blocks
+from .cost import _state_residuals, _terminal_residuals, residual_blocks, violation
 from .problem import AttentionProblem
 from .simulate import held_step
 
@@ -102,12 +102,17 @@ def residual_jacobian(
     return r, J.T
 
 
+def _hinge(value, lower, upper):
+    """(violation, d violation / d value) of ``cost.violation``: +1 above, −1 below, 0 inside."""
+    above, below = value > upper, value < lower
+    return violation(value, lower, upper), above.astype(value.dtype) - below.astype(value.dtype)
+
+
 def _fused_applies(problem: AttentionProblem) -> bool:
     """The fused normal equations cover the default η (density domain, total derivative,
     difference stencil); the other variants take the generic Jacobian path."""
     return (
-        not (problem.has_control_bounds or problem.has_state_bounds)  # TODO(bounds): fused rows
-        and problem.attention_domain == "density"
+        problem.attention_domain == "density"
         and problem.time_derivative == "total"
         and problem.time_stencil == "difference"
     )
@@ -163,6 +168,7 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
     segments = ((0, n_t - 1, nb),) if segments is None else segments
     dts = jnp.diff(ts)
     weight_time = jnp.sqrt(problem.time_attention_scale) / jnp.sqrt(num * dts)  # [T]
+    weight_bound = jnp.sqrt(problem.bound_weight * dts / num)  # [T]
     eye_m = jnp.eye(m, dtype=K.dtype)
 
     def held(x, u, t, dt):
@@ -214,7 +220,18 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
             u_next, du_next = control_sensitivity(k + 1, x_next, S_next, width)
             rows = ((du_next - du) * weight_time[k]).reshape(m * num, zw)
             r = (jnp.moveaxis(u_next - u, 1, 0) * weight_time[k]).reshape(m * num)
-            return (x_next, S_next, u_next, du_next, jtj + rows.T @ rows, jtr + rows.T @ r), jnp.sum(r**2)
+            jtj, jtr, squares = jtj + rows.T @ rows, jtr + rows.T @ r, jnp.sum(r**2)
+            # the bound penalty's rows (cost.bound_residuals): the applied u_k, the state x_{k+1}
+            for on, value, sens, lower, upper in (
+                (problem.has_control_bounds, u.T, du, problem.control_lower, problem.control_upper),
+                (problem.has_state_bounds, x_next.T, S_next, problem.state_limit_lower, problem.state_limit_upper),
+            ):
+                if on:  # static
+                    rb, slope = _hinge(value, lower[:, None], upper[:, None])  # [d, N] each
+                    rows_b = (weight_bound[k] * slope[..., None] * sens).reshape(-1, zw)
+                    rb = (weight_bound[k] * rb).reshape(-1)
+                    jtj, jtr, squares = jtj + rows_b.T @ rows_b, jtr + rows_b.T @ rb, squares + jnp.sum(rb**2)
+            return (x_next, S_next, u_next, du_next, jtj, jtr), squares
 
         x, S, u, du, old = carry
         if width != old:  # newly active columns: zero sensitivity so far
