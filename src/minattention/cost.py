@@ -6,7 +6,11 @@ Given particle trajectories ``x_i(t_k)`` [N, T+1, n] of the sampled-data law and
 controls extended to the last grid point, ``u_{i,k} = K_k x_{i,k} + v_k`` [N, T+1, m]:
 
 * **terminal** ``γ · mean_i ‖W^{1/2}(φ(x_{i,T}) − φ_f)‖²`` — the particle estimate of
-  ``γ ∫ ‖φ(x) − φ_f‖² ρ(x, T) dx`` (Section IV).
+  ``γ ∫ ‖φ(x) − φ_f‖² ρ(x, T) dx`` (Section IV); or, for a problem with a density target ψ,
+  the density matching ``γ ∫ (ρ(x, T) − ψ(x))² dx`` estimated from the particles' exact
+  characteristic densities (:func:`~minattention.terminal_cost.density_matching_terminal`; the
+  rollout then carries the log density). That term is not a sum of squares:
+  :func:`residual_blocks` refuses it and only η and its gradient exist (L-BFGS, descent).
 * **state attention** ``∫ ‖∂u/∂x‖² = Σ_k ω_k ‖K_k‖_F²`` (trapezoid weights ω_k over time). With
   ``attention_domain="density"`` the integrand is weighted by ρ(x, t), whose mass is one, so the
   term is independent of x; with ``"box"`` it is multiplied by the box volume |X|.
@@ -39,7 +43,8 @@ from jaxtyping import Array, Float
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
 from .simulate import _rollout
-from .terminal_cost import terminal_residuals
+from .errors import InputValueError
+from .terminal_cost import density_matching_terminal, terminal_residuals
 
 __all__ = [
     "AttentionTerms",
@@ -54,7 +59,9 @@ __all__ = [
 
 
 class AttentionTerms(NamedTuple):
-    """The terms of η (each a scalar). ``total = terminal + state_attention + time_attention``."""
+    """The terms of η (each a scalar). ``total = terminal + state_attention + time_attention``;
+    ``terminal`` is the goal term γ E‖φ(x_T) − φ_f‖²_W, or with a density target the density
+    matching term γ ∫(ρ_T − ψ)² dx."""
 
     total: jax.Array
     terminal: jax.Array
@@ -134,8 +141,17 @@ def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array,
     """η as a sum of squares: flat residuals (terminal, state attention, time attention).
 
     ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² = η``; the Gauss–Newton solver uses the Jacobian
-    of their concatenation. Every term of η is defined here, once.
+    of their concatenation. Every term of η is defined here, once (the density-matching terminal
+    term in :func:`_density_terminal`).
+
+    Raises:
+        InputValueError: for a problem with a density target (not a sum of squares).
     """
+    if problem.has_target_density:
+        raise InputValueError(
+            "eta with a density target (target_density) is not a sum of squares: there are no "
+            "residuals or Gauss-Newton model; solve it with LBFGS() or Descent()"
+        )
     r_terminal = _terminal_residuals(problem, states[:, -1], states.shape[0]).ravel()
     r_state = _state_residuals(problem, K).ravel()
     r_time = jnp.sqrt(problem.time_attention_scale) * _time_residuals(problem, K, v, states)
@@ -156,15 +172,30 @@ def _state_residuals(problem: AttentionProblem, K) -> jax.Array:
     return K * jnp.sqrt(state_scale)[:, None, None]
 
 
-def _terms_from_states(problem: AttentionProblem, K, v, states) -> AttentionTerms:
-    r_terminal, r_state, r_time = residual_blocks(problem, K, v, states)
-    terminal, state_att, time_att = (jnp.sum(r**2) for r in (r_terminal, r_state, r_time))
+def _density_terminal(problem: AttentionProblem, final_states, final_log_density_change) -> jax.Array:
+    """γ ∫(ρ_T − ψ)² from the final states [N, n] and their log-density change [N]."""
+    log_rho = problem.initial_log_density + final_log_density_change
+    return density_matching_terminal(final_states, log_rho, problem.target_density,
+                                     problem.target_sq_integral, problem.terminal_weight)
+
+
+def _terms_from_states(problem: AttentionProblem, K, v, states, log_density_change=None) -> AttentionTerms:
+    if problem.has_target_density:
+        terminal = _density_terminal(problem, states[:, -1], log_density_change[:, -1])
+        r_state = _state_residuals(problem, K)
+        r_time = jnp.sqrt(problem.time_attention_scale) * _time_residuals(problem, K, v, states)
+    else:
+        r_terminal, r_state, r_time = residual_blocks(problem, K, v, states)
+        terminal = jnp.sum(r_terminal**2)
+    state_att, time_att = jnp.sum(r_state**2), jnp.sum(r_time**2)
     return AttentionTerms(terminal + state_att + time_att, terminal, state_att, time_att)
 
 
 def evaluate_residuals(problem: AttentionProblem, K: Float[Array, "T+1 m n"], v: Float[Array, "T+1 m"]) -> Float[Array, "R"]:
     """All residuals of η at the problem's particles, concatenated (‖r‖² = η). Pure; jit or
-    differentiate it."""
+    differentiate it. A density-target problem has none (:func:`residual_blocks` raises)."""
+    if problem.has_target_density:
+        residual_blocks(problem, K, v, None)  # raises the one clear error
     law = AffineLaw.tree_unflatten(None, (problem.ts, K, v))
     states = _rollout(problem.system, law, problem.particles, problem.substeps, False).states
     return jnp.concatenate(residual_blocks(problem, K, v, states))
@@ -174,8 +205,9 @@ def evaluate(problem: AttentionProblem, K: Float[Array, "T+1 m n"], v: Float[Arr
     """Roll out the problem's particles under (K, v); return (terms of η, states [N, T+1, n]).
     Pure; jit it."""
     law = AffineLaw.tree_unflatten(None, (problem.ts, K, v))
-    result = _rollout(problem.system, law, problem.particles, problem.substeps, False)
-    return _terms_from_states(problem, K, v, result.states), result.states
+    density = problem.has_target_density  # the density term needs log ρ along the particles
+    result = _rollout(problem.system, law, problem.particles, problem.substeps, density)
+    return _terms_from_states(problem, K, v, result.states, result.log_density_change), result.states
 
 
 # Compiled once per static configuration of the problem (its treedef): a new goal, γ, weight or

@@ -103,10 +103,12 @@ def residual_jacobian(
 
 
 def _fused_applies(problem: AttentionProblem) -> bool:
-    """The fused normal equations cover the default η (density domain, total derivative,
-    difference stencil); the other variants take the generic Jacobian path."""
+    """The fused normal equations cover the default η (goal terminal term, density domain, total
+    derivative, difference stencil); the other variants take the generic Jacobian path (which
+    refuses a density target: it has no residuals)."""
     return (
-        problem.attention_domain == "density"
+        not problem.has_target_density
+        and problem.attention_domain == "density"
         and problem.time_derivative == "total"
         and problem.time_stencil == "difference"
     )

@@ -15,10 +15,21 @@ equation, integrated in closed form from the box's moments). See :mod:`minattent
 ``docs/paper-errata-and-choices.md`` ("Over what the attention is integrated") for why the default
 differs from the print.
 
+**Density target** (``target_density=ψ`` instead of ``goal``): the terminal term is the paper's
+eq. (attn_cost) density matching ``γ ∫ (ρ(x, T) − ψ(x))² dx``, estimated from the particles with
+their exact characteristic densities (:func:`minattention.terminal_cost.density_matching_terminal`;
+docs/paper-errata-and-choices.md#density-target). It is not a sum of squares: solve it with
+:class:`~minattention.LBFGS` (the default of :func:`~minattention.solve` for such a problem) or
+:class:`~minattention.Descent`.
+
 The problem is a JAX pytree: its arrays (grid, goal, weights, box, particles) are leaves, so a
 new goal, γ, weight or particle set reuses the compiled solver; its choices (system, output map,
-attention variant, substeps, grid cells) are static. ``initial_density``, ``num_particles`` and
-``seed`` only describe where the particles came from: compiled code never reads them.
+attention variant, substeps, grid cells) are static. A density target that is itself a pytree
+(:class:`~minattention.density.GaussianDensity`, :class:`~minattention.density.SmoothedDelta`,
+...) is a leaf too: a new target mean or covariance reuses the compiled solver; any other target
+object is static (hashed; a new object compiles again). ``initial_density``, ``num_particles`` and
+``seed`` only describe where the particles came from: compiled code never reads them (with a
+density target it reads ``log ρ0`` at the particles, evaluated once at construction).
 """
 
 from __future__ import annotations
@@ -46,7 +57,11 @@ TIME_STENCILS = ("difference", "centred")
 # Fields that are leaves of the pytree (arrays; traced under jit), in flattening order.
 _LEAVES = ("ts", "goal", "terminal_weight", "terminal_matrix", "state_lower", "state_upper",
            "attention_weight", "state_attention_weight", "time_attention_weight",
-           "_terminal_matrix_sqrt", "_particles")
+           "_terminal_matrix_sqrt", "_target_sq_integral", "_initial_log_density", "_particles")
+# The density target ψ: a leaf (subtree) when it is a pytree, else static (see tree_flatten).
+_TARGET = "target_density"
+#: Draws of the Monte Carlo estimate of ∫ψ² for a target without ``sq_integral()``.
+TARGET_SQ_SAMPLES = 1 << 16
 # Fields that select the compiled program (hashed).
 _STATIC = ("system", "output", "attention_domain", "time_derivative", "time_stencil", "substeps",
            "grid_cells")
@@ -80,11 +95,19 @@ class AttentionProblem:
         ts: time grid [T+1] (s).
         initial_density: ρ0, any density with ``sample(key, num) -> [num, n]`` and
             ``log_pdf(x)`` (e.g. :class:`~minattention.density.SmoothedDelta`).
-        goal: φ_f [p], the target output.
+        goal: φ_f [p], the target output (Section IV's terminal term). Exactly one of ``goal``
+            and ``target_density``.
+        target_density: ψ, a density on the state space to steer ρ(·, T) to (keyword only):
+            anything with ``log_pdf(x [..., n]) -> [...]`` and ``∫ψ²`` from ``sq_integral()``
+            (else estimated once from ``TARGET_SQ_SAMPLES`` draws of ``sample(key, num)``),
+            e.g. :class:`~minattention.density.GaussianDensity`. The terminal term is then
+            ``γ ∫ (ρ(x, T) − ψ(x))² dx`` (1 / state volume; module docstring).
         output: φ, a pure function x [n] -> [p]; default the system's ``output`` method, else
-            its ``end_effector`` (the arm's hand state).
-        terminal_weight: γ > 0 (paper: 1e6).
-        terminal_matrix: W [p, p] symmetric positive semi-definite; default identity.
+            its ``end_effector`` (the arm's hand state). With a density target it is optional
+            (kept for reporting only, None when the system has none).
+        terminal_weight: γ > 0 (paper: 1e6). It multiplies either terminal term as it is:
+            with a density target γ·∫ψ² is the cost of missing ψ entirely.
+        terminal_matrix: W [p, p] symmetric positive semi-definite; default identity (goal only).
         state_lower, state_upper: the state box X [n]; default the system's ``state_box``
             (the arm: the paper's [−5,5]² × [−300,300]²); required for a system without one.
         grid_cells: cells per dimension of the density grid on X (an int or [n] ints): the
@@ -107,7 +130,7 @@ class AttentionProblem:
     system: Any
     ts: Float[Array, "T+1"]
     initial_density: Any
-    goal: Float[Array, "p"]
+    goal: Float[Array, "p"] | None = None
     output: Callable | None = None
     terminal_weight: float = 1e6
     terminal_matrix: Any = None
@@ -124,7 +147,10 @@ class AttentionProblem:
     seed: int = 0
     substeps: int = 1
     _particles: Any = field(default=None, repr=False)
+    target_density: Any = field(default=None, kw_only=True)
     _terminal_matrix_sqrt: Any = field(default=None, init=False, repr=False)
+    _target_sq_integral: Any = field(default=None, init=False, repr=False)
+    _initial_log_density: Any = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)
@@ -137,28 +163,32 @@ class AttentionProblem:
                     f"initial_density must provide sample(key, num) and log_pdf(x); "
                     f"{type(self.initial_density).__name__} lacks {attr!r}"
                 )
+        target = self.target_density
+        if (self.goal is None) == (target is None):
+            raise InputValueError(
+                "pass exactly one of goal (the target output phi_f, [p]) and target_density (a density "
+                f"psi with log_pdf(x) to match rho(x, T) to); got {'both' if target is not None else 'neither'}"
+            )
         output = self.output
         if output is None:
             output = getattr(self.system, "output", None) or getattr(self.system, "end_effector", None)
-            if output is None:
+            if output is None and target is None:
                 raise TypeError(
                     f"{type(self.system).__name__} has no output(x) method; pass output=φ, a function "
                     "x [n] -> [p] on which the goal is set"
                 )
         set_("output", output)
-        out = jax.eval_shape(output, jax.ShapeDtypeStruct((n,), jnp.float64))
-        if len(out.shape) != 1:
-            raise ShapeError(f"output(x) must return a vector [p], got shape {out.shape}")
-        p = out.shape[0]
-        set_("goal", as_float_array(self.goal, "goal", (p,)))
-        set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
-        W = jnp.eye(p) if self.terminal_matrix is None else as_float_array(self.terminal_matrix, "terminal_matrix", (p, p))
-        Wn = np.asarray(W)
-        if not np.allclose(Wn, Wn.T) or np.min(np.linalg.eigvalsh(Wn)) < -1e-12:
-            raise InputValueError("terminal_matrix must be symmetric positive semi-definite")
-        set_("terminal_matrix", W)
-        eigval, eigvec = np.linalg.eigh(Wn)
-        set_("_terminal_matrix_sqrt", jnp.asarray((eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T))
+        if target is None:
+            self._check_goal(output, n)
+        else:
+            if self.terminal_matrix is not None:
+                raise InputValueError(
+                    "terminal_matrix weights the output error of a goal; with target_density it has no "
+                    "meaning: leave it out (the density term is gamma * integral (rho_T - psi)^2 dx)"
+                )
+            set_("_terminal_matrix_sqrt", None)
+            set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
+            _check_target(target, n)
         lower, upper = self.state_lower, self.state_upper
         if lower is None or upper is None:
             box = getattr(self.system, "state_box", None)
@@ -194,6 +224,25 @@ class AttentionProblem:
             set_("_particles", self._draw_particles())
         else:
             check_shape(self._particles, "particles", (self.num_particles, n))
+        if target is not None:
+            set_("_target_sq_integral", _target_sq_integral(target, n, self.particles))
+            set_("_initial_log_density", _initial_log_density(self.initial_density, self.particles))
+
+    def _check_goal(self, output, n: int) -> None:
+        set_ = lambda k, v: object.__setattr__(self, k, v)
+        out = jax.eval_shape(output, jax.ShapeDtypeStruct((n,), jnp.float64))
+        if len(out.shape) != 1:
+            raise ShapeError(f"output(x) must return a vector [p], got shape {out.shape}")
+        p = out.shape[0]
+        set_("goal", as_float_array(self.goal, "goal", (p,)))
+        set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
+        W = jnp.eye(p) if self.terminal_matrix is None else as_float_array(self.terminal_matrix, "terminal_matrix", (p, p))
+        Wn = np.asarray(W)
+        if not np.allclose(Wn, Wn.T) or np.min(np.linalg.eigvalsh(Wn)) < -1e-12:
+            raise InputValueError("terminal_matrix must be symmetric positive semi-definite")
+        set_("terminal_matrix", W)
+        eigval, eigvec = np.linalg.eigh(Wn)
+        set_("_terminal_matrix_sqrt", jnp.asarray((eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T))
 
     def _draw_particles(self) -> jax.Array:
         key = jax.random.PRNGKey(int(self.seed))
@@ -211,8 +260,13 @@ class AttentionProblem:
 
     # -- pytree
     def tree_flatten(self):
-        leaves = tuple(getattr(self, k) for k in _LEAVES)
-        aux = (tuple(getattr(self, k) for k in _STATIC), _Provenance(tuple(getattr(self, k) for k in _PROVENANCE)))
+        target = self.target_density
+        # a pytree target (GaussianDensity, ...) is a child: its arrays are traced, so a new mean
+        # or covariance reuses the compiled code; any other target object is static (hashed).
+        traced = target if _is_pytree(target) else None
+        leaves = tuple(getattr(self, k) for k in _LEAVES) + (traced,)
+        static = tuple(getattr(self, k) for k in _STATIC) + (None if traced is not None else target,)
+        aux = (static, _Provenance(tuple(getattr(self, k) for k in _PROVENANCE)))
         return leaves, aux
 
     @classmethod
@@ -224,6 +278,8 @@ class AttentionProblem:
             object.__setattr__(obj, k, v)
         for k, v in zip(_PROVENANCE, aux[1].values):
             object.__setattr__(obj, k, v)
+        traced, static = leaves[len(_LEAVES)], aux[0][len(_STATIC)]
+        object.__setattr__(obj, _TARGET, traced if traced is not None else static)
         return obj
 
     # -- derived
@@ -234,6 +290,22 @@ class AttentionProblem:
     @property
     def control_dim(self) -> int:
         return int(self.system.control_dim)
+
+    @property
+    def has_target_density(self) -> bool:
+        """Whether the terminal term matches a density ψ (``target_density``) rather than a goal."""
+        return self.target_density is not None
+
+    @property
+    def target_sq_integral(self):
+        """``∫ψ² dx`` of the density target (None without one): from ``sq_integral()``, else a
+        Monte Carlo estimate from ``TARGET_SQ_SAMPLES`` draws of ψ (fixed key 0)."""
+        return self._target_sq_integral
+
+    @property
+    def initial_log_density(self):
+        """``log ρ0`` [N] at the particles (density targets only; None otherwise)."""
+        return self._initial_log_density
 
     @property
     def particles(self) -> Float[Array, "N n"]:
@@ -270,13 +342,73 @@ class AttentionProblem:
         leaves, aux = self.tree_flatten()
         values = dict(zip(_PROVENANCE, aux[1].values), num_particles=int(x0s.shape[0]))
         aux = (aux[0], _Provenance(tuple(values[k] for k in _PROVENANCE)))
-        return self.tree_unflatten(aux, leaves[:-1] + (x0s,))
+        new = dict(zip(_LEAVES, leaves[: len(_LEAVES)]), _particles=x0s)
+        if self.has_target_density:
+            new["_initial_log_density"] = _initial_log_density(self.initial_density, x0s)
+        return self.tree_unflatten(aux, tuple(new[k] for k in _LEAVES) + leaves[len(_LEAVES):])
 
     def replace(self, **changes: Any) -> "AttentionProblem":
         """A copy with some fields changed (re-validated; the particles are drawn again only when
         ρ0, N, the seed or the state box change)."""
         kwargs = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}
         kwargs.update(changes)
+        if changes.get("target_density") is not None and "terminal_matrix" not in changes:
+            kwargs["terminal_matrix"] = None  # a goal's output weight: no meaning for a density target
         if any(k in changes for k in ("initial_density", "num_particles", "seed", "state_lower", "state_upper", "system")):
             kwargs["_particles"] = None
         return AttentionProblem(**kwargs)
+
+
+def _is_pytree(obj: Any) -> bool:
+    return obj is not None and not jax.tree_util.all_leaves([obj])
+
+
+def _check_target(target: Any, n: int) -> None:
+    """A clear error unless ``target`` is a density ψ on the n-dimensional state space."""
+    if not callable(getattr(target, "log_pdf", None)):
+        raise TypeError(
+            f"target_density must provide log_pdf(x [..., n]) -> [...] (e.g. GaussianDensity); "
+            f"{type(target).__name__} lacks 'log_pdf'"
+        )
+    dim = getattr(target, "state_dim", n)
+    if dim != n:
+        raise ShapeError(f"target_density has n = {dim} states but the system has n = {n}")
+    if not _is_pytree(target):
+        try:
+            hash(target)
+        except TypeError:
+            raise TypeError(
+                f"target_density {type(target).__name__} is neither a JAX pytree nor hashable; "
+                "register it as a pytree or make it hashable (it is a static argument of compiled code)"
+            ) from None
+
+
+def _target_sq_integral(target: Any, n: int, particles: jax.Array) -> jax.Array:
+    """∫ψ² (a float64 scalar array), after checking log_pdf's shape at the particles."""
+    values = jnp.asarray(target.log_pdf(particles))
+    if values.shape != particles.shape[:1]:
+        raise ShapeError(
+            f"target_density.log_pdf(x [N, {n}]) must return [N] = [{particles.shape[0]}], got shape {tuple(values.shape)}"
+        )
+    try:
+        sq = target.sq_integral()
+    except (AttributeError, NotImplementedError):
+        if not callable(getattr(target, "sample", None)):
+            raise TypeError(
+                f"target_density {type(target).__name__} has neither sq_integral() nor sample(key, num): "
+                "∫psi² is needed for the value of the density term; provide one of them"
+            ) from None
+        draws = jnp.asarray(target.sample(jax.random.PRNGKey(0), TARGET_SQ_SAMPLES), jnp.float64)
+        check_shape(draws, "target_density.sample(key, num)", (TARGET_SQ_SAMPLES, n))
+        sq = jnp.mean(jnp.exp(target.log_pdf(draws)))  # ∫ψ² = E_ψ[ψ(X)]
+    sq = jnp.asarray(sq, jnp.float64)
+    if sq.shape != () or not bool(jnp.isfinite(sq)) or float(sq) <= 0:
+        raise InputValueError(f"target_density's ∫psi² must be a finite number > 0, got {np.asarray(sq)!r}")
+    return sq
+
+
+def _initial_log_density(initial_density: Any, x0s: jax.Array) -> jax.Array:
+    """log ρ0 [N] at the initial states (constant in the law: evaluated once, outside jit)."""
+    values = jnp.asarray(initial_density.log_pdf(x0s), jnp.float64)
+    check_shape(values, "initial_density.log_pdf(x0s)", (x0s.shape[0],))
+    return values

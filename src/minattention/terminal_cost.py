@@ -5,7 +5,8 @@ Shapes: N particles, n states, p features; ``final_states [N, n]`` are the parti
 * :func:`density_matching_cost` — the paper's eq. (attn_cost) terminal term
   ``∫ (ρ(x, T) − ψ(x))² dx`` for a Monte Carlo density on a grid (sparse, host side);
 * :func:`density_matching_cost_particles` — the same integral estimated from particles with
-  their characteristic densities (jax, differentiable);
+  their characteristic densities (jax, differentiable); :func:`density_matching_terminal` is
+  the same estimator on log densities, the terminal term of a density-target problem;
 * :func:`expected_terminal_cost` — Section IV's ``γ ∫ ‖φ(x) − φ_f‖²_W ρ(x, T) dx`` estimated
   as ``γ · mean_i ‖φ(x_i(T)) − φ_f‖²_W`` (jax, differentiable).
 """
@@ -27,6 +28,7 @@ from .density._monte_carlo import MonteCarloDensity
 __all__ = [
     "density_matching_cost",
     "density_matching_cost_particles",
+    "density_matching_terminal",
     "expected_terminal_cost",
     "grid_sq_integral",
     "terminal_residuals",
@@ -162,7 +164,54 @@ def density_matching_cost_particles(
         psi_sq = target.sq_integral()
     else:
         psi_sq = target_sq
-    return jnp.mean(rho) - 2.0 * jnp.mean(target.pdf(x)) + psi_sq
+    positive = rho > 0  # guarded log: ρ = 0 contributes 0 with a zero (not NaN) gradient
+    log_rho = jnp.where(positive, jnp.log(jnp.where(positive, rho, 1.0)), -jnp.inf)
+    return density_matching_terminal(x, log_rho, target, psi_sq)
+
+
+def _scaled_mean_exp(log_values: jax.Array, log_scale: jax.Array) -> jax.Array:
+    """``mean_i exp(a_i) / exp(log_scale)`` computed as ``exp(M − log_scale) · mean exp(a_i − M)``
+    with M = max finite a_i (no gradient through M): no overflow for any a_i, exact gradient,
+    0 (gradient 0) when every a_i is −inf."""
+    finite = jnp.isfinite(log_values)
+    top = jnp.max(jnp.where(finite, log_values, -jnp.inf))
+    top = jax.lax.stop_gradient(jnp.where(jnp.isfinite(top), top, 0.0))
+    return jnp.exp(top - log_scale) * jnp.mean(jnp.exp(log_values - top))
+
+
+def density_matching_terminal(
+    final_states: Any, final_log_densities: Any, target: Any, target_sq: Any, gamma: Any = 1.0
+) -> jax.Array:
+    """``γ ∫ (ρ_T − ψ)² dx`` from particles ``x_i ~ ρ_T`` and their exact log densities.
+
+    The estimator (docs/paper-errata-and-choices.md#density-target): with ``x_i`` drawn from
+    ρ0 and pushed by the flow, ``x_i(T) ~ ρ_T`` exactly, and the characteristic density
+    ``ρ_T(x_i) = ρ0(x_i(0)) exp(log_density_change_i)`` is exact at the particle, so
+
+        ∫ρ_T² = E_{ρ_T}[ρ_T(X)] ≈ mean_i ρ_T(x_i),   ∫ρ_T ψ = E_{ρ_T}[ψ(X)] ≈ mean_i ψ(x_i),
+
+    and ``mean_i ρ_i − 2 mean_i ψ(x_i) + ∫ψ²`` is unbiased for the integral, costs O(N) (no
+    grid, no kernel bandwidth) and is a smooth function of the law with common particles, so its
+    reverse-mode gradient is exact. It can be slightly negative when ρ_T ≈ ψ (Monte Carlo).
+
+    Scaling: ρ_T can span many decades (a contracting law multiplies it by e^{Σ log|det|}), so
+    both means are taken in logs relative to ``c = ∫ψ²``: ``γ c (E[ρ]/c − 2 E[ψ]/c + 1)``, whose
+    bracket is O(1) near the target (relative error of the match: the bracket itself).
+
+    Args:
+        final_states: x_i(T) [N, n].
+        final_log_densities: log ρ_T(x_i(T)) [N] (−inf where ρ0 = 0).
+        target: ψ with ``log_pdf(x [N, n]) -> [N]``.
+        target_sq: ``∫ψ² > 0`` (e.g. ``target.sq_integral()``).
+        gamma: γ >= 0.
+
+    Returns:
+        scalar (jax; pure, jit/grad-able).
+    """
+    log_c = jnp.log(target_sq)
+    rel = (_scaled_mean_exp(final_log_densities, log_c)
+           - 2.0 * _scaled_mean_exp(target.log_pdf(final_states), log_c) + 1.0)
+    return gamma * target_sq * rel
 
 
 def expected_terminal_cost(

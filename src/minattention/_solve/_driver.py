@@ -103,7 +103,8 @@ def solve(
         law: the starting :class:`~minattention.AffineLaw` on ``problem.ts``.
         solver: :class:`~minattention.GaussNewton` (default), :class:`~minattention.LBFGS`,
             :class:`~minattention.Descent` or :class:`~minattention.PaperAlgorithm1`, with its
-            own options.
+            own options. For a problem with a density target (``target_density``) the default
+            is ``LBFGS()``, and only LBFGS and Descent apply: its η is not a sum of squares.
         tolerance: ε_tol of the stopping rule |Δη|/η ≤ ε_tol on an accepted step (the paper's
             5e-5).
         max_iterations: cap on outer iterations (0: evaluate the start only).
@@ -130,10 +131,17 @@ def solve(
     if not isinstance(problem, AttentionProblem):
         raise TypeError(f"problem must be an AttentionProblem, got {type(problem).__name__}")
     check_law(problem, law)
-    solver = GaussNewton() if solver is None else solver
+    if solver is None:
+        solver = LBFGS() if problem.has_target_density else GaussNewton()
     if type(solver) not in _RUNNERS:
         raise TypeError(
             f"solver must be GaussNewton(), LBFGS(), Descent() or PaperAlgorithm1(), got {solver!r}"
+        )
+    if problem.has_target_density and isinstance(solver, (GaussNewton, PaperAlgorithm1)):
+        raise InputValueError(
+            f"solver={type(solver).__name__}() cannot solve a density target: its terminal term "
+            "gamma * integral (rho_T - psi)^2 is not a sum of squares (Gauss-Newton) nor a goal "
+            "(Algorithm 1); use solver=LBFGS() (the default for a density target) or Descent()"
         )
     tolerance = check_positive(tolerance, "tolerance")
     max_iterations = check_positive(max_iterations, "max_iterations", integer=True, minimum=0)
