@@ -229,3 +229,52 @@ def test_solvers_without_a_density_target_model_are_refused():
             ma.solve(problem, law, solver)
     with pytest.raises(InputValueError, match="not a sum of squares.*LBFGS"):
         evaluate_residuals(problem, law.K, law.v)
+
+
+# ------------------------------------------------------------------------------------- config
+def _config_with_target(**target):
+    from minattention.experiments import config_to_dict, experiment_config, parse_config
+
+    data = config_to_dict(experiment_config(1))
+    data = {k: ({kk: vv for kk, vv in v.items() if vv is not None} if isinstance(v, dict) else v) for k, v in data.items()}
+    data["solver"]["optimizer"] = target.pop("optimizer", "lbfgs")
+    data["target"] = target
+    return parse_config(data, "t.toml")
+
+
+def test_config_target_table_builds_a_density_target_problem():
+    from minattention.experiments import build_experiment
+
+    cfg = _config_with_target(density="gaussian", mean=[0.5, 1.0, 0.0, 0.0], covariance=[0.01, 0.01, 1.0, 1.0])
+    built = build_experiment(cfg)
+    assert built.problem.has_target_density and built.problem.goal is None
+    np.testing.assert_allclose(np.asarray(built.problem.target_density.covariance), np.diag([0.01, 0.01, 1.0, 1.0]))
+    assert built.solve_kwargs["solver"].name == "lbfgs"
+    delta = build_experiment(_config_with_target(density="smoothed_delta", mean=[0.5, 1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(np.asarray(delta.problem.target_density.spacing), np.asarray(delta.density.spacing))
+    assert not build_experiment(_config_with_target(density="none", optimizer="gauss_newton")).problem.has_target_density
+
+
+def test_config_target_table_round_trips(tmp_path):
+    from minattention.experiments import config_to_toml, load_config
+
+    cfg = _config_with_target(density="gaussian", mean=[0.5, 1.0, 0.0, 0.0], covariance=[0.01, 0.01, 1.0, 1.0])
+    path = tmp_path / "t.toml"
+    path.write_text(config_to_toml(cfg))
+    assert load_config(path).target == cfg.target
+
+
+@pytest.mark.parametrize("target, match", [
+    (dict(density="gaussian", mean=[0.0] * 4), r"\[target\] density = 'gaussian' needs \[target\] covariance"),
+    (dict(density="gaussian", mean=[0.0] * 3, covariance=[1.0] * 3), r"\[target\] mean = \[0.0, 0.0, 0.0\]: expected 4 entries"),
+    (dict(density="gaussian", mean=[0.0] * 4, covariance=[1.0, -1.0, 1.0, 1.0]), r"\[target\] covariance = .*positive-definite"),
+    (dict(density="smoothed_delta", mean=[0.0] * 4, covariance=[1.0] * 4), r"\[target\] covariance = .*not used by density = 'smoothed_delta'"),
+    (dict(density="gaussian", mean=[0.0] * 4, covariance=[1.0] * 4, optimizer="gauss_newton"),
+     r"cannot be solved with \[solver\] optimizer = 'gauss_newton'.*optimizer = 'lbfgs'"),
+    (dict(density="kde"), r"\[target\] density = 'kde' \(str\): expected one of 'none', 'gaussian', 'smoothed_delta'"),
+])
+def test_config_target_errors(target, match):
+    from minattention.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        _config_with_target(**target)

@@ -89,7 +89,8 @@ class RunResult:
         nominal path (floats) and of the cloud ([N] arrays), for the ``"final"`` or ``"start"`` law."""
         traj = self.final if which == "final" else self.start
         output = self.built.problem.output
-        goal = np.asarray(self.built.problem.goal)
+        goal = self.built.problem.goal
+        goal = np.asarray(self.config.task.goal if goal is None else goal)  # a density target: [task] goal
         e_nom = np.asarray(output(traj.nominal_states[-1])) - goal
         e_cloud = np.asarray(output(traj.cloud_states[:, -1])) - goal
         half = goal.shape[0] // 2

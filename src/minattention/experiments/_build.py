@@ -9,7 +9,7 @@ import numpy as np
 
 from ._schema import ExperimentConfig, SolverConfig
 
-__all__ = ["BuiltExperiment", "build_experiment", "build_solver", "arm_params"]
+__all__ = ["BuiltExperiment", "build_experiment", "build_solver", "build_target", "arm_params"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,21 @@ def build_solver(s: SolverConfig):
     return Descent(step_size=s.epsilon0, rescale=s.rescale, spline_basis=basis, max_halvings=s.max_halvings)
 
 
+def build_target(cfg: ExperimentConfig):
+    """ψ of ``[target]`` (a :class:`~minattention.density.GaussianDensity` or
+    :class:`~minattention.density.SmoothedDelta`), or None for ``density = "none"``."""
+    from ..density import GaussianDensity, SmoothedDelta
+
+    t = cfg.target
+    if t.density == "none":
+        return None
+    if t.density == "gaussian":
+        return GaussianDensity(np.array(t.mean), np.array(t.covariance))
+    lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
+    spacing = (hi - lo) / np.array(cfg.grid.cells, dtype=float) if t.spacing is None else np.array(t.spacing)
+    return SmoothedDelta(np.array(t.mean), spacing, kernel=t.kernel)
+
+
 def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     """Build (system, ρ0, AttentionProblem, initial-law and solve arguments) from a config.
 
@@ -81,8 +96,9 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     density = SmoothedDelta(np.array(cfg.task.x_init), spacing, kernel=cfg.density.kernel,
                             half_width=cfg.density.half_width)
     c = cfg.cost
+    target = build_target(cfg)  # with a [target] density, η matches ψ instead of the goal
     problem = AttentionProblem(
-        system, ts, density, np.array(cfg.task.goal),
+        system, ts, density, None if target is not None else np.array(cfg.task.goal), target_density=target,
         terminal_weight=c.gamma, state_lower=lo, state_upper=hi, grid_cells=tuple(cfg.grid.cells),
         attention_weight=c.attention_weight, state_attention_weight=c.state_attention_weight,
         time_attention_weight=c.time_attention_weight, attention_domain=c.attention_domain,

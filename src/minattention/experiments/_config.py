@@ -23,6 +23,10 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
                    (5e-5), max_iterations (500), max_halvings, rescale, spline_basis ("auto" |
                    "none" = K, v at the grid points | integer), history_size,
                    paper_update, line_search_exit, density_solver
+    [target]       density ("none" = the goal | "gaussian" | "smoothed_delta"), mean [n],
+                   covariance ([[n x n]] | [n] diagonal; gaussian), spacing ([n]; smoothed_delta,
+                   default the grid's), kernel (smoothed_delta): match rho(x, T) to this density
+                   psi, gamma * integral (rho_T - psi)^2 dx (needs optimizer "lbfgs" or "descent")
 
 Every problem is reported as a :class:`~minattention.errors.ConfigError` whose message names the
 file, the key (``[table] key``), the value found and what is accepted.
@@ -53,6 +57,7 @@ from ._schema import (
     GridConfig,
     InitialLawConfig,
     SolverConfig,
+    TargetConfig,
     TaskConfig,
     _Bad,
     _fmt,
@@ -68,6 +73,7 @@ __all__ = [
     "InitialLawConfig",
     "CostConfig",
     "SolverConfig",
+    "TargetConfig",
     "BuiltExperiment",
     "load_config",
     "parse_config",
@@ -188,6 +194,35 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
         arm_params(cfg)
     except Exception as exc:  # InputValueError from ArmParams
         raise ConfigError(f"{src}: [arm] {exc}") from None
+    _check_target(cfg, lo.shape[0])
+
+
+def _check_target(cfg: ExperimentConfig, n: int) -> None:
+    """[target]: the keys its density kind needs, of the state dimension n; a solver that applies."""
+    src, t = cfg.source, cfg.target
+    needs = {"none": (), "gaussian": ("mean", "covariance"), "smoothed_delta": ("mean",)}[t.density]
+    allowed = {"none": (), "gaussian": ("mean", "covariance"), "smoothed_delta": ("mean", "spacing")}[t.density]
+    for key in ("mean", "covariance", "spacing"):
+        value = getattr(t, key)
+        if key in needs and value is None:
+            raise ConfigError(f"{src}: [target] density = {t.density!r} needs [target] {key}")
+        if key not in allowed and value is not None:
+            raise ConfigError(
+                f"{src}: [target] {key} = {_fmt(list(value))}: not used by density = {t.density!r}; "
+                f"accepted with it: {', '.join(allowed) or 'no other key'}"
+            )
+        if value is not None and len(value) != n:
+            raise ConfigError(
+                f"{src}: [target] {key} = {_fmt(list(value))}: expected {n} entries (one per state), got {len(value)}"
+            )
+    if t.spacing is not None and min(t.spacing) <= 0:
+        raise ConfigError(f"{src}: [target] spacing = {list(t.spacing)}: expected numbers > 0")
+    if t.density != "none" and (cfg.solver.method == "paper" or cfg.solver.optimizer == "gauss_newton"):
+        what = "method = 'paper'" if cfg.solver.method == "paper" else "optimizer = 'gauss_newton'"
+        raise ConfigError(
+            f"{src}: [target] density = {t.density!r} cannot be solved with [solver] {what}: the "
+            "density term is not a sum of squares; set [solver] method = 'gradient' and optimizer = 'lbfgs' (or 'descent')"
+        )
 
 
 def load_config(path: str | Path) -> ExperimentConfig:

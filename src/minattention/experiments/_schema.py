@@ -158,6 +158,32 @@ def _spline() -> Callable:
     return check
 
 
+def _any_vector() -> Callable:
+    desc = "a list of numbers (one per state)"
+
+    def check(x):
+        if not isinstance(x, list) or not x or not all(_is_number(e) and math.isfinite(e) for e in x):
+            raise _Bad(desc)
+        return tuple(float(e) for e in x)
+
+    check.desc = desc
+    return check
+
+
+def _any_matrix() -> Callable:
+    """A symmetric positive-definite n×n matrix or its diagonal, for any n (checked against the
+    state dimension later)."""
+    desc = "a symmetric positive-definite matrix (a list of n lists of n numbers) or its diagonal (a list of n numbers > 0)"
+
+    def check(x):
+        if not isinstance(x, list) or not x:
+            raise _Bad(desc)
+        return _matrix(len(x), semi=False)(x)  # its own message names n and the smallest eigenvalue
+
+    check.desc = desc
+    return check
+
+
 def _optional(inner: Callable) -> Callable:
     def check(x):
         return None if x is None else inner(x)
@@ -262,6 +288,21 @@ class SolverConfig:
 
 
 @dataclass(frozen=True)
+class TargetConfig:
+    """``[target]``: a density ψ to match ρ(x, T) to instead of the goal φ_f (η's terminal term
+    becomes γ ∫(ρ_T − ψ)² dx; ``[task] goal`` still drives the initial law). ``density``:
+    ``"none"`` (default: the goal), ``"gaussian"`` (``mean`` [n], ``covariance`` [[n×n]] or its
+    diagonal) or ``"smoothed_delta"`` (centre ``mean`` [n], ``spacing`` [n], default the grid's,
+    ``kernel`` as in ``[density]``)."""
+
+    density: str = "none"
+    mean: tuple | None = None
+    covariance: tuple | None = None
+    spacing: tuple | None = None
+    kernel: str = "cosine"
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole experiment (see the module docstring). ``source`` is the file it came from."""
 
@@ -274,6 +315,7 @@ class ExperimentConfig:
     initial_law: InitialLawConfig
     cost: CostConfig
     solver: SolverConfig
+    target: TargetConfig = TargetConfig()
     source: str = "<dict>"
 
     @property
@@ -322,6 +364,11 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "history_size": _int(1), "paper_update": _choice("printed", "corrected"),
         "line_search_exit": _choice("accepted", "printed"),
         "density_solver": _choice("characteristic", "monte_carlo"),
+    }),
+    "target": (TargetConfig, {
+        "density": _choice("none", "gaussian", "smoothed_delta"), "mean": _optional(_any_vector()),
+        "covariance": _optional(_any_matrix()), "spacing": _optional(_any_vector()),
+        "kernel": _choice("cosine", "peskin4"),
     }),
 }
 _TOP_LEVEL = ("name", "description", *_SCHEMA)
