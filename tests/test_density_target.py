@@ -157,6 +157,16 @@ def test_a_new_target_mean_reuses_the_compiled_objective():
     assert float(terms.terminal) != float(ma.exact_gradient(problem, law)[0].terminal)
 
 
+def test_with_particles_and_replace_keep_the_density_target_consistent():
+    problem, other, law = _problem(64), _problem(64, seed=1), _law()
+    moved = problem.with_particles(other.particles)  # log ρ0 is re-evaluated at the new particles
+    np.testing.assert_allclose(np.asarray(moved.initial_log_density), np.asarray(other.initial_log_density))
+    assert float(ma.attention_terms(moved, law).terminal) == pytest.approx(float(ma.attention_terms(other, law).terminal), rel=1e-12)
+    goal_problem = AttentionProblem(ma.LinearSystem(A, B), TS, RHO0, [0.8, 0.2], output=lambda x: x, num_particles=64, **BOX)
+    switched = goal_problem.replace(goal=None, target_density=PSI, terminal_weight=1.0)
+    assert switched.has_target_density and switched.terminal_matrix is None
+
+
 def test_smoothed_delta_target_and_a_target_without_sq_integral():
     delta = SmoothedDelta([0.8, 0.2], [0.1, 0.1])
     problem = _problem(64, target_density=delta)
