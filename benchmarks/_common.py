@@ -9,16 +9,20 @@ only.
 * timing and output: :func:`timed_call`, :func:`write_json`, :func:`fit_exponent`,
   :data:`RESULTS`;
 * Experiment 1 (:data:`X_INIT`, :data:`GOAL`, from :mod:`minattention.paper`);
-* the references the library is measured against: the two-link arm in plain NumPy, one state
-  at a time (:func:`numpy_dynamics`, :func:`numpy_rollout`, :class:`NumpyArm`), and the arm
-  written with ``jnp.sin``/``jnp.cos`` (:class:`JnpTrigArm`: the implementation before the
-  library's vectorisable trigonometry, on the generic rollout path);
+* the reference the library is measured against: the two-link arm in plain NumPy, one state
+  at a time (:func:`numpy_dynamics`, :func:`numpy_rollout`, :class:`NumpyArm`), and
+  :func:`check_same_dynamics` (e.g. the jnp-trig arm ``minattention.systems.LibmTrigArm``
+  against :class:`minattention.TwoLinkArm`);
 * :func:`describe_solution`: the outcome of a solve as JSON;
 * :class:`Objective`: η, its gradient and the Gauss–Newton normal equations in the solvers'
   variables, from :mod:`minattention.cost` and :mod:`minattention.linearization`;
-* :func:`spline_basis`: the clamped cubic B-spline basis of the solvers' ``spline_basis=b``
-  parametrisation, :func:`project_law` on it, and :func:`check_spline_basis`, which checks it
-  against a solve.
+* :func:`project_law`: a law's projection on a spline basis (the start of a spline solve).
+
+Importing this module turns minattention's persistent compilation cache off
+(``MINATTENTION_CACHE_DIR=off``, unless the variable is already set): the benchmarks report
+compilation apart from run time and cold runs of fresh processes, which a warm on-disk cache
+would turn into cache loads. Import it before ``minattention``; ``machine_info()["compilation_cache"]``
+records the folder in use (None: off). ``MINATTENTION_CACHE_DIR=/path`` measures with a cache.
 """
 
 from __future__ import annotations
@@ -28,11 +32,18 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import time
+import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+
+# before minattention is imported (subprocesses inherit it): see the module docstring
+os.environ.setdefault("MINATTENTION_CACHE_DIR", "off")
+if "minattention" in sys.modules and os.environ["MINATTENTION_CACHE_DIR"].lower() == "off":
+    warnings.warn("benchmarks/_common imported after minattention: the persistent compilation cache may be on",
+                  RuntimeWarning, stacklevel=2)
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -109,6 +120,7 @@ def machine_info() -> dict:
         "x64": bool(jax.config.read("jax_enable_x64")),
         "devices": [str(d) for d in jax.devices()],
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "compilation_cache": getattr(jax.config, "jax_compilation_cache_dir", None) or None,
         "git_commit": git_commit(),
         "loadavg": loadavg(),
         "time": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
@@ -254,54 +266,13 @@ class NumpyArm:
 
 
 # ---------------------------------------------------------------------------------------------
-# the arm before the fast path: jnp.sin / jnp.cos, generic rollout
+# checks
 
 
-class JnpTrigArm:
-    """The two-link arm written straight from the formulas with ``jnp.sin``/``jnp.cos`` (scalar
-    libm calls on XLA's CPU backend) and sin(q1 + q2) evaluated directly: the implementation
-    before the library's vectorisable trigonometry. A plain hashable class (a static argument
-    of the compiled rollout) with only ``state_dim``, ``control_dim`` and ``dynamics``, so
-    :func:`minattention.rollout` takes its generic vmap-of-scan path. Same physics as
-    :class:`minattention.TwoLinkArm` (checked by :func:`check_jnp_trig_arm`)."""
-
-    state_dim = 4
-    control_dim = 2
-
-    def __init__(self, params) -> None:
-        self.params = params
-
-    def __hash__(self) -> int:
-        return hash(("JnpTrigArm", self.params))
-
-    def __eq__(self, other) -> bool:
-        return type(other) is JnpTrigArm and other.params == self.params
-
-    def dynamics(self, x, u, t=0.0):
-        """ẋ [4] (rad/s, rad/s²) for x [4], u [2] (N·m); x and u may also be [4, ...] and
-        [2, ...] arrays of states and controls (componentwise)."""
-        import jax.numpy as jnp
-
-        p = self.params
-        q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
-        h = p.M2 * p.L1 * p.S2
-        c2, s2, s12 = jnp.cos(q2), jnp.sin(q2), jnp.sin(q1 + q2)
-        m11 = p.I1 + p.I2 + 2.0 * h * c2 + p.M2 * p.L1**2
-        m12 = p.I2 + h * c2
-        (b11, b12), (b21, b22) = p.viscosity
-        b1 = (
-            -h * (2.0 * dq1 + dq2) * dq2 * s2 + b11 * dq1 + b12 * dq2
-            + p.gravity * ((p.M1 * p.S1 + p.M2 * p.L1) * jnp.sin(q1) + p.M2 * p.S2 * s12)
-        )
-        b2 = h * dq1**2 * s2 + b22 * dq2 + b21 * dq1 + p.gravity * p.M2 * p.S2 * s12
-        r1, r2 = u[0] - b1, u[1] - b2
-        det = m11 * p.I2 - m12**2
-        return jnp.stack([dq1, dq2, (p.I2 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det])
-
-
-def check_jnp_trig_arm(arm, num: int = 1000, seed: int = 0, atol: float = 1e-12) -> float:
-    """Max |ẋ_JnpTrigArm − ẋ_arm| over ``num`` random states and controls (relative to the size
-    of ẋ); raises AssertionError above ``atol``. ``arm``: a :class:`minattention.TwoLinkArm`."""
+def check_same_dynamics(system, arm, num: int = 1000, seed: int = 0, atol: float = 1e-12) -> float:
+    """Max |ẋ_system − ẋ_arm| / max(1, |ẋ_arm|) over ``num`` random arm states and controls
+    (e.g. the jnp-trig ``minattention.systems.LibmTrigArm`` against
+    :class:`minattention.TwoLinkArm`); raises AssertionError above ``atol``."""
     import jax
     import jax.numpy as jnp
 
@@ -309,32 +280,20 @@ def check_jnp_trig_arm(arm, num: int = 1000, seed: int = 0, atol: float = 1e-12)
     xs = jnp.asarray(np.concatenate([rng.uniform(-3.0, 3.0, (num, 2)), rng.uniform(-20.0, 20.0, (num, 2))], axis=1))
     us = jnp.asarray(rng.uniform(-5.0, 5.0, (num, 2)))
     ref = np.asarray(jax.vmap(arm.dynamics)(xs, us))
-    mine = np.asarray(jax.vmap(JnpTrigArm(arm.params).dynamics)(xs, us))
+    mine = np.asarray(jax.vmap(system.dynamics)(xs, us))
     err = float(np.max(np.abs(mine - ref) / np.maximum(1.0, np.abs(ref))))
-    assert err <= atol, f"JnpTrigArm differs from TwoLinkArm.dynamics by {err:.3e} (> {atol:g})"
+    assert err <= atol, f"{type(system).__name__} differs from {type(arm).__name__}.dynamics by {err:.3e} (> {atol:g})"
     return err
 
 
 # ---------------------------------------------------------------------------------------------
-# the solvers' spline parametrisation
-
-
-def spline_basis(ts: Any, num_basis: int) -> np.ndarray:
-    """Clamped cubic B-spline basis Φ [T+1, b] on the grid ``ts``: the parametrisation of the
-    solvers' ``spline_basis=b`` (K = Φ C_K, v = Φ C_v; knots uniform on [t_0, t_T]). The
-    library's own is not public; :func:`check_spline_basis` checks that this one is the same."""
-    from scipy.interpolate import BSpline
-
-    ts = np.asarray(ts, dtype=float)
-    degree = 3
-    inner = np.linspace(ts[0], ts[-1], num_basis - degree + 1)
-    knots = np.concatenate([[ts[0]] * degree, inner, [ts[-1]] * degree])
-    return BSpline.design_matrix(ts, knots, degree).toarray()
+# the solvers' spline parametrisation (the basis itself: minattention.spline_basis_matrix)
 
 
 def project_law(law, basis: np.ndarray):
-    """The least-squares projection of ``law`` on the span of ``basis`` [T+1, b] (the start of a
-    spline solve): (the projected law, C_K [b, m, n], C_v [b, m])."""
+    """The least-squares projection of ``law`` on the span of ``basis`` [T+1, b]
+    (``minattention.spline_basis_matrix(ts, b)``: the start of a solve with ``spline_basis=b``):
+    (the projected law, C_K [b, m, n], C_v [b, m])."""
     import jax.numpy as jnp
 
     import minattention as ma
@@ -344,22 +303,6 @@ def project_law(law, basis: np.ndarray):
     C_v = pinv @ np.asarray(law.v)
     K = np.einsum("kb,bmn->kmn", basis, C_K)
     return ma.AffineLaw(law.ts, jnp.asarray(K), jnp.asarray(basis @ C_v)), C_K, C_v
-
-
-def check_spline_basis(problem, law, num_basis: int, rtol: float = 1e-10) -> float:
-    """Check :func:`spline_basis` against the library: a Gauss–Newton solve with
-    ``spline_basis=num_basis`` and ``max_iterations=0`` returns the projection of ``law`` on its
-    basis; it must equal :func:`project_law` with ours (relative max difference ≤ ``rtol``).
-    Returns the difference."""
-    import minattention as ma
-
-    sol = ma.solve(problem, law, ma.GaussNewton(spline_basis=num_basis), max_iterations=0)
-    mine, _, _ = project_law(law, spline_basis(problem.ts, num_basis))
-    scale = max(float(np.max(np.abs(np.asarray(sol.law.K)))), float(np.max(np.abs(np.asarray(sol.law.v)))))
-    diff = max(float(np.max(np.abs(np.asarray(sol.law.K) - np.asarray(mine.K)))),
-               float(np.max(np.abs(np.asarray(sol.law.v) - np.asarray(mine.v))))) / scale
-    assert diff <= rtol, f"benchmarks' spline_basis differs from the solver's by {diff:.3e} (relative)"
-    return diff
 
 
 # ---------------------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import _common  # noqa: F401  (first: it turns minattention's persistent compilation cache off)
 import minattention as ma
 from minattention.density import characteristic_density, count_particles
 from minattention.paper import paper_arm_grid, paper_arm_initial_density, time_grid

@@ -28,19 +28,17 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-import minattention as ma
-from _common import (
+from _common import (  # first: it turns minattention's compilation cache off
     GOAL,
     RESULTS,
     X_INIT,
-    check_spline_basis,
     fit_exponent,
     loadavg,
     machine_info,
     project_law,
-    spline_basis,
     write_json,
 )
+import minattention as ma
 EVAL_PARTICLES, EVAL_SEED = 4096, 10_000
 
 
@@ -58,10 +56,8 @@ def main() -> None:
     init = ma.initial_law(arm, X_INIT, GOAL)
     density = ma.paper_arm_initial_density(X_INIT)
     evaluation = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=EVAL_PARTICLES, seed=EVAL_SEED)
-    basis = spline_basis(init.law.ts, 16)  # the solver's default parametrisation (16 B-splines)
+    basis = ma.spline_basis_matrix(init.law.ts, 16)  # the solver's default parametrisation (16 B-splines)
     start_law, _, _ = project_law(init.law, basis)  # the start of the spline solve
-    small = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=sizes[0], seed=0)
-    record["spline_basis_rel_diff_vs_solver"] = check_spline_basis(small, init.law, 16)
 
     rows = []
     for N in sizes:

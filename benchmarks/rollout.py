@@ -9,16 +9,17 @@ against the library's) on 20 particles gives the speed-up ratio, measured in the
 
 "Before" is measured in the same run: the arm written with ``jnp.sin``/``jnp.cos`` (scalar libm
 calls on XLA's CPU backend) on the generic vmap-of-scan rollout, i.e. the implementation before
-the fast path (``_common.JnpTrigArm``, checked against ``TwoLinkArm.dynamics`` to 1e-12); the
-library's arm uses vectorisable trigonometry and a structure-of-arrays rollout.
+the fast path (``minattention.systems.LibmTrigArm``, checked against ``TwoLinkArm.dynamics`` to
+1e-12); the library's arm uses ``minattention.fastmath.sincos`` and the structure-of-arrays
+rollout (``rollout(..., path="components")``, the default for the arm).
 
 A diagnostic section measures what limits the speed: the cost per element of float64 libm
-``sin``/``cos`` and of a plain multiply-add; the cost of one arm dynamics evaluation on [N]
-arrays (4 per particle-step), with the library's trigonometry and with ``jnp.sin``/``cos``; the
-rollout kernel without the Python front end (the public rollout inside our own ``jit``); the
-three paths (jnp trig + generic, fast trig + generic, fast trig + structure-of-arrays); and the
-layout variants of the generic path. (The library's ``sincos`` alone is not public: its cost
-per element is not measured here, only through the arm's dynamics.)
+``sin``/``cos``, of the library's vectorisable ``sincos`` and of a plain multiply-add; the cost
+of one arm dynamics evaluation on [N] arrays (4 per particle-step), with the library's
+trigonometry and with ``jnp.sin``/``cos``; the rollout kernel without the Python front end (the
+public rollout inside our own ``jit``); the three paths (jnp trig + generic, fast trig +
+generic (``path="generic"``), fast trig + structure-of-arrays); and the layout variants of the
+generic path.
 
 Run: ``.venv/bin/python benchmarks/rollout.py [--quick] [--max-n N]``.
 Writes ``benchmarks/results/rollout.json``.
@@ -35,8 +36,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from _common import RESULTS, check_same_dynamics, loadavg, machine_info, numpy_rollout  # first: cache off
 import minattention as ma
-from _common import RESULTS, JnpTrigArm, check_jnp_trig_arm, loadavg, machine_info, numpy_rollout
+from minattention.fastmath import sincos
+from minattention.systems import LibmTrigArm as JnpTrigArm  # the arm before the fast path
 
 T_END, INTERVALS = 0.5, 40
 GAIN = -np.array([[2.0, 0.0, 0.2, 0.0], [0.0, 1.0, 0.0, 0.1]])
@@ -145,22 +148,7 @@ def layout_variants(system, law, x0s):
 
 
 # ---------------------------------------------------------------------------------------------
-# the library's arm on the generic path (the plain Python baseline and the arm before the fast
-# path, JnpTrigArm, are in _common)
-
-
-class GenericPathArm(ma.TwoLinkArm):
-    """The library's arm (fast trigonometry) on the generic vmap-of-scan path: a subclass that
-    overrides ``dynamics`` does not take the structure-of-arrays path."""
-
-    def dynamics(self, x, u, t=0.0):
-        return super().dynamics(x, u, t)
-
-    def __hash__(self):
-        return hash(("GenericPathArm", self.params))
-
-    def __eq__(self, other):
-        return type(other) is GenericPathArm and other.params == self.params
+# diagnostics (the plain Python baseline is _common.numpy_rollout)
 
 
 def elementwise_costs(arm, n: int = 2_000_000) -> dict:
@@ -180,6 +168,7 @@ def elementwise_costs(arm, n: int = 2_000_000) -> dict:
         "multiply_add": lambda x: x * 1.0001 + 0.5,
         "xla_sin": jnp.sin,
         "xla_cos": jnp.cos,
+        "fastmath_sincos (both)": lambda x: sum(sincos(x)),
         "arm_dynamics (one evaluation, library trigonometry)": lambda x: tuple(arm.dynamics(state, control)),
         "arm_dynamics (one evaluation, jnp trigonometry)": lambda x: tuple(before.dynamics(state, control)),
     }
@@ -194,9 +183,11 @@ def elementwise_costs(arm, n: int = 2_000_000) -> dict:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         out[name] = {"wall_ns": 1e9 * float(np.median(wall)) / n, "cpu_ns": 1e9 * float(np.median(cpu)) / n}
-    ref = np.asarray(jax.jit(before.dynamics)(state, control))
-    out["arm_dynamics_max_abs_diff_library_vs_jnp_trig"] = float(np.max(np.abs(
-        np.asarray(jax.jit(arm.dynamics)(state, control)) - ref)))
+    s, c = jax.jit(sincos)(x)
+    xn = np.asarray(x)
+    out["fastmath_sincos_max_ulp_error_vs_numpy"] = float(max(
+        np.max(np.abs(np.asarray(s) - np.sin(xn)) / np.spacing(np.abs(np.sin(xn)))),
+        np.max(np.abs(np.asarray(c) - np.cos(xn)) / np.spacing(np.abs(np.cos(xn))))))
     return out
 
 
@@ -259,7 +250,7 @@ def main() -> None:
 
     # --- the library, and the implementation before the fast path (JnpTrigArm), same run
     before_arm = JnpTrigArm(arm.params)
-    record["jnp_trig_arm_max_rel_diff_vs_library"] = check_jnp_trig_arm(arm, atol=1e-12)
+    record["jnp_trig_arm_max_rel_diff_vs_library"] = check_same_dynamics(before_arm, arm, atol=1e-12)
     print(f"{'N':>8} {'log-density':>11} {'compile s':>10} {'run s':>9} {'steps/s':>10} "
           f"{'per cpu-s':>10} {'x python':>9} {'before':>10} {'x before':>9}")
     for n in sizes:
@@ -300,12 +291,12 @@ def main() -> None:
         jnp.max(jnp.abs(ref.log_density_change - new.log_density_change))
     )
     diag["paths"] = []
-    paths = (("jnp trig, generic vmap-of-scan (before)", before_arm),
-             ("fast trig, generic vmap-of-scan", GenericPathArm(arm.params)),
-             ("fast trig, structure-of-arrays (library)", arm))
+    paths = (("jnp trig, generic vmap-of-scan (before)", before_arm, "auto"),
+             ("fast trig, generic vmap-of-scan", arm, "generic"),
+             ("fast trig, structure-of-arrays (library)", arm, "auto"))
     for with_ld in (False, True):
-        for label, system in paths:
-            stats = timed(lambda: ma.rollout(system, law, x0s, with_log_density=with_ld), reps_for)
+        for label, system, path in paths:
+            stats = timed(lambda: ma.rollout(system, law, x0s, with_log_density=with_ld, path=path), reps_for)
             e = {"path": label, "N": n_diag, "with_log_density": with_ld, **stats, **throughput(n_diag, stats)}
             diag["paths"].append(e)
             print(f"  {label:42s} N={n_diag} log-density={with_ld}: {e['particle_steps_per_s']:.3g} "

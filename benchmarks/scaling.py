@@ -53,11 +53,9 @@ from _common import (
     RESULTS,
     X_INIT,
     Objective,
-    check_spline_basis,
     fit_exponent,
     loadavg,
     machine_info,
-    spline_basis,
     timed_call,
     write_json,
 )
@@ -122,7 +120,7 @@ def _setup(point: dict):
     law = ma.AffineLaw(jnp.asarray(ts), jnp.asarray(data["K"]), jnp.asarray(data["v"]))
     problem = ma.AttentionProblem(ma.TwoLinkArm(), law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
                                   num_particles=point["N"], seed=0)
-    basis = None if point.get("basis") in (None, "grid") else spline_basis(law.ts, int(point["basis"]))
+    basis = None if point.get("basis") in (None, "grid") else ma.spline_basis_matrix(law.ts, int(point["basis"]))
     obj = Objective(problem, basis)
     return ma, problem, law, obj, obj.pack(law.K, law.v)
 
@@ -174,8 +172,6 @@ def worker_profile(point: dict) -> dict:
     system, ts, sub = problem.system, problem.ts, problem.substeps
     basis = obj.basis
     out: dict = {"point": point}
-    if point.get("basis") not in (None, "grid"):  # the benchmark's spline basis is the solver's
-        out["spline_basis_rel_diff_vs_solver"] = check_spline_basis(problem, law, int(point["basis"]))
 
     # the public rollout inside our own jit: the compiled rollout without its Python front end
     rollout = jax.jit(lambda K, v, x0s: ma.rollout(system, ma.AffineLaw(ts, K, v), x0s, substeps=sub).states)

@@ -1,4 +1,4 @@
-"""Measure the open choices of NOTES.md on Experiment 1 and write benchmarks/results/variants.json.
+"""Measure the open choices (docs/paper-errata-and-choices.md#open-choices) on Experiment 1 and write benchmarks/results/variants.json.
 
 1. Algorithm 1 as printed vs the corrected sign (and Monte Carlo vs characteristic ρ): does η fall?
    The cosine between the printed step and the negative exact gradient.
@@ -19,8 +19,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from _common import GOAL, RESULTS, X_INIT, describe_solution, loadavg, machine_info, write_json  # first: cache off
 import minattention as ma
-from _common import GOAL, RESULTS, X_INIT, describe_solution, loadavg, machine_info, write_json
 
 
 def hand_errors(arm, law, problem):
