@@ -42,10 +42,16 @@ KNOWN = {
 }
 
 
+#: scripts that are not benchmarks of this checkout alone: name -> why run_all leaves them out
+MANUAL = {"before_after": "compares two commits: needs --before REV (run it by hand)"}
+
+
 def discover() -> list[str]:
-    """Benchmarks: the known ones first (in order), then any other ``benchmarks/*.py``."""
+    """Benchmarks: the known ones first (in order), then any other ``benchmarks/*.py`` (not
+    ``run_all``, not ``_*`` helper modules, not the :data:`MANUAL` scripts)."""
     names = [n for n in KNOWN if (HERE / f"{n}.py").exists()]
-    names += sorted(p.stem for p in HERE.glob("*.py") if p.stem not in KNOWN and p.stem != "run_all" and not p.stem.startswith("_"))
+    names += sorted(p.stem for p in HERE.glob("*.py")
+                    if p.stem not in KNOWN and p.stem not in MANUAL and p.stem != "run_all" and not p.stem.startswith("_"))
     return names
 
 
