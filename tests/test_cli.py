@@ -80,17 +80,19 @@ def test_result_json_schema(run1):
     assert isinstance(r["iterations"], int) and r["iterations"] >= 1
     eta = np.array(r["cost_history"])
     assert eta.shape == (r["iterations"] + 1,) and np.all(np.diff(eta) < 0)
-    for when in ("initial", "final"):
+    assert set(r["cost_terms"]) == {"initial_law", "start", "final"}
+    for when in ("initial_law", "start", "final"):
         t = r["cost_terms"][when]
         assert set(t) == {"total", "terminal", "state_attention", "time_attention"}
         assert t["total"] == pytest.approx(t["terminal"] + t["state_attention"] + t["time_attention"], rel=1e-12)
-    assert r["cost_terms"]["initial"]["total"] == eta[0] and r["cost_terms"]["final"]["total"] == eta[-1]
+    assert r["cost_terms"]["start"]["total"] == eta[0] and r["cost_terms"]["final"]["total"] == eta[-1]
     for key in ("terminal_error_position_m", "terminal_error_velocity_mps"):
         e = r[key]
         assert {"nominal", "particle_mean", "initial_law_nominal", "initial_law_particle_mean"} <= set(e)
         assert all(isinstance(v, float) and v >= 0 for v in e.values())
     ff = r["feedforward_feedback"]
-    assert len(ff["t_s"]) == len(ff["v_norm"]) == len(ff["Kx_norm"]) == 41
+    assert len(ff["t_s"]) == len(ff["v_norm"]) == len(ff["Kx_norm"]) == 40  # applied samples k < T only
+    assert max(ff["t_s"]) < 0.5
     assert ff["crossing_time_s"] is None or 0.0 <= ff["crossing_time_s"] <= 0.5
     assert set(r["runtime_s"]) == {"initial_law", "solve", "rollouts", "figures"} and min(r["runtime_s"].values()) > 0
     assert r["particles"] == 16 and r["seed"] == 3
@@ -280,7 +282,9 @@ def test_feedforward_feedback_and_claims_on_known_numbers():
     ff = feedforward_feedback(t, K, v, x)
     assert ff["crossing_time_s"] == pytest.approx(0.5)
     assert ff["first_quarter"] == {"mean_v_norm": 3.5, "mean_Kx_norm": 0.5}
-    assert ff["last_quarter"] == {"mean_v_norm": 0.5, "mean_Kx_norm": 3.5}
+    # the last quarter holds the applied sample t = 0.75 only: t = T = 1 is never applied
+    assert ff["last_quarter"] == {"mean_v_norm": 1.0, "mean_Kx_norm": 3.0}
+    assert len(ff["t_s"]) == len(ff["v_norm"]) == 4
     result = {"terminal_error_position_m": {"nominal": 0.002, "particle_mean": 0.003, "initial_law_nominal": 0.05},
               "cost_history": [3.0, 2.0, 2.0], "feedforward_feedback": ff}
     c = measure_claims(result)
@@ -291,3 +295,28 @@ def test_feedforward_feedback_and_claims_on_known_numbers():
     f = c["feedforward_to_feedback"]
     assert f["feedforward_dominates_first_quarter"] and f["feedback_dominates_last_quarter"]
     assert f["feedforward_fades"] and f["feedback_grows"] and f["crossing_time_s"] == pytest.approx(0.5)
+    assert f["crossings_s"] == [pytest.approx(0.5)]
+
+
+def test_claims_leave_out_the_never_applied_grid_point_t_T():
+    """K and v at t = T do not change a single claim number (u has T samples)."""
+    t = np.linspace(0, 0.5, 41)
+    rng = np.random.default_rng(0)
+    K, v, x = rng.normal(size=(41, 2, 4)), rng.normal(size=(41, 2)), rng.normal(size=(41, 4))
+    K2, v2 = K.copy(), v.copy()
+    K2[-1] *= 1e3
+    v2[-1] = 1e6
+    a, b = feedforward_feedback(t, K, v, x), feedforward_feedback(t, K2, v2, x)
+    for key in ("first_quarter", "last_quarter", "crossings", "crossing_time_s"):
+        assert a[key] == b[key], key
+    np.testing.assert_array_equal(a["t_s"], t[:40])
+
+
+def test_every_crossing_is_reported():
+    t = np.linspace(0, 1, 6)
+    K = np.zeros((6, 1, 1))
+    K[:, 0, 0] = [0.0, 3.0, 0.0, 3.0, 0.0, 9.0]
+    v = np.ones((6, 1))
+    ff = feedforward_feedback(t, K, v, np.ones((6, 1)))
+    assert [c["overtakes"] for c in ff["crossings"]] == ["feedback", "feedforward", "feedback", "feedforward"]
+    assert ff["crossing_time_s"] == ff["crossings"][0]["t_s"]

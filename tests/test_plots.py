@@ -67,7 +67,7 @@ def drawn(tmp_path_factory):
 def test_every_figure_is_written_as_png_and_pdf(drawn):
     out, paths, _ = drawn
     names = {p.name for p in paths}
-    for stem in ("fig1", "fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
+    for stem in ("fig4", "fig2", "fig3", "fig5_feedforward_feedback"):
         assert {f"{stem}.png", f"{stem}.pdf"} <= names
         assert (out / f"{stem}.pdf").read_bytes()[:5] == b"%PDF-"
         with Image.open(out / f"{stem}.png") as im:
@@ -76,7 +76,7 @@ def test_every_figure_is_written_as_png_and_pdf(drawn):
     assert not list(out.glob("*.part*")), "no temporary files are left behind"
 
 
-@pytest.mark.parametrize("stem", ["fig1", "fig2", "fig5_feedforward_feedback"])
+@pytest.mark.parametrize("stem", ["fig4", "fig2", "fig5_feedforward_feedback"])
 def test_initial_is_red_and_converged_is_blue(drawn, stem):
     out, _, _ = drawn
     assert colour_pixels(out / f"{stem}.png", RED) > 200
@@ -89,11 +89,49 @@ def test_fig3_draws_the_cost_in_blue_only(drawn):
     assert colour_pixels(out / "fig3.png", RED) == 0
 
 
-def test_fig4_is_experiment_2s_fig1(drawn):
-    out, _, _ = drawn
-    a = np.asarray(Image.open(out / "fig1.png"))
-    b = np.asarray(Image.open(out / "fig4.png"))
-    assert a.shape == b.shape and np.array_equal(a, b)
+def test_fig3_marks_the_tv_lqr_law_apart_and_colours_the_terms(tmp_path):
+    """Iteration 0 is the projected start law (blue); the TV-LQR law, the red initial law of
+    fig1/fig2, is a red marker; the three terms have three colours."""
+    result, law, cfg = synthetic_run()
+    result["cost_terms"] = {"initial_law": {"total": 2.5}, "start": {"total": 3.0}, "final": {"total": 1.5}}
+    (path,) = plots.fig3(result, tmp_path, formats=("png",))
+    assert colour_pixels(path, RED) > 20
+    for colour in plots.TERM_COLOURS:
+        rgb = np.array([int(colour[i:i + 2], 16) for i in (1, 3, 5)])
+        assert colour_pixels(path, rgb, tol=20) > 20, colour
+
+
+def test_experiment_2_writes_fig4_in_place_of_fig1_and_no_figure_twice(drawn):
+    out, paths, _ = drawn
+    names = {p.name for p in paths}
+    assert "fig4.png" in names and "fig1.png" not in names
+    pngs = [p.read_bytes() for p in paths if p.suffix == ".png"]
+    assert len(set(pngs)) == len(pngs), "two figures of one run are identical"
+
+
+@pytest.mark.parametrize("draw", [plots.fig2, plots.fig_feedforward_feedback])
+def test_gains_and_feedforward_at_t_T_are_not_drawn(tmp_path, draw):
+    """K and v at the grid point t = T are never applied (u has T samples): changing them
+    leaves the figure unchanged, pixel for pixel."""
+    result, law, cfg = synthetic_run()
+    (a,) = draw(law, result, tmp_path, stem="a", formats=("png",))
+    changed = dict(law, K=law["K"].copy(), v=law["v"].copy(), K0=law["K0"].copy(), v0=law["v0"].copy())
+    for key in ("K", "K0"):
+        changed[key][-1] *= 1e3
+    for key in ("v", "v0"):
+        changed[key][-1] = 1e6
+    (b,) = draw(changed, result, tmp_path, stem="b", formats=("png",))
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_every_crossing_is_marked(tmp_path):
+    result, law, cfg = synthetic_run()
+    result["feedforward_feedback"] = {"crossing_time_s": 0.2, "crossings": [
+        {"t_s": 0.2, "overtakes": "feedback"}, {"t_s": 0.4, "overtakes": "feedforward"}]}
+    (one,) = plots.fig_feedforward_feedback(law, dict(result, feedforward_feedback={"crossing_time_s": 0.2}),
+                                            tmp_path, stem="one", formats=("png",))
+    (two,) = plots.fig_feedforward_feedback(law, result, tmp_path, stem="two", formats=("png",))
+    assert colour_pixels(two, BLUE, tol=60) > colour_pixels(one, BLUE, tol=60)
 
 
 def test_fig4_only_for_experiment_2(tmp_path):
@@ -131,5 +169,5 @@ def test_redraw_from_saved_files_gives_the_same_pngs(drawn, tmp_path):
     assert set(read_law(tmp_path / "law.npz")) == set(law)
     assert read_json(tmp_path / "result.json")["experiment"] == "experiment2"
     plots.redraw(tmp_path, gif=False, formats=("png",))
-    for stem in ("fig1", "fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
+    for stem in ("fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
         assert (tmp_path / f"{stem}.png").read_bytes() == (out / f"{stem}.png").read_bytes(), stem

@@ -6,10 +6,15 @@
     minattention solve CONFIG.toml --out DIR [run options]
     minattention plot DIR
     minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
+    minattention config --template [--experiment N]
 
-Run options: ``--method paper|gradient``, ``--particles N``, ``--seed S``,
-``--checkpoint-every K`` (0 turns checkpointing off; default 10), ``--resume``, ``--quiet``,
-``--debug``.
+Run options: ``--method gradient|paper``, ``--optimizer gauss_newton|lbfgs|descent``,
+``--particles N``, ``--seed S``, ``--max-iterations M``, ``--tolerance EPS``,
+``--checkpoint-every K`` (0 turns checkpointing off; default 10), ``--resume``, ``--no-figures``,
+``--no-gif``, ``--quiet``, ``--debug``.
+
+Progress goes to stderr: a line per phase (initial law with its iLQR iterations, solve), one
+line per solver iteration, and the figures as a bar on a terminal (plain lines in a log).
 
 A run writes into DIR: ``config.json`` (the resolved configuration), ``checkpoint.npz`` (while
 solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` (+ ``fig4`` for Experiment 2,
@@ -60,8 +65,11 @@ class _Parser(argparse.ArgumentParser):
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
     p.add_argument("--method", choices=("gradient", "paper"), default=None,
-                   help="solver: 'gradient' (exact gradient, L-BFGS) or 'paper' (Algorithm 1 as "
-                        "printed); default: the configuration's")
+                   help="'gradient': minimise eta on its exact gradient with --optimizer; 'paper': the "
+                        "paper's Algorithm 1 (default: the configuration's, 'gradient')")
+    p.add_argument("--optimizer", choices=("gauss_newton", "lbfgs", "descent"), default=None,
+                   help="with --method gradient: 'gauss_newton' (Levenberg-Marquardt on eta as a sum of "
+                        "squares), 'lbfgs' or 'descent' (default: the configuration's, 'gauss_newton')")
     p.add_argument("--particles", type=int, default=None, metavar="N",
                    help="Monte Carlo particles (default: the configuration's, 256 for the paper)")
     p.add_argument("--seed", type=int, default=None, metavar="S", help="seed of the particle draw")
@@ -70,13 +78,14 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                         "SIGINT/SIGTERM (0: no checkpoint; default 10)")
     p.add_argument("--resume", action="store_true",
                    help="continue from DIR/checkpoint.npz (same configuration and options)")
-    p.add_argument("--quiet", action="store_true", help="no per-iteration progress; one summary line")
+    p.add_argument("--max-iterations", type=int, default=None, metavar="M",
+                   help="iteration cap of the solve (default: the configuration's, 500)")
+    p.add_argument("--tolerance", type=float, default=None, metavar="EPS",
+                   help="stop when |d eta|/eta <= EPS (default: the configuration's epsilon_tol, 5e-5)")
+    p.add_argument("--no-figures", action="store_true", help="write result.json and law.npz only (no figures)")
+    p.add_argument("--no-gif", action="store_true", help="draw the figures but not the animation arm.gif")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr; one summary line on stdout")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    # Test/tuning options, not part of the documented interface.
-    p.add_argument("--max-iterations", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--tolerance", type=float, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--no-figures", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--no-gif", action="store_true", help=argparse.SUPPRESS)
     # Test hook: after accepted iteration K, write DIR/.paused and wait until DIR/.continue exists
     # (tests synchronise with the process through these files instead of racing its clock).
     p.add_argument("--pause-after", type=int, default=None, help=argparse.SUPPRESS)
@@ -101,8 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("solve", help="run an experiment described by a TOML configuration",
-                       description="Run an experiment from a TOML configuration (the format of "
-                                   "minattention/experiments/experiment1.toml).")
+                       description="Run an experiment from a TOML configuration; "
+                                   "'minattention config --template > my.toml' writes one to start from.")
     p.add_argument("config", metavar="CONFIG.toml", help="experiment configuration file")
     _add_run_options(p)
     p.set_defaults(func=_cmd_solve)
@@ -128,6 +137,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="one line per case only")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("config", help="print a commented configuration file to start from",
+                       description="Print a complete, commented experiment configuration (TOML) on stdout: "
+                                   "every key with its value, meaning and accepted values. Save it, edit it, "
+                                   "run it with 'minattention solve FILE.toml --out DIR'.")
+    p.add_argument("--template", action="store_true", required=True,
+                   help="print the template (the only action of this command)")
+    p.add_argument("--experiment", choices=("1", "2"), default="1",
+                   help="start from the paper's Experiment 1 (default) or 2")
+    p.set_defaults(func=_cmd_config)
     return parser
 
 
@@ -181,7 +200,7 @@ class RunOptions:
 
 
 def _overrides(args) -> dict[str, Any]:
-    return dict(method=args.method, particles=args.particles, seed=args.seed,
+    return dict(method=args.method, optimizer=args.optimizer, particles=args.particles, seed=args.seed,
                 max_iterations=args.max_iterations, tolerance=args.tolerance)
 
 
@@ -208,19 +227,20 @@ def run_config(cfg, opts: RunOptions) -> dict:
 
     Raises :class:`RunFailed` (after writing every file) when the solve did not converge.
     """
+    from ._progress import Reporter
     from .results import format_claims
     from .run import run_experiment
 
     name = cfg.name
+    rep = Reporter(sys.stderr, quiet=opts.quiet)
 
     def progress(record):
-        if not opts.quiet:
-            print(f"[{name}] {record.line()}", file=sys.stderr, flush=True)
+        rep.line(f"[{name}] {record.line()}")
         if opts.pause_after is not None and record.accepted and record.iteration == opts.pause_after:
             _pause(opts.out)
 
     run = run_experiment(
-        cfg, opts.out, progress=progress, log=lambda line: _info(line, opts.quiet),
+        cfg, opts.out, progress=progress, log=rep.line, reporter=rep,
         checkpoint_every=opts.checkpoint_every, resume=opts.resume, figures=opts.figures, gif=opts.gif,
     )
     result = run.to_json()
@@ -302,6 +322,15 @@ def _cmd_sweep(args) -> int:
     summary = run_sweep(args.goals, out, seed=args.seed, particles=args.particles,
                         max_iterations=args.max_iterations, method=args.method, quiet=args.quiet)
     print(summary["markdown"], flush=True)
+    return EXIT_OK
+
+
+def _cmd_config(args) -> int:
+    from .experiments import experiment_config
+    from .experiments._reference import config_template
+
+    sys.stdout.write(config_template(experiment_config(int(args.experiment))))
+    sys.stdout.flush()
     return EXIT_OK
 
 

@@ -7,11 +7,22 @@ Colours follow the captions: initial law **red**, converged law **blue**; the in
   converged law, with the start (circle) and the inverse-kinematics goal of the elbow used (box);
   (b) arm pose snapshots along the converged motion, start and goal hand positions marked.
 * ``fig2`` — (a) u1(t), (b) u2(t), (c) ‖K(t)‖ (Frobenius), (d) ‖v(t)‖.
-* ``fig3`` — η against the iteration (log scale; the terms of η thin).
-* ``fig4`` — Experiment 2's fig1 (drawn for a run named ``experiment2``).
+* ``fig3`` — (a) η against the iteration (iteration 0: the TV-LQR law projected on the
+  solver's basis; the TV-LQR law itself is marked apart), (b) the three terms of η.
+* ``fig4`` — the paper's Figure 4: Experiment 2's joint paths and arm poses (the panels of
+  ``fig1``). A run named ``experiment2`` writes ``fig4`` *instead of* ``fig1``, so no figure is
+  written twice; its ``fig2``, ``fig3`` and ``fig5`` are the counterparts the paper describes in
+  words ("similar characteristics to those for Experiment 1").
 * ``fig5_feedforward_feedback`` — ‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path (the claim of
-  Section IV that feedforward dominates early and feedback late).
+  Section IV that feedforward dominates early and feedback late), every crossing marked.
 * ``arm.gif`` — the converged motion with the particle cloud's hands (~T+1 frames).
+
+"Initial law" is the TV-LQR law (K0, v0) everywhere. The solver starts from its projection on
+the spline basis; only ``fig3`` shows that law, and names it.
+
+u_k = K_k x_k + v_k is held over [t_k, t_{k+1}) (sampled-data law, T samples): u, K, v and the
+feedforward/feedback terms are drawn as held steps over the T applied samples. K and v at the
+grid point t = T are never applied and are not drawn.
 
 Only matplotlib's object API (``Figure`` + Agg canvas) is used: no pyplot state, no display.
 """
@@ -19,6 +30,7 @@ Only matplotlib's object API (``Figure`` + Agg canvas) is used: no pyplot state,
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -26,10 +38,12 @@ from matplotlib.figure import Figure
 
 from .results import CONFIG_FILE, LAW_FILE, RESULT_FILE, read_json, read_law
 
-__all__ = ["draw_all", "redraw", "fig1", "fig2", "fig3", "fig_feedforward_feedback", "animate", "FIGURES"]
+__all__ = ["draw_all", "figure_steps", "redraw", "fig1", "fig2", "fig3", "fig_feedforward_feedback", "animate", "FIGURES"]
 
 RED = "#d62728"
 BLUE = "#1f77b4"
+#: Colours of the three terms of η in fig3(b) (terminal, state attention, time attention).
+TERM_COLOURS = ("#2ca02c", "#9467bd", "#ff7f0e")
 FIGURES = ("fig1", "fig2", "fig3", "fig5_feedforward_feedback")
 
 
@@ -66,6 +80,20 @@ def _joints(states: np.ndarray, L1: float, L2: float) -> tuple[np.ndarray, np.nd
     return elbow, hand
 
 
+def _held(ax, t: np.ndarray, values: np.ndarray, *args, log: bool = False, **kwargs):
+    """Draw samples ``values[k]`` (k < T) held over [t_k, t_{k+1}): a step ending at t_T.
+
+    ``values`` may hold T or T+1 samples; a (T+1)-th (the never-applied grid point t_T) is
+    ignored. ``log``: non-positive values are left out (a log axis cannot show them).
+    """
+    T = len(t) - 1
+    y = np.asarray(values, float)[:T]
+    y = np.append(y, y[-1:])
+    if log:
+        y = np.where(y > 1e-9, y, np.nan)
+    return ax.step(t, y, *args, where="post", **kwargs)
+
+
 def _title(result: dict) -> str:
     name = result.get("experiment", "")
     if name.startswith("experiment") and name[len("experiment"):].isdigit():
@@ -83,7 +111,7 @@ def fig1(law: dict, result: dict, cfg: dict, out_dir: Path, stem: str = "fig1",
     fig = _new_figure(10.0, 4.6)
     ax, bx = fig.subplots(1, 2)
 
-    ax.plot(x0[:, 0], x0[:, 1], "-", color=RED, lw=2, label="initial law")
+    ax.plot(x0[:, 0], x0[:, 1], "-", color=RED, lw=2, label="initial law (TV-LQR)")
     ax.plot(x[:, 0], x[:, 1], "-", color=BLUE, lw=2, label="converged law")
     ax.plot(x0[:, 0], x0[:, 1], ".", color=RED, ms=4)
     ax.plot(x[:, 0], x[:, 1], ".", color=BLUE, ms=4)
@@ -109,7 +137,7 @@ def fig1(law: dict, result: dict, cfg: dict, out_dir: Path, stem: str = "fig1",
             label = f"arm poses{step} (light: early, dark: late)"
         bx.plot([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]], "-o", color=c, lw=2, ms=3, label=label)
     _, hand0 = _joints(x0, L1, L2)
-    bx.plot(hand0[:, 0], hand0[:, 1], "--", color=RED, lw=1.2, label="hand, initial law")
+    bx.plot(hand0[:, 0], hand0[:, 1], "--", color=RED, lw=1.2, label="hand, initial law (TV-LQR)")
     bx.plot(hand[:, 0], hand[:, 1], "-", color=BLUE, lw=1.2, label="hand, converged law")
     _, hand_start = _joints(x_init, L1, L2)
     bx.plot(hand_start[0], hand_start[1], "o", mfc="none", mec="k", ms=11, mew=1.8, label="initial hand position")
@@ -134,19 +162,19 @@ def fig2(law: dict, result: dict, out_dir: Path, stem: str = "fig2", formats: tu
     fig = _new_figure(9.0, 6.4)
     axes = fig.subplots(2, 2, sharex=True).ravel()
     for i, ax in enumerate(axes[:2]):
-        ax.step(t[:-1], law["u0"][:, i], where="post", color=RED, lw=1.6, label="initial")
-        ax.step(t[:-1], law["u"][:, i], where="post", color=BLUE, lw=1.6, label="converged")
+        _held(ax, t, law["u0"][:, i], color=RED, lw=1.6, label="initial (TV-LQR)")
+        _held(ax, t, law["u"][:, i], color=BLUE, lw=1.6, label="converged")
         ax.set_ylabel(f"$u_{i + 1}$ (N·m)")
         ax.set_title(f"({'ab'[i]}) $u_{i + 1}(t)$ on the nominal path")
     ax = axes[2]
-    ax.plot(t, np.linalg.norm(law["K0"], axis=(1, 2)), "-", color=RED, lw=1.6, label="initial")
-    ax.plot(t, np.linalg.norm(law["K"], axis=(1, 2)), "-", color=BLUE, lw=1.6, label="converged")
+    _held(ax, t, np.linalg.norm(law["K0"], axis=(1, 2)), color=RED, lw=1.6, log=True, label="initial (TV-LQR)")
+    _held(ax, t, np.linalg.norm(law["K"], axis=(1, 2)), color=BLUE, lw=1.6, log=True, label="converged")
     ax.set_yscale("log")
     ax.set_ylabel("$\\|K(t)\\|_F$ (N·m/rad, N·m·s/rad)")
     ax.set_title("(c) $\\|K(t)\\|$")
     ax = axes[3]
-    ax.plot(t, np.linalg.norm(law["v0"], axis=1), "-", color=RED, lw=1.6, label="initial")
-    ax.plot(t, np.linalg.norm(law["v"], axis=1), "-", color=BLUE, lw=1.6, label="converged")
+    _held(ax, t, np.linalg.norm(law["v0"], axis=1), color=RED, lw=1.6, log=True, label="initial (TV-LQR)")
+    _held(ax, t, np.linalg.norm(law["v"], axis=1), color=BLUE, lw=1.6, log=True, label="converged")
     ax.set_yscale("log")
     ax.set_ylabel("$\\|v(t)\\|$ (N·m)")
     ax.set_title("(d) $\\|v(t)\\|$")
@@ -155,49 +183,68 @@ def fig2(law: dict, result: dict, out_dir: Path, stem: str = "fig2", formats: tu
         ax.legend(fontsize=8, loc="best")
     for ax in axes[2:]:
         ax.set_xlabel("t (s)")
-    fig.suptitle(f"{_title(result)}: control, feedback gain and feedforward")
+    fig.suptitle(f"{_title(result)}: control, feedback gain and feedforward\n"
+                 f"(each sample held over [t_k, t_k+1); K and v at t = T are never applied)", fontsize=11)
     return _save(fig, out_dir, stem, formats)
 
 
 def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ...] = _FORMATS) -> list[Path]:
-    """(a) η against the iteration number (log scale when it spans > 20×); (b) its terms (log)."""
+    """(a) η against the iteration number (log scale when it spans > 20×); (b) its terms (log).
+
+    Iteration 0 is the law the solver starts from: the TV-LQR law projected on the solver's
+    basis (``cost_terms.start``). The TV-LQR law itself (``cost_terms.initial_law``, the red
+    law of fig1/fig2) is marked apart in red when its η differs.
+    """
     eta = np.asarray(result["cost_history"], float)
     it = np.arange(eta.size)
-    fig = _new_figure(10.0, 4.0)
+    fig = _new_figure(10.0, 4.2)
     ax, bx = fig.subplots(1, 2)
-    ax.plot(it, eta, "-o", color=BLUE, ms=3, lw=2)
-    if np.all(eta > 0) and eta.max() > 20 * eta.min():
+    ax.plot(it, eta, "-o", color=BLUE, ms=3, lw=2, label="η; iteration 0: TV-LQR projected on the solver's basis")
+    terms = result.get("cost_terms", {})
+    given = (terms.get("initial_law") or {}).get("total")
+    if given is not None and eta.size and not np.isclose(given, eta[0], rtol=1e-9):
+        ax.plot([0], [given], "*", color=RED, ms=12, ls="none", label=f"initial law (TV-LQR): η {given:.5g}")
+    if np.all(eta > 0) and max(eta.max(), given or 0) > 20 * eta.min():
         ax.set_yscale("log")  # η falls by orders of magnitude: show the late iterations too
     ax.set_xlabel("iteration")
     ax.set_ylabel("attention cost η")
     ax.set_title(f"(a) η: {eta[0]:.5g} → {eta[-1]:.5g}")
     ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
     hist = result.get("cost_terms_history", {})
     styles = {"terminal": ("--", "terminal γ∫‖φ−φ_f‖²ρ"), "state_attention": (":", "state attention ∫∫‖∂u/∂x‖²ρ"),
               "time_attention": ("-.", "time attention ∫∫‖∂u/∂t‖²ρ")}
-    for key, (ls, label) in styles.items():
+    for (key, (ls, label)), colour in zip(styles.items(), TERM_COLOURS):
         vals = np.asarray(hist.get(key, []), float)
         if vals.size == eta.size and np.all(vals > 0):
-            bx.semilogy(it, vals, ls, color=BLUE, lw=1.5, label=label)
+            bx.semilogy(it, vals, ls, color=colour, lw=1.8, label=label)
     bx.set_xlabel("iteration")
     bx.set_ylabel("term of η")
     bx.set_title("(b) the terms of η")
     bx.grid(alpha=0.3, which="both")
-    bx.legend(fontsize=8)
-    fig.suptitle(f"{_title(result)}: attention cost against iteration (method {result.get('method', '')}, "
+    bx.legend(fontsize=8, loc="upper right")
+    solver = (result.get("solver") or {}).get("solver", result.get("method", ""))
+    fig.suptitle(f"{_title(result)}: attention cost against iteration (solver {solver}, "
                  f"{result.get('particles', '?')} particles)")
     return _save(fig, out_dir, stem, formats)
 
 
 def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str = "fig5_feedforward_feedback",
                              formats: tuple[str, ...] = _FORMATS) -> list[Path]:
-    """‖v‖ against ‖Kx‖ on the nominal path (a), and about the goal state x_f (b); initial red, converged blue."""
+    """‖v‖ against ‖Kx‖ on the nominal path (a), and about the goal state x_f (b); initial red, converged blue.
+
+    Both terms are drawn as held steps over the T applied samples (k < T); every crossing of
+    the converged law's two terms (``crossings`` in result.json) is marked and labelled at the
+    top of the panel; the legends sit below the panels, clear of the labels.
+    """
     t, xg = law["t"], law["joint_goal"]
-    fig = _new_figure(10.0, 4.2)
+    T = len(t) - 1
+    fig = _new_figure(10.0, 5.0)
     axes = fig.subplots(1, 2, sharey=False)
     for panel, ax in enumerate(axes):
-        for K, v, x, color, name in ((law["K0"], law["v0"], law["x0"], RED, "initial"),
+        for K, v, x, color, name in ((law["K0"], law["v0"], law["x0"], RED, "initial (TV-LQR)"),
                                      (law["K"], law["v"], law["x"], BLUE, "converged")):
+            K, v, x = K[:T], v[:T], x[:T]
             if panel == 0:
                 ff, fb = np.linalg.norm(v, axis=1), np.linalg.norm(np.einsum("kmn,kn->km", K, x), axis=1)
                 labels = ("‖v‖", "‖K x‖")
@@ -206,26 +253,39 @@ def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str =
                 fb = np.linalg.norm(np.einsum("kmn,kn->km", K, x - xg), axis=1)
                 labels = ("‖v + K x_f‖", "‖K (x − x_f)‖")
             # log scale: exact zeros (e.g. K x at x = 0) are left out, not clamped
-            ax.semilogy(t, np.where(ff > 1e-9, ff, np.nan), "-", color=color, lw=1.8, label=f"{labels[0]} feedforward, {name}")
-            ax.semilogy(t, np.where(fb > 1e-9, fb, np.nan), "--", color=color, lw=1.8, label=f"{labels[1]} feedback, {name}")
+            _held(ax, t, ff, "-", color=color, lw=1.8, log=True, label=f"{labels[0]} feedforward, {name}")
+            _held(ax, t, fb, "--", color=color, lw=1.8, log=True, label=f"{labels[1]} feedback, {name}")
+        ax.set_yscale("log")
         key = "feedforward_feedback" if panel == 0 else "feedforward_feedback_about_goal"
-        cross = (result.get(key) or {}).get("crossing_time_s")
-        if cross is not None:
-            ax.axvline(cross, color=BLUE, lw=0.8, alpha=0.6)
-            ax.text(cross, 0.02, f" crossing {cross:.3f} s", transform=ax.get_xaxis_transform(), fontsize=8)
+        info = result.get(key) or {}
+        cross = [c["t_s"] for c in info.get("crossings", [])]
+        if not cross and info.get("crossing_time_s") is not None:
+            cross = [info["crossing_time_s"]]
+        for j, tc in enumerate(cross):
+            ax.axvline(tc, color=BLUE, lw=0.8, alpha=0.6)
+            ax.text(tc, 0.98 - 0.06 * (j % 2), f" {tc:.3f} s", transform=ax.get_xaxis_transform(),
+                    fontsize=8, va="top", color=BLUE)
         ax.set_xlabel("t (s)")
         ax.set_ylabel("N·m")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7)
-    axes[0].set_title("(a) u = K x + v, on the nominal path", fontsize=10)
-    axes[1].set_title("(b) about the goal: u = K (x − x_f) + (v + K x_f)", fontsize=10)
-    fig.suptitle(f"{_title(result)}: feedforward and feedback terms")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
+        n = len(cross)
+        ax.set_title(("(a) u = K x + v, on the nominal path" if panel == 0 else
+                      "(b) about the goal: u = K (x − x_f) + (v + K x_f)")
+                     + f"\n{n} crossing{'s' if n != 1 else ''} of the converged law's terms (vertical lines)",
+                     fontsize=9)
+    fig.suptitle(f"{_title(result)}: feedforward and feedback terms (held samples; t = T is never applied)")
     return _save(fig, out_dir, stem, formats)
 
 
 def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.gif",
             max_frames: int = 41, dpi: int = 80) -> Path:
-    """GIF of the converged motion with the particle cloud's hand positions (pillow writer)."""
+    """GIF of the converged motion with the particle cloud's hand positions (pillow writer).
+
+    The header says how much slower than real time it plays (0.5 s over ~3.4 s at 12 frames/s
+    for 41 frames) and what the grey dots are: the hands of the particles, whose initial states
+    are the problem's draws from ρ0, under the converged law.
+    """
     from matplotlib.animation import PillowWriter
 
     L1, L2 = _links(cfg)
@@ -236,7 +296,7 @@ def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.
     frames = np.unique(np.linspace(0, x.shape[0] - 1, min(max_frames, x.shape[0])).round().astype(int))
     fig = Figure(figsize=(4.0, 4.0))
     FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.16, 0.12, 0.8, 0.78))
+    ax = fig.add_axes((0.16, 0.11, 0.8, 0.72))
     reach = L1 + L2
     ax.set_xlim(-reach * 1.05, reach * 1.05)
     ax.set_ylim(-reach * 1.05, reach * 1.05)
@@ -250,16 +310,23 @@ def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.
     (trace,) = ax.plot([], [], "-", color=BLUE, lw=1)
     (arm_line,) = ax.plot([], [], "-o", color=BLUE, lw=3, ms=4)
     dots = ax.scatter(cloud_hand[:, 0, 0], cloud_hand[:, 0, 1], s=4, color="0.3", alpha=0.5)
-    title = ax.set_title("", fontsize=9)
+    fps = 12
+    shown, played = float(t[frames[-1]] - t[frames[0]]), frames.size / fps
+    fig.text(0.5, 0.985, f"{_title(result)}: {shown:.2g} s of motion played over {played:.1f} s "
+             f"({played / shown:.1f}× slower)" if shown > 0 else _title(result),
+             ha="center", va="top", fontsize=8)
+    fig.text(0.5, 0.945, f"blue: nominal arm; grey: hands of {cloud.shape[0]} particles started from ρ0",
+             ha="center", va="top", fontsize=6.5)
+    title = ax.set_title("", fontsize=8)
     path = Path(out_dir) / name
     tmp = path.with_name(path.name + ".part.gif")
-    writer = PillowWriter(fps=12)
+    writer = PillowWriter(fps=fps)
     with writer.saving(fig, str(tmp), dpi):
         for k in frames:
             arm_line.set_data([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]])
             trace.set_data(hand[: k + 1, 0], hand[: k + 1, 1])
             dots.set_offsets(cloud_hand[:, k])
-            title.set_text(f"{_title(result)}  t = {t[k]:.3f} s  ({cloud.shape[0]} particles)")
+            title.set_text(f"t = {t[k]:.3f} s")
             writer.grab_frame()
     tmp.replace(path)
     return path
@@ -270,7 +337,7 @@ def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bo
              formats: tuple[str, ...] = _FORMATS) -> list[Path]:
     """Every figure of a run into ``out_dir``; returns the paths written.
 
-    ``fig4`` (a copy of fig1 titled for Experiment 2) is drawn when the run is ``experiment2``.
+    A run named ``experiment2`` gets ``fig4`` (the paper's Figure 4) in place of ``fig1``.
     ``formats``: file types of the static figures (default PNG and PDF).
     """
     bad = [f for f in formats if f not in _FORMATS]
@@ -278,15 +345,26 @@ def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bo
         raise ValueError(f"formats must be a non-empty subset of {_FORMATS}, got {formats!r}")
     out_dir, formats = Path(out_dir), tuple(formats)
     paths = []
-    paths += fig1(law, result, cfg, out_dir, formats=formats)
-    paths += fig2(law, result, out_dir, formats=formats)
-    paths += fig3(result, out_dir, formats=formats)
-    paths += fig_feedforward_feedback(law, result, out_dir, formats=formats)
-    if result.get("experiment") == "experiment2":
-        paths += fig1(law, result, cfg, out_dir, stem="fig4", formats=formats)
-    if gif:
-        paths.append(animate(law, result, cfg, out_dir))
+    for name, draw in figure_steps(result, law, cfg, out_dir, gif=gif, formats=formats):
+        paths += draw()
     return paths
+
+
+def figure_steps(result: dict, law: dict, cfg: dict, out_dir: str | Path, *, gif: bool = True,
+                 formats: tuple[str, ...] = _FORMATS) -> list[tuple[str, Any]]:
+    """The figures of a run as ``(name, draw)`` pairs, ``draw()`` returning the paths written:
+    what :func:`draw_all` runs, one at a time (so a caller can report progress per figure)."""
+    out_dir = Path(out_dir)
+    first = "fig4" if result.get("experiment") == "experiment2" else "fig1"
+    steps = [
+        (first, lambda: fig1(law, result, cfg, out_dir, stem=first, formats=formats)),
+        ("fig2", lambda: fig2(law, result, out_dir, formats=formats)),
+        ("fig3", lambda: fig3(result, out_dir, formats=formats)),
+        ("fig5_feedforward_feedback", lambda: fig_feedforward_feedback(law, result, out_dir, formats=formats)),
+    ]
+    if gif:
+        steps.append(("arm.gif", lambda: [animate(law, result, cfg, out_dir)]))
+    return steps
 
 
 def redraw(out_dir: str | Path, *, gif: bool = True, formats: tuple[str, ...] = _FORMATS) -> list[Path]:

@@ -13,13 +13,12 @@ Shapes: T intervals (T+1 grid points), n = 4 states, m = 2 controls, N particles
 ``result.json``
     ``experiment``, ``solver`` (its options), ``converged``, ``result`` (the
     :class:`~minattention.Status` member, lower case), ``status`` (its message and the numbers),
-    ``iterations``, ``cost_history`` (η of
-    the initial law, then after each accepted iteration), ``cost_terms`` (``initial``/``final``
-    by term; ``initial_law_as_given``: the TV-LQR law before its projection on the solver's
-    spline basis), ``terminal_error_position_m`` and ``terminal_error_velocity_mps`` (``nominal``: the
+    ``iterations``, ``cost_history`` (η of the start law, then after each accepted iteration),
+    ``cost_terms`` (by term: ``initial_law`` the TV-LQR law; ``start`` the law the solver starts
+    from, the TV-LQR law projected on the solver's basis; ``final``), ``terminal_error_position_m`` and ``terminal_error_velocity_mps`` (``nominal``: the
     path from x_init; ``particle_mean``: the mean over the particle cloud; both for the
     converged law and, under ``initial_law_*``, for the initial one), ``feedforward_feedback``
-    (‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path at the grid points, and where they cross),
+    (‖v(t)‖ and ‖K(t)x(t)‖ on the nominal path at the T applied samples, and where they cross),
     ``runtime_s``, ``particles``, ``seed``, ``resumed``, ``versions``, ``claims`` (see
     :func:`measure_claims`), ``config`` (the resolved configuration), ``files``.
 
@@ -144,24 +143,33 @@ def crossings(t: np.ndarray, a: np.ndarray, b: np.ndarray) -> list[dict[str, Any
 
 
 def feedforward_feedback(t: np.ndarray, K: np.ndarray, v: np.ndarray, x: np.ndarray) -> dict[str, Any]:
-    """‖v(t_k)‖ and ‖K(t_k) x(t_k)‖ (N·m) on a path x [T+1, n] at every grid point, and crossings.
+    """‖v(t_k)‖ and ‖K(t_k) x(t_k)‖ (N·m) on a path at the T applied samples, and their crossings.
 
-    ``crossing_time_s`` is the first time where the feedback term ‖Kx‖ overtakes the
-    feedforward ‖v‖ (or ``None`` if it never does); ``crossings`` lists every sign change of
-    ‖v‖ − ‖Kx‖ with its direction (``"feedback"``: ‖Kx‖ overtakes; ``"feedforward"``).
-    The first and last quarters are the grid points with t ≤ T/4 and t ≥ 3T/4.
+    Args:
+        t: the time grid [T+1] (s). K [T+1, m, n], v [T+1, m], x [T+1, n] (or their first T
+            samples): the law and the path. u_k = K_k x_k + v_k is held over [t_k, t_{k+1}),
+            so only k < T is ever applied; the grid point t_T is left out of every number.
+
+    Returns:
+        ``t_s``, ``v_norm``, ``Kx_norm`` [T] at the applied samples; ``crossings``: every sign
+        change of ‖v‖ − ‖Kx‖ (linear interpolation between samples) with its direction
+        (``"feedback"``: ‖Kx‖ overtakes; ``"feedforward"``); ``crossing_time_s``: the first
+        where feedback overtakes (None if it never does); ``first_quarter`` / ``last_quarter``:
+        means over the applied samples with t_k ≤ T/4 and t_k ≥ 3T/4.
     """
     t = np.asarray(t, float)
-    v_norm = np.linalg.norm(np.asarray(v), axis=1)
-    kx_norm = np.linalg.norm(np.einsum("kmn,kn->km", np.asarray(K), np.asarray(x)), axis=1)
+    T = t.shape[0] - 1
+    ts = t[:T]
+    v_norm = np.linalg.norm(np.asarray(v)[:T], axis=1)
+    kx_norm = np.linalg.norm(np.einsum("kmn,kn->km", np.asarray(K)[:T], np.asarray(x)[:T]), axis=1)
     cr = [{"t_s": c["t"], "overtakes": "feedback" if c["to"] == "b" else "feedforward"}
-          for c in crossings(t, v_norm, kx_norm)]
+          for c in crossings(ts, v_norm, kx_norm)]
     first = next((c["t_s"] for c in cr if c["overtakes"] == "feedback"), None)
     T0, T1 = t[0], t[-1]
-    q1 = t <= T0 + 0.25 * (T1 - T0) + 1e-12
-    q4 = t >= T0 + 0.75 * (T1 - T0) - 1e-12
+    q1 = ts <= T0 + 0.25 * (T1 - T0) + 1e-12
+    q4 = ts >= T0 + 0.75 * (T1 - T0) - 1e-12
     return {
-        "t_s": t, "v_norm": v_norm, "Kx_norm": kx_norm,
+        "t_s": ts, "v_norm": v_norm, "Kx_norm": kx_norm,
         "crossing_time_s": first, "crossings": cr,
         "first_quarter": {"mean_v_norm": float(v_norm[q1].mean()), "mean_Kx_norm": float(kx_norm[q1].mean())},
         "last_quarter": {"mean_v_norm": float(v_norm[q4].mean()), "mean_Kx_norm": float(kx_norm[q4].mean())},
@@ -190,7 +198,8 @@ def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
       law's, and whether the converged one is below :data:`POSITION_THRESHOLD_MM`.
     * ``cost_decreases``: whether η fell on every accepted iteration, with counts.
     * ``feedforward_to_feedback``: ‖v‖ against ‖Kx‖ on the nominal path in the first and last
-      quarter, the crossing time, and four booleans reading them.
+      quarter (applied samples only, k < T), the first crossing, every crossing, and four
+      booleans reading them.
     """
     pos = result["terminal_error_position_m"]
     eta = np.asarray(result["cost_history"], float)
@@ -211,7 +220,8 @@ def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
             "accepted_iterations": int(steps.size),
             "decreasing_iterations": int(np.sum(steps < 0)),
             "non_decreasing_iterations": int(np.sum(steps >= 0)),
-            "initial_eta": float(eta[0]),
+            "start_eta": float(eta[0]),
+            "initial_law_eta": _total(result, "initial_law"),
             "final_eta": float(eta[-1]),
         },
         "feedforward_to_feedback": {
@@ -224,20 +234,35 @@ def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
             "feedforward_fades": bool(b["mean_v_norm"] < a["mean_v_norm"]),
             "feedback_grows": bool(b["mean_Kx_norm"] > a["mean_Kx_norm"]),
             "crossing_time_s": ff["crossing_time_s"],
+            "crossings_s": [c["t_s"] for c in ff.get("crossings", [])],
         },
     }
+
+
+def _total(result: dict[str, Any], which: str) -> float | None:
+    value = (result.get("cost_terms", {}).get(which) or {}).get("total")
+    return None if value is None else float(value)
+
+
+def _crossing_text(info: dict[str, Any]) -> str:
+    cr = info.get("crossings")
+    if cr is None:  # an older result.json: the first crossing only
+        cross = info.get("crossing_time_s")
+        return "none" if cross is None else f"t = {cross:.4f} s"
+    if not cr:
+        return "none"
+    return ", ".join(f"{c['t_s']:.3f} s ({c['overtakes']} overtakes)" for c in cr)
 
 
 def _goal_line(result: dict[str, Any]) -> str:
     g = result.get("feedforward_feedback_about_goal")
     if not g:
         return "  (no about-goal reading)"
-    a, b, cross = g["first_quarter"], g["last_quarter"], g["crossing_time_s"]
+    a, b = g["first_quarter"], g["last_quarter"]
     return (
         f"  second reading, about the goal state (u = K(x - x_f) + (v + K x_f)): first quarter "
         f"|v + K x_f| {a['mean_v_norm']:.3f} vs |K(x - x_f)| {a['mean_Kx_norm']:.3f} N m; last quarter "
-        f"{b['mean_v_norm']:.3f} vs {b['mean_Kx_norm']:.3f} N m; crossing at "
-        + ("none" if cross is None else f"t = {cross:.4f} s")
+        f"{b['mean_v_norm']:.3f} vs {b['mean_Kx_norm']:.3f} N m; crossings: " + _crossing_text(g)
     )
 
 
@@ -245,17 +270,20 @@ def format_claims(result: dict[str, Any]) -> str:
     """A few lines summarising a result's measured numbers and claims (for the terminal)."""
     c = result["claims"]
     g, d, f = c["reaches_goal"], c["cost_decreases"], c["feedforward_to_feedback"]
-    ti, tf = result["cost_terms"]["initial"], result["cost_terms"]["final"]
+    terms = result["cost_terms"]
     vel = result["terminal_error_velocity_mps"]
     rt = result["runtime_s"]
-    cross = f["crossing_time_s"]
+
+    def eta_line(label: str, t: dict) -> str:
+        return (f"  eta  {label:<24} {t['total']:.5e} (terminal {t['terminal']:.4e}, attn_x "
+                f"{t['state_attention']:.4e}, attn_t {t['time_attention']:.4e})")
+
     lines = [
         f"{result['experiment']}: solver {result['solver']['solver']}, {result['status']} after "
         f"{result['iterations']} iterations",
-        f"  eta  initial {ti['total']:.5e} (terminal {ti['terminal']:.4e}, attn_x {ti['state_attention']:.4e}, "
-        f"attn_t {ti['time_attention']:.4e})",
-        f"       final   {tf['total']:.5e} (terminal {tf['terminal']:.4e}, attn_x {tf['state_attention']:.4e}, "
-        f"attn_t {tf['time_attention']:.4e})",
+        eta_line("initial law (TV-LQR)", terms["initial_law"]),
+        eta_line("start (TV-LQR projected)", terms["start"]),
+        eta_line("final", terms["final"]),
         f"  claim: path reaches the goal: nominal hand error {g['nominal_position_error_mm']:.3f} mm "
         f"(initial law {g['initial_law_nominal_position_error_mm']:.3f} mm; particle mean "
         f"{g['particle_mean_position_error_mm']:.3f} mm), velocity error {vel['nominal']:.4f} m/s "
@@ -265,8 +293,8 @@ def format_claims(result: dict[str, Any]) -> str:
            if d["accepted_iterations"] else "n/a (no iteration was accepted)"),
         f"  claim: feedforward dominates early / feedback late: first quarter |v| {f['first_quarter_mean_v_norm']:.3f} "
         f"vs |Kx| {f['first_quarter_mean_Kx_norm']:.3f} N m; last quarter |v| {f['last_quarter_mean_v_norm']:.3f} "
-        f"vs |Kx| {f['last_quarter_mean_Kx_norm']:.3f} N m; crossing at "
-        + ("none" if cross is None else f"t = {cross:.4f} s"),
+        f"vs |Kx| {f['last_quarter_mean_Kx_norm']:.3f} N m (applied samples k < T); crossings: "
+        + _crossing_text(result["feedforward_feedback"]),
         f"         feedforward dominates first quarter: {f['feedforward_dominates_first_quarter']}, "
         f"feedback dominates last quarter: {f['feedback_dominates_last_quarter']}, "
         f"|v| fades: {f['feedforward_fades']}, |Kx| grows: {f['feedback_grows']}",

@@ -132,8 +132,8 @@ class RunResult:
             "status": f"{sol.result.message} ({sol.detail})",
             "iterations": int(sol.iterations),
             "cost_history": np.asarray(sol.eta_history),
-            "cost_terms": {"initial": dict(sol.initial_terms), "final": dict(sol.final_terms),
-                           "initial_law_as_given": dict(sol.given_law_terms)},
+            "cost_terms": {"initial_law": dict(sol.given_law_terms), "start": dict(sol.initial_terms),
+                           "final": dict(sol.final_terms)},
             "cost_terms_history": {k: np.asarray(v) for k, v in sol.terms_history.items()},
             "terminal_error_position_m": {
                 "nominal": err["position"], "particle_mean": float(err["cloud_position"].mean()),
@@ -224,6 +224,7 @@ def run_experiment(
     resume: bool = False,
     figures: bool = True,
     gif: bool = True,
+    reporter=None,
 ) -> RunResult:
     """Run one experiment end to end (module docstring) and return its :class:`RunResult`.
 
@@ -235,6 +236,8 @@ def run_experiment(
         checkpoint_every: write ``out/checkpoint.npz`` every K accepted iterations (0: never).
         resume: continue from ``out/checkpoint.npz`` (same configuration).
         figures, gif: draw the figures (and the animation) into ``out``.
+        reporter: a ``minattention._progress.Reporter`` for the figure step (a bar on a
+            terminal); None: one line per figure through ``log``.
 
     Raises:
         SolveInterrupted: on SIGINT/SIGTERM, after the checkpoint was written.
@@ -264,8 +267,9 @@ def run_experiment(
     t0 = time.perf_counter()
     init = initial_law(**built.initial_law_kwargs)
     runtime = {"initial_law": time.perf_counter() - t0}
-    say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: reference hand error "
-        f"{1e3 * init.position_error:.3f} mm, iLQR {init.ilqr.status}")
+    say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: iLQR {int(init.ilqr.iterations)} "
+        f"iterations ({init.ilqr.status}), reference hand error {1e3 * init.position_error:.3f} mm; TV-LQR law "
+        f"(the 'initial law' of every figure and summary)")
 
     ckpt_arg = ckpt if (ckpt is not None and checkpoint_every > 0) else None
     solver = built.solve_kwargs["solver"]
@@ -284,17 +288,18 @@ def run_experiment(
     runtime["rollouts"] = time.perf_counter() - t2
     run = RunResult(config, built, init, solution, final, start, runtime, resumed=bool(resume))
     if out is not None:
-        run = write_run(run, out, figures=figures, gif=gif, log=say)
+        run = write_run(run, out, figures=figures, gif=gif, log=say, reporter=reporter)
     return run
 
 
 def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: bool = True,
-              log: Callable[[str], None] | None = None) -> RunResult:
+              log: Callable[[str], None] | None = None, reporter=None) -> RunResult:
     """Write ``law.npz``, ``result.json`` and (optionally) the figures of ``run`` into ``out``;
     returns the run with ``files`` and ``runtime_s["figures"]`` filled in."""
     import dataclasses
 
-    from .plots import draw_all
+    from ._progress import log_reporter
+    from .plots import figure_steps
     from .results import LAW_FILE, RESULT_FILE, write_json, write_npz
 
     out = Path(out)
@@ -303,11 +308,16 @@ def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: boo
     write_json(out / RESULT_FILE, run.to_json())
     files = [LAW_FILE, RESULT_FILE]
     if figures:
-        if log:
-            log(f"[{run.name}] drawing the figures into {out}")
+        rep = reporter if reporter is not None else log_reporter(log)
         t = time.perf_counter()
         result = run.to_json()
-        paths = draw_all(out, result, arrays, result["config"], gif=gif)
+        steps = figure_steps(result, arrays, result["config"], out, gif=gif)
+        paths = []
+        rep.line(f"[{run.name}] drawing {len(steps)} figures into {out}")
+        with rep.steps(f"[{run.name}] figures", len(steps)) as done:
+            for fig_name, draw in steps:
+                paths += draw()
+                done(fig_name)
         runtime = {**run.runtime_s, "figures": time.perf_counter() - t}
         files += [p.name for p in paths]
         run = dataclasses.replace(run, runtime_s=runtime)
