@@ -6,6 +6,11 @@ docs_dir: docs
 strict: true
 exclude_docs: |
   requirements.txt
+  hooks.py
+  gen_*.py
+
+hooks:
+  - docs/hooks.py
 
 theme:
   name: material
@@ -19,10 +24,15 @@ nav:
   - Getting started: getting-started.md
   - Concepts: concepts.md
   - Paper errata and choices: paper-errata-and-choices.md
+  - Reference:
+      - Config reference: config-reference.md
+      - Output files: results-files.md
+      - CLI reference: cli-reference.md
+      - API reference: api.md
   - Troubleshooting: troubleshooting.md
   - GPU: gpu.md
+  - Compilation cache: compilation-cache.md
   - Sweep over goals: sweep.md
-  - API reference: api.md
 
 plugins:
   - search
@@ -41,6 +51,9 @@ plugins:
             heading_level: 3
             merge_init_into_class: true
             show_signature_annotations: false
+            docstring_options:
+              # docstrings give shapes and units, not Python types
+              warn_missing_types: false
 
 markdown_extensions:
   - attr_list

@@ -530,10 +530,12 @@ def ilqr(
             ``tolerance · |J|``.
         grad_tolerance: stop when ``max |∂J/∂U| <= grad_tolerance · max(1, |J|)``.
         max_line_search: trials α = 1, ½, … per iteration before μ is raised.
-        mu_init, mu_min, mu_max, mu_factor: Levenberg–Marquardt schedule for ``Q_uu + μ I``
-            (units of R Δt: cost per control²). μ starts at ``mu_init``, is multiplied by
-            ``mu_factor`` (at least to ``mu_min``) after a failure, divided after a success
-            (set to 0 below ``mu_min``); the solve stops when it exceeds ``mu_max``.
+        mu_init: first Levenberg–Marquardt damping μ of ``Q_uu + μ I`` (units of R Δt: cost
+            per control²).
+        mu_min: μ is raised at least to ``mu_min`` after a failure and set to 0 below it after
+            a success.
+        mu_max: the solve stops when μ exceeds it.
+        mu_factor: μ is multiplied by it after a failure and divided by it after a success.
         armijo: accepted trials reach this fraction of the predicted decrease.
         substeps: RK4 steps per interval (use the same value in ``rollout``).
         throw: raise :class:`~minattention.errors.SolveError` when not converged.

@@ -254,7 +254,8 @@ def initial_law(
         lqr_method: ``"discrete"`` (default; exact for the sampled-data rollout) or
             ``"continuous"``.
         substeps: RK4 steps per interval, for iLQR, TV-LQR and any rollout of the law.
-        max_iterations, tolerance: iLQR settings (:func:`~minattention.ilqr`).
+        max_iterations: iLQR iteration cap (:func:`~minattention.ilqr`).
+        tolerance: iLQR tolerance on the predicted relative decrease.
         reference_controls: iLQR's starting controls u [T, 2] (N·m); default (None) the
             inverse dynamics of the minimum-jerk joint path to the chosen elbow's goal. Zero torque,
             for one, can end a full forearm turn further (flagged by ``extra_turn``).

@@ -85,13 +85,14 @@ class AttentionProblem:
             its ``end_effector`` (the arm's hand state).
         terminal_weight: γ > 0 (paper: 1e6).
         terminal_matrix: W [p, p] symmetric positive semi-definite; default identity.
-        state_lower, state_upper: the state box X [n]; default the system's ``state_box``
+        state_lower: lower corner of the state box X [n]; default the system's ``state_box``
             (the arm: the paper's [−5,5]² × [−300,300]²); required for a system without one.
+        state_upper: upper corner of X [n] (as ``state_lower``).
         grid_cells: cells per dimension of the density grid on X (an int or [n] ints): the
             Monte Carlo density of Algorithm 2 counts particles on it (:attr:`grid`).
         attention_weight: a_x = a_t scale of both attention terms (>= 0; 0 turns attention off).
-        state_attention_weight, time_attention_weight: separate scales (multiply
-            ``attention_weight``).
+        state_attention_weight: scale of the state attention (multiplies ``attention_weight``).
+        time_attention_weight: scale of the time attention (multiplies ``attention_weight``).
         attention_domain: ``"density"`` (default) or ``"box"`` (as printed).
         time_derivative: ``"total"`` (default) du/dt = K̇x + K f + v̇ along trajectories, or
             ``"partial"`` ∂u/∂t = K̇x + v̇ at fixed x.

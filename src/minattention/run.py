@@ -235,7 +235,8 @@ def run_experiment(
         log: receives one line per phase (None: silent).
         checkpoint_every: write ``out/checkpoint.npz`` every K accepted iterations (0: never).
         resume: continue from ``out/checkpoint.npz`` (same configuration).
-        figures, gif: draw the figures (and the animation) into ``out``.
+        figures: draw the figures into ``out``.
+        gif: draw the animation ``arm.gif`` too.
         reporter: a ``minattention._progress.Reporter`` for the figure step (a bar on a
             terminal); None: one line per figure through ``log``.
 

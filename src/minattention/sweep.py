@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ._progress import eta_text
 from .results import POSITION_THRESHOLD_MM, versions, write_json
 
 __all__ = ["draw_cases", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE"]
@@ -136,7 +137,7 @@ def _markdown(cases: list[dict], summary: dict) -> str:
         f"median error {_f(s['position_error_mm_median'])} mm, max {_f(s['position_error_mm_max'])} mm; "
         f"errors raised: {s['failed_with_error']}; wall time {s['wall_time_s']:.0f} s.",
         "",
-        "| case | elbow | x_init (q1, q2) rad | goal (X, Y) m | converged | iterations | η initial → final | "
+        "| case | elbow | x_init (q1, q2) rad | goal (X, Y) m | converged | iterations | η start → final | "
         "hand error mm (initial law) | velocity error m/s | particle mean error mm | time s |",
         "|---:|:---:|:---:|:---:|:---:|---:|:---:|---:|---:|---:|---:|",
     ]
@@ -235,7 +236,9 @@ def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: 
                     f"{'converged' if res['converged'] else 'NOT converged'} in {res['iterations']} it, hand error "
                     f"{res['position_error_mm']:.3f} mm (initial law {res['initial_law_position_error_mm']:.3f}), "
                     f"{res['initial_law_s'] + res['solve_s']:.1f} s")
-        print(line, file=sys.stderr, flush=True)
+        done = len(results)
+        print(f"[{done}/{len(cases)}, {eta_text(done, len(cases), time.perf_counter() - start)}] {line}",
+              file=sys.stderr, flush=True)
         summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start})
         write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(),
                                           "complete": len(results) == len(cases)})

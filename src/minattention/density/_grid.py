@@ -196,7 +196,7 @@ class StateGrid:
         """Integer cell index of states ``x [..., n]``.
 
         Returns:
-            ``(index [..., n] int64, inside [...] bool)``. For states outside the box the index
+            tuple: ``(index [..., n] int64, inside [...] bool)``. For states outside the box the index
             is the *unclipped* floor index (so at least one entry lies outside ``0..cells−1``);
             non-finite coordinates give ``−2⁶²``. Works on NumPy (host) and JAX arrays (jit-able).
         """
@@ -217,7 +217,7 @@ class StateGrid:
         """Row-major linear cell index of states ``x [..., n]``.
 
         Returns:
-            ``(linear [...] int64, inside [...] bool)``; ``linear`` is :data:`OUTSIDE` (−1) for
+            tuple: ``(linear [...] int64, inside [...] bool)``; ``linear`` is :data:`OUTSIDE` (−1) for
             states outside the box.
         """
         index, inside = self.cell_index(x)

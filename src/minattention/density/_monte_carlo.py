@@ -270,7 +270,8 @@ def monte_carlo_density(
     the sparse counts; the result depends on ``chunk_size`` only through the random streams.
 
     Args:
-        system, law: as for :func:`minattention.rollout`.
+        system: as for :func:`minattention.rollout`.
+        law: as for :func:`minattention.rollout`.
         initial_density: ρ0 (an :class:`InitialDensity`).
         grid: the :class:`StateGrid`.
         key: ``jax.random`` key.
