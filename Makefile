@@ -1,19 +1,30 @@
 # Two commands do everything on a fresh machine (Python >= 3.11, pip):
 #   make demo   -- reproduce Experiment 1 of the paper and write its figures to out/experiment1
 #   make test   -- run the whole test suite
-# Both create (or reuse) the local virtual environment .venv first.
+#   make docs   -- build the documentation site into site/ (mkdocs, warnings are errors)
+# Each creates (or reuses) the local virtual environment .venv first, printing each install step.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+DOCS_STAMP := $(VENV)/.docs-installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench docs venv clean
 
 $(STAMP): pyproject.toml
+	@echo "==> [1/3] creating the virtual environment $(VENV) (once)"
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	@echo "==> [2/3] upgrading pip"
+	$(BIN)/python -m pip install --upgrade pip
+	@echo "==> [3/3] installing minattention and its test extras (jax, numpy, scipy, matplotlib, pytest; about a minute)"
+	$(BIN)/python -m pip install -e ".[test]"
 	touch $(STAMP)
+	@echo "==> installed into $(VENV)"
+
+$(DOCS_STAMP): $(STAMP) docs/requirements.txt
+	@echo "==> installing the documentation tools (docs/requirements.txt)"
+	$(BIN)/python -m pip install -r docs/requirements.txt
+	touch $(DOCS_STAMP)
 
 venv: $(STAMP)
 
@@ -26,5 +37,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --quick
 
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
+
 clean:
-	rm -rf $(VENV) out
+	rm -rf $(VENV) out site

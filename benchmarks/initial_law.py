@@ -2,7 +2,7 @@
 
 Prints, per experiment and elbow: iLQR compile and run time (run = a second identical call),
 iterations, terminal end-effector error, TV-LQR compile/run time, ‖K0(t)‖ and ‖v0(t)‖ at the
-start, middle and end of the grid; then the P_f comparison (NOTES.md, "P_f ordering"): spread
+start, middle and end of the grid; then the P_f comparison (docs/paper-errata-and-choices.md#pf-ordering): spread
 of the terminal hand error of closed-loop rollouts of particles drawn from the paper's initial
 density around x_init (cosine kernel, half-width 4 cells of 10/256 rad and 600/256 rad/s).
 

@@ -1,4 +1,4 @@
-"""Measure the open choices of NOTES.md on Experiment 1 and write benchmarks/results/variants.json.
+"""Measure the open choices of docs/paper-errata-and-choices.md on Experiment 1 and write benchmarks/results/variants.json.
 
 1. Algorithm 1 as printed vs the corrected sign (and Monte Carlo vs characteristic ρ): does η fall?
    The cosine between the printed step and the negative exact gradient.

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 
-from mkdocs.structure.files import File
-
 
 def _md(text: str) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
@@ -70,6 +68,8 @@ def cli_reference_markdown() -> str:
 
 
 def on_files(files, config):
+    from mkdocs.structure.files import File
+
     from minattention.experiments._reference import config_reference_markdown
 
     for uri, content in (("config-reference.md", config_reference_markdown()),
