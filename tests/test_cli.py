@@ -107,6 +107,30 @@ def test_result_json_schema(run1):
     assert json.loads((out / "config.json").read_text())["solver"]["epsilon_tol"] == 3e-3
 
 
+def _documented_keys(section: str) -> list[str]:
+    """The keys of a table in docs/results-files.md (first column, back-quoted; ``a``, ``b`` rows
+    give two keys), from the heading ``section`` to the next heading."""
+    import re
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "results-files.md").read_text(encoding="utf-8")
+    body = text.split(section, 1)[1].split("\n#", 1)[0]
+    keys = []
+    for line in body.splitlines():
+        if line.startswith("| `"):
+            keys += re.findall(r"`([A-Za-z_0-9]+)`", line.split("|")[1])
+    return keys
+
+
+@pytest.mark.slow
+def test_result_json_and_law_npz_have_exactly_the_documented_keys(run1):
+    out, _ = run1
+    r = json.loads((out / "result.json").read_text())
+    assert sorted(r) == sorted(_documented_keys("## `result.json`"))
+    assert sorted(r["claims"]) == sorted(_documented_keys("### `claims`"))
+    with np.load(out / "law.npz") as data:
+        assert sorted(data.files) == sorted(_documented_keys("## `law.npz`")) == sorted(LAW_KEYS)
+
+
 @pytest.mark.slow
 def test_law_npz_matches_a_fresh_rollout_and_result_json(run1):
     out, _ = run1

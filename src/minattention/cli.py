@@ -17,8 +17,9 @@ Progress goes to stderr: a line per phase (initial law with its iLQR iterations,
 line per solver iteration, and the figures as a bar on a terminal (plain lines in a log).
 
 A run writes into DIR: ``config.json`` (the resolved configuration), ``checkpoint.npz`` (while
-solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` (+ ``fig4`` for Experiment 2,
-``fig5_feedforward_feedback``) as PNG and PDF, and ``arm.gif`` (see :mod:`minattention.results`
+solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` and
+``fig5_feedforward_feedback`` as PNG and PDF (Experiment 2: the paper's ``fig4`` in place of
+``fig1``), and ``arm.gif`` (see :mod:`minattention.results`
 and :mod:`minattention.plots`). ``reproduce --experiment all`` uses DIR/experiment1 and
 DIR/experiment2.
 
@@ -117,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_solve)
 
     p = sub.add_parser("plot", help="redraw the figures of a run folder from its saved files",
-                       description="Redraw fig1-fig5 and arm.gif from DIR/result.json, DIR/law.npz and "
+                       description="Redraw the figures and arm.gif from DIR/result.json, DIR/law.npz and "
                                    "DIR/config.json (or of every run folder directly inside DIR).")
     p.add_argument("dir", metavar="DIR", help="a run folder (or a folder of run folders)")
     p.add_argument("--no-gif", action="store_true", help="skip the animation")
