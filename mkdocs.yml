@@ -6,6 +6,11 @@ docs_dir: docs
 strict: true
 exclude_docs: |
   requirements.txt
+  hooks.py
+  gen_*.py
+
+hooks:
+  - docs/hooks.py
 
 theme:
   name: material
@@ -21,10 +26,14 @@ nav:
   - Paper errata and choices: paper-errata-and-choices.md
   - Architecture: architecture.md
   - Compilation cache: compilation-cache.md
+  - Reference:
+      - Config reference: config-reference.md
+      - Output files: results-files.md
+      - CLI reference: cli-reference.md
+      - API reference: api.md
   - Troubleshooting: troubleshooting.md
   - GPU: gpu.md
   - Sweep over goals: sweep.md
-  - API reference: api.md
 
 plugins:
   - search
@@ -43,6 +52,9 @@ plugins:
             heading_level: 3
             merge_init_into_class: true
             show_signature_annotations: false
+            docstring_options:
+              # docstrings give shapes and units, not Python types
+              warn_missing_types: false
 
 markdown_extensions:
   - attr_list

@@ -109,13 +109,14 @@ class AttentionProblem:
         terminal_weight: γ > 0 (paper: 1e6). It multiplies either terminal term as it is:
             with a density target γ·∫ψ² is the cost of missing ψ entirely.
         terminal_matrix: W [p, p] symmetric positive semi-definite; default identity (goal only).
-        state_lower, state_upper: the state box X [n]; default the system's ``state_box``
+        state_lower: lower corner of the state box X [n]; default the system's ``state_box``
             (the arm: the paper's [−5,5]² × [−300,300]²); required for a system without one.
+        state_upper: upper corner of X [n] (as ``state_lower``).
         grid_cells: cells per dimension of the density grid on X (an int or [n] ints): the
             Monte Carlo density of Algorithm 2 counts particles on it (:attr:`grid`).
         attention_weight: a_x = a_t scale of both attention terms (>= 0; 0 turns attention off).
-        state_attention_weight, time_attention_weight: separate scales (multiply
-            ``attention_weight``).
+        state_attention_weight: scale of the state attention (multiplies ``attention_weight``).
+        time_attention_weight: scale of the time attention (multiplies ``attention_weight``).
         attention_domain: ``"density"`` (default) or ``"box"`` (as printed).
         time_derivative: ``"total"`` (default) du/dt = K̇x + K f + v̇ along trajectories, or
             ``"partial"`` ∂u/∂t = K̇x + v̇ at fixed x.
@@ -126,11 +127,13 @@ class AttentionProblem:
             common random numbers make η a smooth deterministic function of (K, v)).
         seed: integer seed of the particle draw, 0 <= seed < 2⁶³.
         substeps: RK4 steps per grid interval in every rollout.
-        control_lower, control_upper: bounds [m] on each control component u_k = K_k x + v_k
-            (N·m for the arm) at every applied grid time k < T and over the whole cloud; a
-            component without a bound is ±inf; None: no bound.
-        state_limit_lower, state_limit_upper: bounds [n] on chosen state components (joint
-            angles, velocities) at the grid times k >= 1, over the whole cloud (±inf: none).
+        control_lower: lower bounds [m] on each control component u_k = K_k x + v_k (N·m for
+            the arm) at every applied grid time k < T and over the whole cloud; a component
+            without a bound is −inf; None: no bound.
+        control_upper: upper bounds [m] (as ``control_lower``; +inf: none).
+        state_limit_lower: lower bounds [n] on chosen state components (joint angles,
+            velocities) at the grid times k >= 1, over the whole cloud (−inf: none).
+        state_limit_upper: upper bounds [n] (as ``state_limit_lower``; +inf: none).
         bound_weight: w > 0 of the bound penalty ``w Σ_k Δt_k mean_i ‖violation‖²`` added to η
             (the ``bounds`` term; see :mod:`minattention.cost`). The law stays affine: a bound is
             honoured by this smooth penalty on the particles (exact gradient); how closely it
