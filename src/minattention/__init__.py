@@ -61,6 +61,11 @@ from ._solve import (
 from .simulate import RolloutResult, rollout
 from .systems import (
     ArmParams,
+    CartPole,
+    DoubleIntegrator,
+    Pendulum,
+    PlanarQuadrotor,
+    Unicycle,
     LinearSystem,
     System,
     TwoLinkArm,
@@ -118,6 +123,11 @@ __all__ = [
     "LinearSystem",
     "TwoLinkArm",
     "ArmParams",
+    "DoubleIntegrator",
+    "Pendulum",
+    "CartPole",
+    "Unicycle",
+    "PlanarQuadrotor",
     "linearize",
     "closed_loop_divergence",
     "validate_system",

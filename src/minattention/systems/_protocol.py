@@ -28,6 +28,7 @@ from .._checks import as_float_array
 from ..errors import ShapeError
 
 __all__ = [
+    "NotTraceableError",
     "System",
     "LinearSystem",
     "Linearization",
@@ -35,6 +36,13 @@ __all__ = [
     "closed_loop_divergence",
     "validate_system",
 ]
+
+
+class NotTraceableError(TypeError):
+    """A system's ``dynamics`` (or ``output``) cannot be traced by JAX."""
+
+
+_NUMPY_ON_TRACER = (jax.errors.TracerArrayConversionError, jax.errors.TracerIntegerConversionError)
 
 
 @runtime_checkable
@@ -78,7 +86,10 @@ def closed_loop_divergence(
 def validate_system(system: Any) -> None:
     """Check the protocol on ``system`` and that ``dynamics`` returns a float vector of shape [n].
 
-    Raises :class:`ShapeError` (a ``ValueError``) or ``TypeError`` naming what is wrong.
+    ``dynamics`` is traced once with :func:`jax.eval_shape` (no numbers are computed).
+
+    Raises :class:`ShapeError` (a ``ValueError``), :class:`NotTraceableError` (a ``TypeError``:
+    NumPy or Python control flow on a traced value) or ``TypeError`` naming what is wrong.
     """
     for attr in ("state_dim", "control_dim", "dynamics"):
         if not hasattr(system, attr):
@@ -90,15 +101,33 @@ def validate_system(system: Any) -> None:
     for name, val in (("state_dim", n), ("control_dim", m)):
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
             raise ShapeError(f"system.{name} must be a positive integer, got {val!r}")
-    out = jax.eval_shape(
-        system.dynamics,
-        jax.ShapeDtypeStruct((n,), jnp.float64),
-        jax.ShapeDtypeStruct((m,), jnp.float64),
-        jax.ShapeDtypeStruct((), jnp.float64),
-    )
+    name = type(system).__name__
+    try:
+        out = jax.eval_shape(
+            system.dynamics,
+            jax.ShapeDtypeStruct((n,), jnp.float64),
+            jax.ShapeDtypeStruct((m,), jnp.float64),
+            jax.ShapeDtypeStruct((), jnp.float64),
+        )
+    except jax.errors.TracerBoolConversionError as exc:
+        raise NotTraceableError(
+            f"{name}.dynamics is not traceable by JAX: it uses Python control flow (if/while/and/or) "
+            f"on a traced value ({type(exc).__name__}); use jnp.where or jax.lax.cond"
+        ) from None
+    except _NUMPY_ON_TRACER as exc:
+        raise NotTraceableError(
+            f"{name}.dynamics is not traceable by JAX: it calls NumPy on a traced array "
+            f"({type(exc).__name__}); write it with jax.numpy (jnp.sin, jnp.stack, ...)"
+        ) from None
+    except jax.errors.ConcretizationTypeError as exc:
+        raise NotTraceableError(
+            f"{name}.dynamics is not traceable by JAX: it needs a concrete value of a traced array "
+            f"(float(), int(), math.* or Python control flow; {type(exc).__name__}); use jax.numpy "
+            "and jnp.where / jax.lax.cond"
+        ) from None
     if not hasattr(out, "shape") or tuple(out.shape) != (n,):
         raise ShapeError(
-            f"{type(system).__name__}.dynamics(x, u, t) must return shape ({n},) for x of shape "
+            f"{name}.dynamics(x, u, t) must return shape ({n},) for x of shape "
             f"({n},) and u of shape ({m},), got {getattr(out, 'shape', type(out).__name__)}"
         )
     if not jnp.issubdtype(out.dtype, jnp.floating):
