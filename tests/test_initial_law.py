@@ -164,8 +164,9 @@ def test_bad_inputs_raise(arms, kwargs, error, match):
         initial_law(arms[0.0], args.pop("x_init"), args.pop("goal"), **args)
 
 
-def test_non_arm_system_is_refused():
-    with pytest.raises(TypeError, match=r"initial_law needs an arm-like system .* LinearSystem lacks 'end_effector'"):
+def test_non_arm_system_needs_a_time_grid():
+    # Any system now has an initial law (tests/test_initial_law_general.py); only the arm has a default grid.
+    with pytest.raises(InputValueError, match=r"initial_law needs ts .* for LinearSystem: only the arm has a default horizon"):
         initial_law(ma.LinearSystem(np.eye(4), np.ones((4, 2))), np.zeros(4), [-0.26, 0.4, 0.0, 0.0])
 
 

@@ -70,6 +70,8 @@ from .lqr import TVLQRResult, tvlqr
 __all__ = [
     "InitialLawResult",
     "initial_law",
+    "arm_initial_law",
+    "is_arm",
     "minimum_jerk",
     "inverse_dynamics_controls",
     "joint_excursion",
@@ -101,6 +103,14 @@ class InitialLawResult(NamedTuple):
             turn, or the end on another branch); a ``RuntimeWarning`` is emitted too.
         P_f: the terminal weight [4, 4] used by TV-LQR.
         initial_states, initial_controls: the minimum-jerk warm start [T+1, 4], [T, 2].
+        goal_state: the state x_f [n] the start heads for (the arm: ``joint_goal``).
+        output: φ, the output function the goal is set on (the arm: ``end_effector``).
+
+    For a system other than the arm (:func:`~minattention.initialization.general_initial_law`)
+    ``goal`` is φ_f [p], ``terminal_error`` = φ(x*_T) − φ_f [p], ``position_error`` its norm
+    (the whole output), ``P_f`` is [n, n], ``initial_states``/``initial_controls`` the start of
+    iLQR, and the arm-only ``joint_goal``, ``joint_goal_error``, ``velocity_error``,
+    ``joint_excursion``, ``joint_travel`` are None (``extra_turn`` False).
     """
 
     law: AffineLaw
@@ -120,6 +130,8 @@ class InitialLawResult(NamedTuple):
     P_f: np.ndarray
     initial_states: np.ndarray
     initial_controls: np.ndarray
+    goal_state: np.ndarray | None = None
+    output: Any = None
 
 
 # ----------------------------------------------------------------------------- pieces
@@ -216,8 +228,78 @@ def _check_arm(system: Any) -> None:
             )
 
 
+def is_arm(system: Any) -> bool:
+    """Whether ``system`` takes the arm's path of :func:`initial_law` (it has ``end_effector``,
+    ``inverse_kinematics``, ``mass_matrix`` and ``bias``, as :class:`~minattention.TwoLinkArm`)."""
+    return all(hasattr(system, a) for a in ("end_effector", "inverse_kinematics", "mass_matrix", "bias"))
+
+
 # ----------------------------------------------------------------------------- public API
 def initial_law(
+    system: Any,
+    x_init: Any,
+    goal: Any,
+    ts: Any = None,
+    *,
+    output: Any = None,
+    reference: Any = None,
+    control_weight: Any = None,
+    terminal_weight: Any = None,
+    P_f: Any = None,
+    R: Any = None,
+    **options: Any,
+) -> InitialLawResult:
+    """The initial law (K0, v0) of Algorithm 1: iLQR reference to the goal, then TV-LQR.
+
+    Any system of the protocol (:func:`~minattention.initialization.general_initial_law`: the
+    goal φ_f [p] on ``output`` φ, default the system's ``output`` method, else the full state;
+    ``ts`` required; iLQR from ``reference``, default the straight state line with least-squares
+    controls; ``R = control_weight`` (default I), ``P_f = J_φᵀ W J_φ`` with ``W =
+    terminal_weight`` (default 10⁶ I)). The arm (:func:`is_arm`, with ``output`` None) keeps
+    its own specialisation, :func:`arm_initial_law` (module docstring): minimum-jerk start,
+    the paper's R and the ``"position"`` reading of P_f, and the same numbers as before.
+
+    Args:
+        system, x_init [n], goal [p], ts [T+1] (s).
+        output: φ, x [n] -> [p] (general systems).
+        reference: iLQR's start: controls [T, m], states [T+1, n] (general systems), or
+            ``"interpolate"`` / ``"zero"``; the arm takes controls only (``reference_controls``).
+        control_weight: R [m, m] of iLQR and TV-LQR (for the arm: where ``R`` /
+            ``control_cost_weight`` are not given).
+        terminal_weight: W [p, p] of iLQR's terminal cost.
+        P_f, R: TV-LQR weights (defaults as above).
+        **options: the remaining keywords of :func:`arm_initial_law` or
+            :func:`~minattention.initialization.general_initial_law` (``Q``, ``lqr_method``,
+            ``substeps``, ``max_iterations``, ``tolerance``, ``throw``; the arm: ``elbow``,
+            ``control_cost_weight``, ``reference_controls``).
+    """
+    if output is None and is_arm(system):
+        kw = dict(options)
+        if P_f is not None:
+            kw["P_f"] = P_f
+        if R is not None:
+            kw["R"] = R
+        elif control_weight is not None:
+            kw["R"] = control_weight
+        if control_weight is not None:
+            kw.setdefault("control_cost_weight", control_weight)
+        if reference is not None:
+            if "reference_controls" in kw:
+                raise InputValueError("pass reference or reference_controls, not both")
+            kw["reference_controls"] = reference
+        return arm_initial_law(system, x_init, goal, ts, terminal_weight=terminal_weight, **kw)
+    from ._initial_law_general import general_initial_law
+
+    bad = sorted(set(options) & {"elbow", "reference_controls"})
+    if bad:
+        raise InputValueError(f"initial_law: {bad[0]!r} applies to the arm only, not to {type(system).__name__}")
+    return general_initial_law(
+        system, x_init, goal, ts, output=output, reference=reference, control_weight=control_weight,
+        terminal_weight=terminal_weight, P_f="output" if P_f is None else P_f, R=R, **options,
+    )
+
+
+def arm_initial_law(
     system: Any,
     x_init: Any,
     goal: Any,
@@ -332,4 +414,6 @@ def initial_law(
         P_f=np.asarray(P_f_mat),
         initial_states=np.concatenate([q_mj, dq_mj], axis=1),
         initial_controls=u_init,
+        goal_state=x_goal,
+        output=system.end_effector,
     )

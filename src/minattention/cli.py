@@ -227,9 +227,10 @@ def run_config(cfg, opts: RunOptions) -> dict:
     out = opts.out
     if opts.quiet:
         g = result["claims"]["reaches_goal"]
+        error = (f"nominal hand error {g['nominal_position_error_mm']:.3f} mm" if "nominal_position_error_mm" in g
+                 else f"nominal output error {g['nominal_output_error']:.3g}")
         print(f"{name}: {result['result']}; {result['iterations']} iterations; eta "
-              f"{result['cost_history'][0]:.5e} -> {result['cost_history'][-1]:.5e}; nominal hand error "
-              f"{g['nominal_position_error_mm']:.3f} mm -> {out}", flush=True)
+              f"{result['cost_history'][0]:.5e} -> {result['cost_history'][-1]:.5e}; {error} -> {out}", flush=True)
     else:
         print(format_claims(result), flush=True)
         print(f"  files in {out}: " + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith("."))),

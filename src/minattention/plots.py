@@ -271,12 +271,18 @@ def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bo
     """Every figure of a run into ``out_dir``; returns the paths written.
 
     ``fig4`` (a copy of fig1 titled for Experiment 2) is drawn when the run is ``experiment2``.
+    A run of another system (``cfg`` has a ``system`` table) gets the figures of
+    :mod:`minattention.plots_general` instead.
     ``formats``: file types of the static figures (default PNG and PDF).
     """
     bad = [f for f in formats if f not in _FORMATS]
     if bad or not formats:
         raise ValueError(f"formats must be a non-empty subset of {_FORMATS}, got {formats!r}")
     out_dir, formats = Path(out_dir), tuple(formats)
+    if "system" in cfg:  # a system other than the arm (its config has a [system] table)
+        from .plots_general import draw_general
+
+        return draw_general(out_dir, result, law, formats=formats)
     paths = []
     paths += fig1(law, result, cfg, out_dir, formats=formats)
     paths += fig2(law, result, out_dir, formats=formats)

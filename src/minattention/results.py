@@ -1,13 +1,16 @@
 """What a run measures and writes: ``result.json``, ``law.npz``, ``config.json``.
 
-Shapes: T intervals (T+1 grid points), n = 4 states, m = 2 controls, N particles.
+Shapes: T intervals (T+1 grid points), n states, m controls, p outputs, N particles (the arm:
+n = p = 4, m = 2). A system other than the arm has ``terminal_error_output`` (‖φ(x_T) − φ_f‖)
+in place of the hand's ``terminal_error_position_m`` / ``terminal_error_velocity_mps``,
+``goal_state`` in place of ``joint_goal``, and a ``system`` entry says which system ran.
 
 ``law.npz`` (all float64)
     ``t`` [T+1]; ``K`` [T+1, m, n], ``v`` [T+1, m] the converged law; ``x`` [T+1, n], ``u`` [T, m]
     its nominal path from x_init (held controls); ``K0``, ``v0`` the initial law, ``x0``, ``u0``
     the initial law's nominal path; ``x_star`` [T+1, n], ``u_star`` [T, m] the iLQR reference
-    (x*, u*); ``joint_goal`` [n] the inverse-kinematics goal state of the elbow used; ``goal``
-    φ_f [4]; ``x_init`` [n]; ``eta`` [iterations + 1] the cost history; ``particles`` [N, T+1, n]
+    (x*, u*); ``goal_state`` [n] the state the initial law's start heads for (the arm: also
+    ``joint_goal``, the inverse-kinematics goal state of the elbow used); ``goal`` φ_f [p]; ``x_init`` [n]; ``eta`` [iterations + 1] the cost history; ``particles`` [N, T+1, n]
     and ``particles0`` the particle cloud under the converged and the initial law.
 
 ``result.json``
@@ -47,6 +50,7 @@ __all__ = [
     "CONFIG_FILE",
     "CHECKPOINT_FILE",
     "POSITION_THRESHOLD_MM",
+    "OUTPUT_THRESHOLD",
     "versions",
     "feedforward_feedback",
     "crossings",
@@ -65,8 +69,11 @@ CONFIG_FILE = "config.json"
 CHECKPOINT_FILE = "checkpoint.npz"
 #: The threshold (mm) behind the boolean ``claims.reaches_goal.within_threshold``.
 POSITION_THRESHOLD_MM = 5.0
-#: Keys law.npz always holds.
-LAW_KEYS = ("t", "K", "v", "x", "u", "K0", "v0", "x0", "u0", "x_star", "u_star", "joint_goal",
+#: The threshold behind ``within_threshold`` for a system other than the arm: ‖φ(x_T) − φ_f‖ in
+#: the output's own units (e.g. 1 cm / 0.01 rad for a full state in SI units).
+OUTPUT_THRESHOLD = 1e-2
+#: Keys law.npz always holds (the arm's runs also ``joint_goal``).
+LAW_KEYS = ("t", "K", "v", "x", "u", "K0", "v0", "x0", "u0", "x_star", "u_star", "goal_state",
             "goal", "x_init", "eta", "particles", "particles0")
 
 
@@ -192,20 +199,31 @@ def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
     * ``feedforward_to_feedback``: ‖v‖ against ‖Kx‖ on the nominal path in the first and last
       quarter, the crossing time, and four booleans reading them.
     """
-    pos = result["terminal_error_position_m"]
     eta = np.asarray(result["cost_history"], float)
     steps = np.diff(eta)
     ff = result["feedforward_feedback"]
     a, b = ff["first_quarter"], ff["last_quarter"]
-    nominal_mm = 1e3 * pos["nominal"]
-    return {
-        "reaches_goal": {
+    if "terminal_error_position_m" in result:
+        pos = result["terminal_error_position_m"]
+        nominal_mm = 1e3 * pos["nominal"]
+        reaches = {
             "nominal_position_error_mm": nominal_mm,
             "particle_mean_position_error_mm": 1e3 * pos["particle_mean"],
             "initial_law_nominal_position_error_mm": 1e3 * pos["initial_law_nominal"],
             "threshold_mm": POSITION_THRESHOLD_MM,
             "within_threshold": bool(nominal_mm <= POSITION_THRESHOLD_MM),
-        },
+        }
+    else:  # a system other than the arm: the norm of the output error, in the output's units
+        out = result["terminal_error_output"]
+        reaches = {
+            "nominal_output_error": out["nominal"],
+            "particle_mean_output_error": out["particle_mean"],
+            "initial_law_nominal_output_error": out["initial_law_nominal"],
+            "threshold": OUTPUT_THRESHOLD,
+            "within_threshold": bool(out["nominal"] <= OUTPUT_THRESHOLD),
+        }
+    return {
+        "reaches_goal": reaches,
         "cost_decreases": {
             "every_accepted_iteration": bool(np.all(steps < 0)) if steps.size else None,
             "accepted_iterations": int(steps.size),
@@ -246,7 +264,17 @@ def format_claims(result: dict[str, Any]) -> str:
     c = result["claims"]
     g, d, f = c["reaches_goal"], c["cost_decreases"], c["feedforward_to_feedback"]
     ti, tf = result["cost_terms"]["initial"], result["cost_terms"]["final"]
-    vel = result["terminal_error_velocity_mps"]
+    if "terminal_error_velocity_mps" in result:
+        vel = result["terminal_error_velocity_mps"]
+        reach = (f"  claim: path reaches the goal: nominal hand error {g['nominal_position_error_mm']:.3f} mm "
+                 f"(initial law {g['initial_law_nominal_position_error_mm']:.3f} mm; particle mean "
+                 f"{g['particle_mean_position_error_mm']:.3f} mm), velocity error {vel['nominal']:.4f} m/s "
+                 f"-> within {g['threshold_mm']:g} mm: {g['within_threshold']}")
+    else:
+        reach = (f"  claim: path reaches the goal: nominal output error |phi(x_T) - phi_f| = "
+                 f"{g['nominal_output_error']:.3g} (initial law {g['initial_law_nominal_output_error']:.3g}; "
+                 f"particle mean {g['particle_mean_output_error']:.3g}) -> within {g['threshold']:g}: "
+                 f"{g['within_threshold']}")
     rt = result["runtime_s"]
     cross = f["crossing_time_s"]
     lines = [
@@ -256,10 +284,7 @@ def format_claims(result: dict[str, Any]) -> str:
         f"attn_t {ti['time_attention']:.4e})",
         f"       final   {tf['total']:.5e} (terminal {tf['terminal']:.4e}, attn_x {tf['state_attention']:.4e}, "
         f"attn_t {tf['time_attention']:.4e})",
-        f"  claim: path reaches the goal: nominal hand error {g['nominal_position_error_mm']:.3f} mm "
-        f"(initial law {g['initial_law_nominal_position_error_mm']:.3f} mm; particle mean "
-        f"{g['particle_mean_position_error_mm']:.3f} mm), velocity error {vel['nominal']:.4f} m/s "
-        f"-> within {g['threshold_mm']:g} mm: {g['within_threshold']}",
+        reach,
         "  claim: cost falls every accepted iteration: "
         + (f"{d['every_accepted_iteration']} ({d['decreasing_iterations']} of {d['accepted_iterations']})"
            if d["accepted_iterations"] else "n/a (no iteration was accepted)"),

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
@@ -84,13 +86,26 @@ class RunResult:
     def converged(self) -> bool:
         return self.solution.converged
 
+    @property
+    def is_arm(self) -> bool:
+        """Whether the run's system is the paper's arm (its hand-error keys and figures)."""
+        return self.config.system.is_arm
+
     def terminal_errors(self, which: str = "final") -> dict[str, Any]:
-        """Output errors at T: ``position`` / ``velocity`` norms (the arm: hand, m and m/s) of the
-        nominal path (floats) and of the cloud ([N] arrays), for the ``"final"`` or ``"start"`` law."""
+        """Output errors at T for the ``"final"`` or ``"start"`` law, of the nominal path (floats)
+        and of the cloud ([N] arrays).
+
+        The arm: ``position`` / ``velocity`` norms of the hand error (m, m/s) and
+        ``cloud_position`` / ``cloud_velocity``. Any other system: ``output`` = ‖φ(x_T) − φ_f‖
+        (the output's units), ``cloud_output`` [N] and ``nominal_vector`` = φ(x_T) − φ_f [p]."""
         traj = self.final if which == "final" else self.start
         output = self.built.problem.output
         goal = np.asarray(self.built.problem.goal)
         e_nom = np.asarray(output(traj.nominal_states[-1])) - goal
+        if not self.is_arm:
+            e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(traj.cloud_states[:, -1]))) - goal
+            return {"output": float(np.linalg.norm(e_nom)), "cloud_output": np.linalg.norm(e_cloud, axis=1),
+                    "nominal_vector": e_nom}
         e_cloud = np.asarray(output(traj.cloud_states[:, -1])) - goal
         half = goal.shape[0] // 2
         return {
@@ -107,9 +122,10 @@ class RunResult:
             "x": self.final.nominal_states, "u": self.final.nominal_controls,
             "K0": law0["K"], "v0": law0["v"], "x0": self.start.nominal_states, "u0": self.start.nominal_controls,
             "x_star": np.asarray(self.initial.states), "u_star": np.asarray(self.initial.controls),
-            "joint_goal": np.asarray(self.initial.joint_goal), "goal": np.asarray(self.config.task.goal),
+            "goal_state": np.asarray(self.initial.goal_state), "goal": np.asarray(self.config.task.goal),
             "x_init": np.asarray(self.config.task.x_init), "eta": np.asarray(self.solution.eta_history),
             "particles": self.final.cloud_states, "particles0": self.start.cloud_states,
+            **({"joint_goal": np.asarray(self.initial.joint_goal)} if self.is_arm else {}),
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -121,11 +137,15 @@ class RunResult:
         law, law0 = sol.law.to_numpy(), init.law.to_numpy()
         x, x0 = self.final.nominal_states, self.start.nominal_states
         err, err0 = self.terminal_errors("final"), self.terminal_errors("start")
-        xg = np.asarray(init.joint_goal)
+        xg = np.asarray(init.goal_state)
         result: dict[str, Any] = {
             "experiment": cfg.name,
             "description": cfg.description,
             "config_source": cfg.source,
+            "system": {"name": cfg.system.label, "class": type(self.built.system).__name__,
+                       "state_dim": int(problem.state_dim), "control_dim": int(problem.control_dim),
+                       "output_dim": int(np.asarray(problem.goal).shape[0]),
+                       **({} if self.is_arm else _plot_info(self.built.system, np.asarray(init.goal_state) - np.asarray(cfg.task.x_init), problem.state_dim))},
             "solver": sol.solver.options(),
             "converged": bool(sol.converged),
             "result": sol.result.name.lower(),
@@ -135,29 +155,49 @@ class RunResult:
             "cost_terms": {"initial": dict(sol.initial_terms), "final": dict(sol.final_terms),
                            "initial_law_as_given": dict(sol.given_law_terms)},
             "cost_terms_history": {k: np.asarray(v) for k, v in sol.terms_history.items()},
-            "terminal_error_position_m": {
+        }
+        if self.is_arm:
+            result["terminal_error_position_m"] = {
                 "nominal": err["position"], "particle_mean": float(err["cloud_position"].mean()),
                 "particle_max": float(err["cloud_position"].max()),
                 "initial_law_nominal": err0["position"], "initial_law_particle_mean": float(err0["cloud_position"].mean()),
-            },
-            "terminal_error_velocity_mps": {
+            }
+            result["terminal_error_velocity_mps"] = {
                 "nominal": err["velocity"], "particle_mean": float(err["cloud_velocity"].mean()),
                 "particle_max": float(err["cloud_velocity"].max()),
                 "initial_law_nominal": err0["velocity"], "initial_law_particle_mean": float(err0["cloud_velocity"].mean()),
-            },
+            }
+        else:
+            result["terminal_error_output"] = {
+                "nominal": err["output"], "particle_mean": float(err["cloud_output"].mean()),
+                "particle_max": float(err["cloud_output"].max()),
+                "initial_law_nominal": err0["output"], "initial_law_particle_mean": float(err0["cloud_output"].mean()),
+                "nominal_vector": err["nominal_vector"],
+            }
+        result.update({
             "feedforward_feedback": {**feedforward_feedback(law["t"], law["K"], law["v"], x),
                                      "initial_law": feedforward_feedback(law0["t"], law0["K"], law0["v"], x0)},
             "feedforward_feedback_about_goal": {**about_goal(law["t"], law["K"], law["v"], x, xg),
                                                 "initial_law": about_goal(law0["t"], law0["K"], law0["v"], x0, xg)},
-            "initial_law": {
+        })
+        if self.is_arm:
+            result["initial_law"] = {
                 "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
                 "ilqr_status": str(init.ilqr.status),
                 "reference_position_error_m": float(init.position_error),
                 "reference_velocity_error_mps": float(init.velocity_error),
                 "joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn),
                 "P_f": np.asarray(init.P_f),
-            },
-            "joint_goal": xg,
+            }
+            result["joint_goal"] = xg
+        else:
+            result["initial_law"] = {
+                "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
+                "ilqr_status": str(init.ilqr.status),
+                "reference_output_error": float(init.position_error), "P_f": np.asarray(init.P_f),
+            }
+            result["goal_state"] = xg
+        result.update({
             "evaluations": int(sol.evaluations),
             "nonfinite_trials": int(sol.nonfinite_trials),
             "runtime_s": dict(self.runtime_s),
@@ -166,12 +206,24 @@ class RunResult:
             "resumed": bool(self.resumed),
             "versions": versions(),
             "config": config_to_dict(cfg),
-        }
+        })
         if self.files:
             result["files"] = sorted(self.files)
         result = _jsonable(result)
         result["claims"] = measure_claims(result)
         return result
+
+
+def _plot_info(system, travel, n: int) -> dict[str, Any]:
+    """State names and the two coordinates of the cloud figure: the system's ``state_names`` /
+    ``plot_coordinates`` if it has them, else x1..xn and the two that travel furthest."""
+    names = getattr(system, "state_names", None)
+    coords = getattr(system, "plot_coordinates", None)
+    if coords is None:
+        order = np.argsort(-np.abs(travel), kind="stable")
+        coords = tuple(int(c) for c in sorted(order[:2])) if n > 1 else (0, 0)
+    return {"state_names": list(names) if names is not None and len(names) == n else [f"x{i + 1}" for i in range(n)],
+            "plot_coordinates": [int(c) for c in coords]}
 
 
 def _check_resume(cfg, out: Path) -> None:
@@ -259,13 +311,15 @@ def run_experiment(
         write_json(out / CONFIG_FILE, {"hash": config_hash(config), "source": config.source, **config_to_dict(config)})
 
     built = build_experiment(config)
-    say(f"[{name}] initial law: iLQR reference to phi_f = {list(config.task.goal)} "
-        f"({config.task.elbow} elbow), TV-LQR with P_f = {config.initial_law.P_f!r}")
+    elbow = f" ({config.task.elbow} elbow)" if config.system.is_arm else ""
+    say(f"[{name}] initial law for {config.system.label}: iLQR reference to phi_f = {list(config.task.goal)}"
+        f"{elbow}, TV-LQR with P_f = {config.initial_law.P_f!r}")
     t0 = time.perf_counter()
     init = initial_law(**built.initial_law_kwargs)
     runtime = {"initial_law": time.perf_counter() - t0}
-    say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: reference hand error "
-        f"{1e3 * init.position_error:.3f} mm, iLQR {init.ilqr.status}")
+    error = (f"hand error {1e3 * init.position_error:.3f} mm" if config.system.is_arm
+             else f"output error {init.position_error:.3g}")
+    say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: reference {error}, iLQR {init.ilqr.status}")
 
     ckpt_arg = ckpt if (ckpt is not None and checkpoint_every > 0) else None
     solver = built.solve_kwargs["solver"]

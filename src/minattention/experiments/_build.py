@@ -18,7 +18,7 @@ class BuiltExperiment:
 
     Attributes:
         config: the :class:`ExperimentConfig`.
-        system: the :class:`~minattention.TwoLinkArm`.
+        system: the system (:class:`~minattention.TwoLinkArm` for the arm).
         ts: time grid [T+1] (s).
         density: ρ0, a :class:`~minattention.density.SmoothedDelta` at x_init.
         problem: the :class:`~minattention.AttentionProblem`.
@@ -66,15 +66,22 @@ def build_solver(s: SolverConfig):
 def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     """Build (system, ρ0, AttentionProblem, initial-law and solve arguments) from a config.
 
-    ρ0 is the smoothed delta at ``x_init`` with the spacing ``(state_upper − state_lower) /
+    The system is ``[system]``'s (the arm from ``[arm]`` by default). ρ0 is the smoothed delta at ``x_init`` with the spacing ``(state_upper − state_lower) /
     cells`` of ``[grid]`` (for the paper's grid: exactly :func:`~minattention.paper_arm_initial_density`).
-    The iLQR terminal weight of the initial law is ``gamma · I`` on (X, Y, Ẋ, Ẏ), the same γ as η.
+    The iLQR terminal weight of the initial law is ``gamma · I`` on the output (the arm: (X, Y, Ẋ,
+    Ẏ)), the same γ as η; for a system other than the arm, ``[initial_law] R`` is the control
+    weight of both iLQR and TV-LQR.
     """
+    from .._initial_law_general import resolve_output
     from ..density import SmoothedDelta
     from ..problem import AttentionProblem
-    from ..systems import TwoLinkArm
+    from ._config import system_of
 
-    system = TwoLinkArm(arm_params(cfg))
+    system = system_of(cfg)
+    arm = cfg.system.is_arm
+    # The arm keeps its default output (end_effector); other systems pass the resolved one
+    # (their output method, else the full state).
+    output, p = (None, 4) if arm else resolve_output(system)
     ts = cfg.ts
     lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
     spacing = (hi - lo) / np.array(cfg.grid.cells, dtype=float)
@@ -82,7 +89,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
                             half_width=cfg.density.half_width)
     c = cfg.cost
     problem = AttentionProblem(
-        system, ts, density, np.array(cfg.task.goal),
+        system, ts, density, np.array(cfg.task.goal), output=output,
         terminal_weight=c.gamma, state_lower=lo, state_upper=hi, grid_cells=tuple(cfg.grid.cells),
         attention_weight=c.attention_weight, state_attention_weight=c.state_attention_weight,
         time_attention_weight=c.time_attention_weight, attention_domain=c.attention_domain,
@@ -93,10 +100,14 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)
     initial_law_kwargs = dict(
         system=system, x_init=np.array(cfg.task.x_init), goal=np.array(cfg.task.goal), ts=ts,
-        elbow=cfg.task.elbow, P_f=P_f, R=np.array(il.R), terminal_weight=c.gamma * np.eye(4),
+        P_f=P_f, R=np.array(il.R), terminal_weight=c.gamma * np.eye(p),
         lqr_method=il.lqr_method, substeps=c.substeps, max_iterations=il.max_iterations,
         tolerance=il.tolerance,
     )
+    if arm:
+        initial_law_kwargs["elbow"] = cfg.task.elbow
+    else:
+        initial_law_kwargs.update(output=output, control_weight=np.array(il.R))
     solve_kwargs = dict(solver=build_solver(cfg.solver), tolerance=cfg.solver.epsilon_tol,
                         max_iterations=cfg.solver.max_iterations)
     return BuiltExperiment(cfg, system, ts, density, problem, initial_law_kwargs, solve_kwargs)

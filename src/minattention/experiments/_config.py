@@ -43,7 +43,10 @@ import numpy as np
 
 from ..errors import ConfigError
 from ._build import BuiltExperiment, arm_params, build_experiment, build_solver
+from ._system import SystemConfig, load_system, parse_system, system_to_dict
 from ._schema import (
+    GENERAL_CELLS,
+    schema_for,
     _SCHEMA,
     _TOP_LEVEL,
     ArmConfig,
@@ -69,6 +72,8 @@ __all__ = [
     "CostConfig",
     "SolverConfig",
     "BuiltExperiment",
+    "SystemConfig",
+    "system_of",
     "load_config",
     "parse_config",
     "config_to_dict",
@@ -107,8 +112,12 @@ def parse_config(data: Mapping[str, Any], source: str = "<dict>", *, default_nam
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ConfigError(f"{source}: description = {_fmt(description)}: expected a string")
+    sc = parse_system(data.get("system"), source)
+    schema, defaults, required = _SCHEMA, {}, {}
+    if not sc.is_arm:
+        schema, defaults, required = _general_schema(data, sc, source)
     sections = {}
-    for table, (cls, fields) in _SCHEMA.items():
+    for table, (cls, fields) in schema.items():
         raw = data.get(table, {})
         if not isinstance(raw, Mapping):
             raise ConfigError(
@@ -130,17 +139,56 @@ def parse_config(data: Mapping[str, Any], source: str = "<dict>", *, default_nam
                     raise ConfigError(
                         f"{source}: [{table}] {f.name} = {_fmt(raw[f.name])} ({got}): expected {exc}"
                     ) from None
+            elif f.name in required.get(table, ()):
+                raise ConfigError(
+                    f"{source}: missing required key {f.name!r} in [{table}] (required for system "
+                    f"{sc.label}: {required[table][f.name]}); expected {check.desc}"
+                )
+            elif f.name in defaults.get(table, {}):
+                values[f.name] = defaults[table][f.name]
             elif f.default is dataclasses.MISSING:
                 raise ConfigError(
                     f"{source}: missing required key {f.name!r} in [{table}]; expected {check.desc}"
                 )
         sections[table] = cls(**values)
-    cfg = ExperimentConfig(name=name, description=description, source=source, **sections)
+    cfg = ExperimentConfig(name=name, description=description, source=source, system=sc, **sections)
     _check_consistency(cfg)
     if cfg.density.half_width is None:  # resolve the kernel's default half-width (cells)
         w = 2.0 if cfg.density.kernel == "peskin4" else 4.0
         cfg = dataclasses.replace(cfg, density=dataclasses.replace(cfg.density, half_width=w))
     return cfg
+
+
+def _general_schema(data: Mapping[str, Any], sc, source: str):
+    """(schema, defaults, required) of a system other than the arm: vector lengths from its n,
+    m, p; the box from its ``state_box``; cells 64; P_f "output", R = I; horizon and intervals
+    required; the arm-only [arm] and [task] elbow refused."""
+    from .._initial_law_general import resolve_output
+
+    if "arm" in data:
+        raise ConfigError(f"{source}: [arm] applies to the arm only, not to system {sc.label}; "
+                          "give its parameters in [system.params]")
+    task = data.get("task", {})
+    if isinstance(task, Mapping) and "elbow" in task:
+        raise ConfigError(f"{source}: [task] elbow applies to the arm only, not to system {sc.label}")
+    system = load_system(sc, source)
+    n, m = int(system.state_dim), int(system.control_dim)
+    p = resolve_output(system)[1]
+    box = getattr(system, "state_box", None)
+    defaults = {"grid": {"cells": (GENERAL_CELLS,) * n},
+                "initial_law": {"P_f": "output", "R": tuple(tuple(float(i == j) for j in range(m)) for i in range(m))}}
+    required = {"task": {"horizon": "no default horizon", "intervals": "no default grid"}}
+    if box is not None:
+        defaults["grid"].update(state_lower=tuple(float(v) for v in box[0]), state_upper=tuple(float(v) for v in box[1]))
+    else:
+        reason = f"{type(system).__name__} has no state_box"
+        required["grid"] = {"state_lower": reason, "state_upper": reason}
+    return schema_for(n, m, p, arm=False), defaults, required
+
+
+def system_of(cfg: ExperimentConfig):
+    """The system object of a configuration (the arm from ``[arm]``; others from ``[system]``)."""
+    return load_system(cfg.system, cfg.source, arm_params(cfg) if cfg.system.is_arm else None)
 
 
 def _check_consistency(cfg: ExperimentConfig) -> None:
@@ -166,6 +214,9 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             f"{src}: [task] x_init = {list(cfg.task.x_init)}: the initial density's support "
             f"(x_init ± {radius.tolist()}) must lie inside the state box [{lo.tolist()}, {hi.tolist()}]"
         )
+    if not cfg.system.is_arm:
+        _check_solver(cfg)
+        return
     L1, L2 = cfg.arm.L1, cfg.arm.L2
     r = math.hypot(cfg.task.goal[0], cfg.task.goal[1])
     if not (abs(L1 - L2) + 1e-9 < r < L1 + L2 - 1e-9):
@@ -173,6 +224,15 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             f"{src}: [task] goal = {list(cfg.task.goal)}: the hand position is {r:.4g} m from the "
             f"shoulder; the arm reaches only {abs(L1 - L2):.4g} m < r < {L1 + L2:.4g} m"
         )
+    _check_solver(cfg)
+    try:
+        arm_params(cfg)
+    except Exception as exc:  # InputValueError from ArmParams
+        raise ConfigError(f"{src}: [arm] {exc}") from None
+
+
+def _check_solver(cfg: ExperimentConfig) -> None:
+    src = cfg.source
     sb = cfg.solver.spline_basis
     if isinstance(sb, int):
         if cfg.solver.method != "gradient":
@@ -184,10 +244,6 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             raise ConfigError(
                 f"{src}: [solver] spline_basis = {sb}: at most intervals + 1 = {cfg.task.intervals + 1} coefficients"
             )
-    try:
-        arm_params(cfg)
-    except Exception as exc:  # InputValueError from ArmParams
-        raise ConfigError(f"{src}: [arm] {exc}") from None
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
@@ -228,11 +284,20 @@ def _plain(value: Any) -> Any:
 
 
 def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
-    """The config as a JSON/TOML-friendly nested dict (tuples become lists; None is kept)."""
+    """The config as a JSON/TOML-friendly nested dict (tuples become lists; None is kept).
+
+    The arm's configurations have no ``system`` key (as before the ``[system]`` table existed);
+    other systems have ``system`` and neither ``arm`` nor ``[task] elbow``."""
     out: dict[str, Any] = {"name": cfg.name, "description": cfg.description}
+    general = not cfg.system.is_arm
+    if general:
+        out["system"] = system_to_dict(cfg.system)
     for table in _SCHEMA:
+        if general and table == "arm":
+            continue
         section = getattr(cfg, table)
-        out[table] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)}
+        out[table] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)
+                      if not (general and table == "task" and f.name == "elbow")}
     return out
 
 
@@ -253,7 +318,15 @@ def config_to_toml(cfg: ExperimentConfig) -> str:
     value is None, i.e. resolved defaults, are left out)."""
     data = config_to_dict(cfg)
     lines = [f"name = {_toml_value(data['name'])}", f"description = {_toml_value(data['description'])}"]
+    if "system" in data:
+        sysd = dict(data["system"])
+        params = sysd.pop("params", {})
+        lines += ["", "[system]"] + [f"{key} = {_toml_value(value)}" for key, value in sysd.items()]
+        if params:
+            lines += ["", "[system.params]"] + [f"{key} = {_toml_value(value)}" for key, value in params.items()]
     for table in _SCHEMA:
+        if table not in data:
+            continue
         lines += ["", f"[{table}]"]
         lines += [f"{key} = {_toml_value(value)}" for key, value in data[table].items() if value is not None]
     return "\n".join(lines) + "\n"
@@ -289,6 +362,15 @@ _OVERRIDES = {
 }
 
 
+def _schema_of(cfg: ExperimentConfig):
+    if cfg.system.is_arm:
+        return _SCHEMA
+    from .._initial_law_general import resolve_output
+
+    system = system_of(cfg)
+    return schema_for(system.state_dim, system.control_dim, resolve_output(system)[1], arm=False)
+
+
 def with_overrides(cfg: ExperimentConfig, source: str = "command line", **changes: Any) -> ExperimentConfig:
     """A copy of ``cfg`` with some values replaced, validated like the file's values.
 
@@ -302,8 +384,10 @@ def with_overrides(cfg: ExperimentConfig, source: str = "command line", **change
         if key not in _OVERRIDES:
             raise ConfigError(f"{source}: unknown override {key!r}; accepted: {_keys(_OVERRIDES)}")
         table, field = _OVERRIDES[key]
+        if table not in data or field not in data[table]:
+            raise ConfigError(f"{source}: {key} applies to the arm only, not to system {cfg.system.label}")
         try:
-            _SCHEMA[table][1][field](value)
+            _schema_of(cfg)[table][1][field](value)
         except _Bad as exc:
             raise ConfigError(f"{source}: {key} = {_fmt(value)}: expected {exc}") from None
         data[table][field] = value

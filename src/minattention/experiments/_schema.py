@@ -11,6 +11,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .. import paper
+from ._system import SystemConfig
 
 # ------------------------------------------------------------------------------------- checkers
 class _Bad(Exception):
@@ -275,6 +276,7 @@ class ExperimentConfig:
     cost: CostConfig
     solver: SolverConfig
     source: str = "<dict>"
+    system: SystemConfig = SystemConfig()
 
     @property
     def ts(self) -> np.ndarray:
@@ -324,7 +326,41 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "density_solver": _choice("characteristic", "monte_carlo"),
     }),
 }
-_TOP_LEVEL = ("name", "description", *_SCHEMA)
+_TOP_LEVEL = ("name", "description", "system", *_SCHEMA)
+#: Tables and keys that only the arm has.
+ARM_ONLY = {"arm": None, "task": ("elbow",)}
+#: Cells per dimension of the default grid of a system other than the arm.
+GENERAL_CELLS = 64
+
+
+def _p_f_general(n: int) -> Callable:
+    matrix = _matrix(n, semi=True)
+    desc = "'output' (J_phi^T W J_phi) or " + matrix.desc
+
+    def check(x):
+        if isinstance(x, str):
+            if x == "output":
+                return x
+            raise _Bad(desc)
+        try:
+            return matrix(x)
+        except _Bad:
+            raise _Bad(desc) from None
+
+    check.desc = desc
+    return check
+
+
+def schema_for(n: int, m: int, p: int, arm: bool) -> dict[str, tuple[type, dict[str, Callable]]]:
+    """The schema with vector lengths of a system with n states, m controls, p outputs (the
+    arm's is :data:`_SCHEMA`, n = p = 4, m = 2)."""
+    if arm:
+        return _SCHEMA
+    out = {table: (cls, dict(fields)) for table, (cls, fields) in _SCHEMA.items()}
+    out["task"][1].update(x_init=_vector(n), goal=_vector(p))
+    out["grid"][1].update(state_lower=_vector(n), state_upper=_vector(n), cells=_vector(n, _int(1), "integers >= 1"))
+    out["initial_law"][1].update(P_f=_p_f_general(n), R=_matrix(m, semi=False))
+    return out
 
 
 def _fmt(value: Any) -> str:

@@ -53,6 +53,15 @@ class DoubleIntegrator:
         return 2 * self.dimension
 
     @property
+    def state_names(self) -> tuple[str, ...]:
+        d = self.dimension
+        return tuple(f"q{i + 1} (m)" for i in range(d)) + tuple(f"q̇{i + 1} (m/s)" for i in range(d))
+
+    @property
+    def plot_coordinates(self) -> tuple[int, int]:
+        return (0, 1) if self.dimension > 1 else (0, 1)
+
+    @property
     def control_dim(self) -> int:
         return self.dimension
 
@@ -110,6 +119,8 @@ class Pendulum:
 
     state_dim = 2
     control_dim = 1
+    state_names = ("θ (rad)", "θ̇ (rad/s)")
+    plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
         check_params(self, positive=("mass", "length"), nonnegative=("damping",), finite=("gravity",))
@@ -164,6 +175,8 @@ class CartPole:
 
     state_dim = 4
     control_dim = 1
+    state_names = ("p (m)", "θ (rad)", "ṗ (m/s)", "θ̇ (rad/s)")
+    plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
         check_params(self, positive=("cart_mass", "pole_mass", "length"), finite=("gravity",))

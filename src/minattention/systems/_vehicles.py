@@ -35,6 +35,8 @@ class Unicycle:
 
     state_dim = 3
     control_dim = 2
+    state_names = ("x (m)", "y (m)", "θ (rad)")
+    plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
         check_params(self, positive=("position_limit",))
@@ -81,6 +83,8 @@ class PlanarQuadrotor:
 
     state_dim = 6
     control_dim = 2
+    state_names = ("x (m)", "z (m)", "θ (rad)", "ẋ (m/s)", "ż (m/s)", "θ̇ (rad/s)")
+    plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
         check_params(self, positive=("mass", "arm_length", "inertia"), finite=("gravity",))

@@ -1,0 +1,166 @@
+"""Figures of a run for a system other than the arm, from its saved files.
+
+Colours as in :mod:`minattention.plots`: initial (TV-LQR) law **red**, converged law **blue**;
+x_init a circle, the goal state a box.
+
+* ``states`` — every state coordinate against t: the nominal paths under both laws, the
+  converged law's particle cloud (5–95 % band) and the goal state.
+* ``controls`` — u_i(t) on the nominal paths, ‖K(t)‖_F and ‖v(t)‖.
+* ``feedforward_feedback`` — ‖v‖ against ‖Kx‖ on the nominal path, and about the goal state.
+* ``cost`` — η against the iteration and its terms (:func:`minattention.plots.fig3`).
+* ``cloud`` — the particle cloud in two state coordinates (``result["system"]
+  ["plot_coordinates"]``) at several times, under both laws.
+
+The arm keeps its own figures (:mod:`minattention.plots`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .plots import BLUE, RED, _FORMATS, _new_figure, _save, _title, fig3
+
+__all__ = ["draw_general", "fig_states", "fig_controls", "fig_feedforward_feedback_general", "fig_cloud",
+           "GENERAL_FIGURES"]
+
+GENERAL_FIGURES = ("states", "controls", "feedforward_feedback", "cost", "cloud")
+
+
+def _names(result: dict, n: int) -> list[str]:
+    names = (result.get("system") or {}).get("state_names")
+    return list(names) if names and len(names) == n else [f"$x_{{{i + 1}}}$" for i in range(n)]
+
+
+def _grid(k: int) -> tuple[int, int]:
+    cols = min(k, 3)
+    return (k + cols - 1) // cols, cols
+
+
+def fig_states(law: dict, result: dict, out_dir: Path, stem: str = "states", formats=_FORMATS) -> list[Path]:
+    t, x, x0, cloud = law["t"], law["x"], law["x0"], law["particles"]
+    n = x.shape[1]
+    names = _names(result, n)
+    rows, cols = _grid(n)
+    fig = _new_figure(3.4 * cols, 2.6 * rows + 0.6)
+    axes = np.atleast_1d(fig.subplots(rows, cols, sharex=True)).ravel()
+    lo, hi = np.percentile(cloud, [5, 95], axis=0)
+    for i in range(n):
+        ax = axes[i]
+        ax.fill_between(t, lo[:, i], hi[:, i], color=BLUE, alpha=0.18, lw=0, label="cloud 5–95 %, converged")
+        ax.plot(t, x0[:, i], "-", color=RED, lw=1.5, label="initial law")
+        ax.plot(t, x[:, i], "-", color=BLUE, lw=1.8, label="converged law")
+        ax.plot(t[0], law["x_init"][i], "o", mfc="none", mec="k", ms=8)
+        if "goal_state" in law:
+            ax.plot(t[-1], law["goal_state"][i], "s", mfc="none", mec="k", ms=8)
+        ax.set_title(names[i], fontsize=10)
+        ax.grid(alpha=0.3)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    for ax in axes[max(0, n - cols):n]:
+        ax.set_xlabel("t (s)")
+    axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{_title(result)}: states on the nominal path (circle x_init, box goal state)")
+    return _save(fig, out_dir, stem, formats)
+
+
+def fig_controls(law: dict, result: dict, out_dir: Path, stem: str = "controls", formats=_FORMATS) -> list[Path]:
+    t = law["t"]
+    m = law["u"].shape[1]
+    panels = m + 2
+    rows, cols = _grid(panels)
+    fig = _new_figure(3.6 * cols, 2.7 * rows + 0.6)
+    axes = np.atleast_1d(fig.subplots(rows, cols, sharex=True)).ravel()
+    for i in range(m):
+        ax = axes[i]
+        ax.step(t[:-1], law["u0"][:, i], where="post", color=RED, lw=1.5, label="initial")
+        ax.step(t[:-1], law["u"][:, i], where="post", color=BLUE, lw=1.7, label="converged")
+        ax.set_title(f"$u_{{{i + 1}}}(t)$ on the nominal path", fontsize=10)
+    ax = axes[m]
+    ax.semilogy(t, np.linalg.norm(law["K0"], axis=(1, 2)), color=RED, lw=1.5, label="initial")
+    ax.semilogy(t, np.linalg.norm(law["K"], axis=(1, 2)), color=BLUE, lw=1.7, label="converged")
+    ax.set_title("$\\|K(t)\\|_F$", fontsize=10)
+    ax = axes[m + 1]
+    ax.plot(t, np.linalg.norm(law["v0"], axis=1), color=RED, lw=1.5, label="initial")
+    ax.plot(t, np.linalg.norm(law["v"], axis=1), color=BLUE, lw=1.7, label="converged")
+    ax.set_title("$\\|v(t)\\|$", fontsize=10)
+    for ax in axes[:panels]:
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    for ax in axes[panels:]:
+        ax.set_visible(False)
+    for ax in axes[max(0, panels - cols):panels]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle(f"{_title(result)}: controls, feedback gain and feedforward")
+    return _save(fig, out_dir, stem, formats)
+
+
+def fig_feedforward_feedback_general(law: dict, result: dict, out_dir: Path, stem: str = "feedforward_feedback",
+                                     formats=_FORMATS) -> list[Path]:
+    t, xg = law["t"], law["goal_state"]
+    fig = _new_figure(10.0, 4.2)
+    axes = fig.subplots(1, 2)
+    for panel, ax in enumerate(axes):
+        for K, v, x, color, name in ((law["K0"], law["v0"], law["x0"], RED, "initial"),
+                                     (law["K"], law["v"], law["x"], BLUE, "converged")):
+            if panel == 0:
+                ff, fb = np.linalg.norm(v, axis=1), np.linalg.norm(np.einsum("kmn,kn->km", K, x), axis=1)
+                labels = ("‖v‖", "‖K x‖")
+            else:
+                ff = np.linalg.norm(v + np.einsum("kmn,n->km", K, xg), axis=1)
+                fb = np.linalg.norm(np.einsum("kmn,kn->km", K, x - xg), axis=1)
+                labels = ("‖v + K x_f‖", "‖K (x − x_f)‖")
+            ax.semilogy(t, np.where(ff > 1e-9, ff, np.nan), "-", color=color, lw=1.8, label=f"{labels[0]} feedforward, {name}")
+            ax.semilogy(t, np.where(fb > 1e-9, fb, np.nan), "--", color=color, lw=1.8, label=f"{labels[1]} feedback, {name}")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("control units")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    axes[0].set_title("(a) u = K x + v, on the nominal path", fontsize=10)
+    axes[1].set_title("(b) about the goal state: u = K (x − x_f) + (v + K x_f)", fontsize=10)
+    fig.suptitle(f"{_title(result)}: feedforward and feedback terms")
+    return _save(fig, out_dir, stem, formats)
+
+
+def fig_cloud(law: dict, result: dict, out_dir: Path, stem: str = "cloud", formats=_FORMATS,
+              snapshots: int = 6) -> list[Path]:
+    n = law["x"].shape[1]
+    i, j = (result.get("system") or {}).get("plot_coordinates") or (0, 1 if n > 1 else 0)
+    names = _names(result, n)
+    t = law["t"]
+    ks = np.unique(np.linspace(0, t.shape[0] - 1, snapshots).round().astype(int))
+    fig = _new_figure(10.0, 4.6)
+    axes = fig.subplots(1, 2, sharex=True, sharey=True)
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    for ax, key, path_key, color, name in ((axes[0], "particles0", "x0", RED, "initial law"),
+                                           (axes[1], "particles", "x", BLUE, "converged law")):
+        cloud = law[key]
+        for c, k in enumerate(ks):
+            ax.scatter(cloud[:, k, i], cloud[:, k, j], s=4, color=cmap(c / max(1, ks.size - 1)), alpha=0.6,
+                       label=f"t = {t[k]:.2f} s")
+        ax.plot(law[path_key][:, i], law[path_key][:, j], "-", color=color, lw=1.5, label=f"nominal, {name}")
+        ax.plot(law["x_init"][i], law["x_init"][j], "o", mfc="none", mec="k", ms=10, mew=1.6)
+        if "goal_state" in law:
+            ax.plot(law["goal_state"][i], law["goal_state"][j], "s", mfc="none", mec="k", ms=10, mew=1.6)
+        ax.set_xlabel(names[i])
+        ax.set_ylabel(names[j])
+        ax.set_title(f"particle cloud, {name} ({cloud.shape[0]} particles)", fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{_title(result)}: the particle cloud over time")
+    return _save(fig, out_dir, stem, formats)
+
+
+def draw_general(out_dir: str | Path, result: dict, law: dict, *, formats: tuple[str, ...] = _FORMATS) -> list[Path]:
+    """Every figure of a general system's run into ``out_dir``; returns the paths written."""
+    out_dir = Path(out_dir)
+    paths = []
+    paths += fig_states(law, result, out_dir, formats=formats)
+    paths += fig_controls(law, result, out_dir, formats=formats)
+    paths += fig_feedforward_feedback_general(law, result, out_dir, formats=formats)
+    paths += fig3(result, out_dir, stem="cost", formats=formats)
+    paths += fig_cloud(law, result, out_dir, formats=formats)
+    return paths
