@@ -1,6 +1,6 @@
 """Experiment configurations (TOML) as validated, frozen dataclasses.
 
-An experiment file has seven tables; every key is listed below with its type and default. Only
+An experiment file has up to eight tables; every key is listed below with its type and default. Only
 ``[task] x_init`` and ``[task] goal`` are required; everything else defaults to the paper's
 Experiment 1 setting (Section IV; values the paper leaves out: docs/paper-errata-and-choices.md#missing-values). The shipped
 files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
@@ -10,6 +10,11 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
     name = "experiment1"             # optional; default: the file's stem
     description = "..."              # optional
 
+    [system]       name ("arm" default | "double_integrator" | "pendulum" | "cartpole" |
+                   "unicycle" | "planar_quadrotor") or file/module + class, and [system.params]
+                   (see :mod:`._system`); for a system other than the arm the vectors below have
+                   its n / p / m entries, [task] horizon and intervals are required, the box
+                   defaults to its state_box, cells to 64, P_f to "output", R to I
     [arm]          gravity (m/s², 0), M1 M2 L1 L2 S1 S2 I1 I2, viscosity [[2x2]] (ArmParams)
     [task]         x_init [4] (rad, rad/s; required), goal φ_f [4] (m, m/s; required),
                    horizon T (s, 0.5), intervals (40), elbow ("down" | "up")
