@@ -173,3 +173,11 @@ def test_cli_solves_a_user_system_and_redraws_its_figures(tmp_path):
     bad = write(tmp_path, GOOD.replace("jnp.stack", "__import__('numpy').stack"))
     proc = run_cli("solve", str(bad), "--out", str(tmp_path / "bad"))
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "not traceable by JAX" in proc.stderr
+
+
+@pytest.mark.parametrize("path", sorted((EXAMPLES / "systems").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_example_config_builds(path):
+    """The configs of the README's systems table (each measured to converge by
+    benchmarks/systems_table.py) load and build their problem."""
+    built = build_experiment(load_config(path))
+    assert built.problem.state_dim == built.system.state_dim and not built.config.system.is_arm

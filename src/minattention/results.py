@@ -251,10 +251,11 @@ def _goal_line(result: dict[str, Any]) -> str:
     if not g:
         return "  (no about-goal reading)"
     a, b, cross = g["first_quarter"], g["last_quarter"], g["crossing_time_s"]
+    unit = " N m" if "terminal_error_velocity_mps" in result else ""
     return (
         f"  second reading, about the goal state (u = K(x - x_f) + (v + K x_f)): first quarter "
-        f"|v + K x_f| {a['mean_v_norm']:.3f} vs |K(x - x_f)| {a['mean_Kx_norm']:.3f} N m; last quarter "
-        f"{b['mean_v_norm']:.3f} vs {b['mean_Kx_norm']:.3f} N m; crossing at "
+        f"|v + K x_f| {a['mean_v_norm']:.3f} vs |K(x - x_f)| {a['mean_Kx_norm']:.3f}{unit}; last quarter "
+        f"{b['mean_v_norm']:.3f} vs {b['mean_Kx_norm']:.3f}{unit}; crossing at "
         + ("none" if cross is None else f"t = {cross:.4f} s")
     )
 
@@ -277,6 +278,7 @@ def format_claims(result: dict[str, Any]) -> str:
                  f"{g['within_threshold']}")
     rt = result["runtime_s"]
     cross = f["crossing_time_s"]
+    unit = " N m" if "terminal_error_velocity_mps" in result else ""  # the arm's torques; others: their own units
     lines = [
         f"{result['experiment']}: solver {result['solver']['solver']}, {result['status']} after "
         f"{result['iterations']} iterations",
@@ -289,8 +291,8 @@ def format_claims(result: dict[str, Any]) -> str:
         + (f"{d['every_accepted_iteration']} ({d['decreasing_iterations']} of {d['accepted_iterations']})"
            if d["accepted_iterations"] else "n/a (no iteration was accepted)"),
         f"  claim: feedforward dominates early / feedback late: first quarter |v| {f['first_quarter_mean_v_norm']:.3f} "
-        f"vs |Kx| {f['first_quarter_mean_Kx_norm']:.3f} N m; last quarter |v| {f['last_quarter_mean_v_norm']:.3f} "
-        f"vs |Kx| {f['last_quarter_mean_Kx_norm']:.3f} N m; crossing at "
+        f"vs |Kx| {f['first_quarter_mean_Kx_norm']:.3f}{unit}; last quarter |v| {f['last_quarter_mean_v_norm']:.3f} "
+        f"vs |Kx| {f['last_quarter_mean_Kx_norm']:.3f}{unit}; crossing at "
         + ("none" if cross is None else f"t = {cross:.4f} s"),
         f"         feedforward dominates first quarter: {f['feedforward_dominates_first_quarter']}, "
         f"feedback dominates last quarter: {f['feedback_dominates_last_quarter']}, "
