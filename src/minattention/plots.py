@@ -338,6 +338,8 @@ def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bo
     """Every figure of a run into ``out_dir``; returns the paths written.
 
     A run named ``experiment2`` gets ``fig4`` (the paper's Figure 4) in place of ``fig1``.
+    A run of another system (``cfg`` has a ``system`` table) gets the figures of
+    :mod:`minattention.plots_general` instead.
     ``formats``: file types of the static figures (default PNG and PDF).
     """
     bad = [f for f in formats if f not in _FORMATS]
@@ -355,6 +357,10 @@ def figure_steps(result: dict, law: dict, cfg: dict, out_dir: str | Path, *, gif
     """The figures of a run as ``(name, draw)`` pairs, ``draw()`` returning the paths written:
     what :func:`draw_all` runs, one at a time (so a caller can report progress per figure)."""
     out_dir = Path(out_dir)
+    if "system" in cfg:  # a system other than the arm: the general figures, as one step
+        from .plots_general import draw_general
+
+        return [("general figures", lambda: draw_general(out_dir, result, law, formats=formats))]
     first = "fig4" if result.get("experiment") == "experiment2" else "fig1"
     steps = [
         (first, lambda: fig1(law, result, cfg, out_dir, stem=first, formats=formats)),

@@ -104,7 +104,8 @@ class AttentionProblem:
             e.g. :class:`~minattention.density.GaussianDensity`. The terminal term is then
             ``γ ∫ (ρ(x, T) − ψ(x))² dx`` (1 / state volume; module docstring).
         output: φ, a pure function x [n] -> [p]; default the system's ``output`` method, else
-            its ``end_effector`` (the arm's hand state). With a density target it is optional
+            its ``end_effector`` (the arm's hand state), else the full state (the goal is a state
+            [n]). With a density target it is optional
             (kept for reporting only, None when the system has none).
         terminal_weight: γ > 0 (paper: 1e6). It multiplies either terminal term as it is:
             with a density target γ·∫ψ² is the cost of missing ψ entirely.
@@ -192,10 +193,9 @@ class AttentionProblem:
         if output is None:
             output = getattr(self.system, "output", None) or getattr(self.system, "end_effector", None)
             if output is None and target is None:
-                raise TypeError(
-                    f"{type(self.system).__name__} has no output(x) method; pass output=φ, a function "
-                    "x [n] -> [p] on which the goal is set"
-                )
+                from .systems import full_state
+
+                output = full_state  # no output map: the goal is a state [n]
         set_("output", output)
         if target is None:
             self._check_goal(output, n)
