@@ -52,8 +52,8 @@ from jax.tree_util import Partial
 from ._checks import as_float_array, check_positive, check_spd
 from .errors import InputValueError, ShapeError, SolveError
 from .law import check_time_grid
-from .simulate import step
-from .systems import System, validate_system
+from .simulate import _validate, step
+from .systems import System
 
 __all__ = [
     "ILQRResult",
@@ -394,7 +394,7 @@ def _check_scalar_fn(fn: Partial, name: str, *shapes) -> None:
 
 
 def _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_state_cost):
-    validate_system(system)
+    _validate(system)
     n, m = system.state_dim, system.control_dim
     ts = check_time_grid(ts)
     x0 = as_float_array(x0, "x0", (n,))
@@ -425,7 +425,7 @@ def _check_controls(controls, problem: _Problem, name: str) -> jax.Array:
 # ----------------------------------------------------------------------------- public API
 def open_loop_rollout(system: System, ts: Any, x0: Any, controls: Any, *, substeps: int = 1) -> jax.Array:
     """States [T+1, n] of held controls [T, m] from x0 [n] (iLQR's dynamics S_k)."""
-    validate_system(system)
+    _validate(system)
     problem = _build_problem(system, ts, x0, _zero_cost, np.eye(system.control_dim), None)
     U = _check_controls(controls, problem, "controls")
     substeps = check_positive(substeps, "substeps", integer=True)

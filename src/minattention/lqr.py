@@ -61,8 +61,8 @@ from ._checks import as_float_array, check_positive, check_shape, check_spd
 from .errors import InputValueError, ShapeError
 from .law import AffineLaw, check_time_grid
 from ._ilqr import _SystemBox
-from .simulate import step
-from .systems import System, validate_system
+from .simulate import _validate, step
+from .systems import System
 
 __all__ = [
     "TVLQRResult",
@@ -168,7 +168,7 @@ def _continuous(box, ts, X, U, P_f, R, Q, riccati_substeps):
 
 def step_jacobians(system: System, ts: Any, states: Any, controls: Any, *, substeps: int = 1):
     """(A_k = ∂S_k/∂x [T, n, n], B_k = ∂S_k/∂u [T, n, m]) of the rollout step along (x*, u*)."""
-    validate_system(system)
+    _validate(system)
     ts, X, U = _check_reference(system, ts, states, controls)
     substeps = check_positive(substeps, "substeps", integer=True)
     return _step_jacobians_jit(_SystemBox(system), ts, X, U, substeps)
@@ -231,7 +231,7 @@ def tvlqr(
     Returns:
         :class:`TVLQRResult` with the law, P [T+1, n, n] and the Jacobians used.
     """
-    validate_system(system)
+    _validate(system)
     n, m = system.state_dim, system.control_dim
     ts, X, U = _check_reference(system, ts, states, controls)
     if method not in ("discrete", "continuous"):

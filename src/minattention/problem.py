@@ -35,7 +35,7 @@ from jaxtyping import Array, Float
 from ._checks import as_float_array, check_choice, check_positive, check_seed, check_shape
 from .errors import InputValueError, ShapeError
 from .law import check_time_grid
-from .systems import validate_system
+from .simulate import _validate
 
 __all__ = ["AttentionProblem", "ATTENTION_DOMAINS", "TIME_DERIVATIVES", "TIME_STENCILS"]
 
@@ -68,6 +68,31 @@ class _Provenance:
 
     def __hash__(self) -> int:
         return 0
+
+
+class _SystemOutput:
+    """The system's own output map, ``system.<name>``, compared by the system's value.
+
+    A bound method compares (and hashes) its object by identity, so two equal arms built apart
+    (every case of a sweep) would give problems with different static parts and retrace every
+    compiled solver function (measured: ~5 s per sweep case); this compares ``system ==``."""
+
+    __slots__ = ("system", "name", "__weakref__")
+
+    def __init__(self, system, name: str) -> None:
+        self.system, self.name = system, name
+
+    def __call__(self, x):
+        return getattr(self.system, self.name)(x)
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is _SystemOutput and other.name == self.name and other.system == self.system
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.system))
+
+    def __repr__(self) -> str:
+        return f"{type(self.system).__name__}.{self.name}"
 
 
 @jax.tree_util.register_pytree_node_class
@@ -128,7 +153,7 @@ class AttentionProblem:
 
     def __post_init__(self) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)
-        validate_system(self.system)
+        _validate(self.system)
         n = self.system.state_dim
         set_("ts", check_time_grid(self.ts))
         for attr in ("sample", "log_pdf"):
@@ -139,7 +164,8 @@ class AttentionProblem:
                 )
         output = self.output
         if output is None:
-            output = getattr(self.system, "output", None) or getattr(self.system, "end_effector", None)
+            name = next((k for k in ("output", "end_effector") if getattr(self.system, k, None)), None)
+            output = None if name is None else _SystemOutput(self.system, name)
             if output is None:
                 raise TypeError(
                     f"{type(self.system).__name__} has no output(x) method; pass output=φ, a function "

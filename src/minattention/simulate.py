@@ -16,7 +16,6 @@ equation; the characteristic density solver builds on it). As Δt → 0 it tends
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -250,22 +249,39 @@ def _rollout(system, law, x0s, substeps, with_log_density, path="auto"):
     return fn(system, law, x0s, substeps, with_log_density, path)
 
 
-@functools.lru_cache(maxsize=64)
-def _validate_hashable(system) -> None:
-    validate_system(system)
+_VALIDATED: dict = {}  # validation keys of systems that passed (bounded below)
+
+
+def _validation_key(system):
+    """What ``validate_system``'s outcome depends on: a registered pytree system by its type,
+    treedef (static parts) and leaf shapes/dtypes (the check only traces ``dynamics`` on shapes);
+    any other system by itself (hash/eq). None for an unhashable one (never cached)."""
+    try:
+        leaves, treedef = jax.tree_util.tree_flatten(system)
+        if treedef.num_leaves == 1 and treedef.num_nodes == 1 and leaves[0] is system:
+            key = ("object", system)
+        else:
+            key = ("pytree", type(system), treedef,
+                   tuple((tuple(jnp.shape(x)), str(jnp.result_type(x))) for x in leaves))
+        hash(key)
+        return key
+    except TypeError:
+        return None
 
 
 def _validate(system) -> None:
-    """validate_system, remembered per hashable system: it traces ``dynamics`` (jax.eval_shape),
-    which cost 6 ms a call — 3/4 of a whole N = 1000 arm rollout (measured). The compiled
-    rollouts are cached on the same hash, so a system that passed once is the one they run.
-    Failures are not cached."""
-    try:
-        hash(system)
-    except TypeError:
-        validate_system(system)
+    """validate_system, remembered per system (:func:`_validation_key`): it traces ``dynamics``
+    (jax.eval_shape), which cost 6 ms a call — 3/4 of a whole N = 1000 arm rollout — and ~19 ms
+    in every ``ilqr``/``tvlqr`` call (measured). The compiled rollouts are cached on the same
+    hash, so a system that passed once is the one they run. Failures are not cached."""
+    key = _validation_key(system)
+    if key is not None and key in _VALIDATED:
         return
-    _validate_hashable(system)
+    validate_system(system)
+    if key is not None:
+        if len(_VALIDATED) >= 256:
+            _VALIDATED.clear()
+        _VALIDATED[key] = True
 
 
 def rollout(
