@@ -56,6 +56,8 @@ from ._solve import (
     exact_gradient,
     paper_direction,
     solve,
+    solve_batch,
+    stack_problems,
     spline_basis_matrix,
 )
 from .simulate import RolloutResult, rollout
@@ -76,6 +78,8 @@ __all__ = [
     "paper",
     "AttentionProblem",
     "solve",
+    "solve_batch",
+    "stack_problems",
     "Solver",
     "GaussNewton",
     "LBFGS",

@@ -6,6 +6,7 @@ Modules: ``_solvers`` (option objects), ``_driver`` (the loop, checkpoints, sign
 records, Gauss–Newton model), ``_status`` (Status), ``_checkpoint``.
 """
 
+from ._batch import solve_batch, stack_problems
 from ._driver import solve
 from ._objective import exact_gradient, spline_basis_matrix
 from ._paper import paper_direction
@@ -15,6 +16,8 @@ from ._status import SolveInterrupted, Status
 
 __all__ = [
     "solve",
+    "solve_batch",
+    "stack_problems",
     "Solver",
     "GaussNewton",
     "LBFGS",
