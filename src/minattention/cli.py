@@ -6,6 +6,7 @@
     minattention solve CONFIG.toml --out DIR [run options]
     minattention plot DIR
     minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
+                       [--backend auto|batch|sequential|ray] [--address HOST:PORT] [--workers W]
 
 Run options: ``--method paper|gradient``, ``--particles N``, ``--seed S``,
 ``--checkpoint-every K`` (0 turns checkpointing off; default 10), ``--resume``, ``--quiet``,
@@ -125,6 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iterations", type=int, default=150, metavar="M",
                    help="iteration cap per case (default 150)")
     p.add_argument("--method", choices=("gradient", "paper"), default="gradient", help="solver (default gradient)")
+    p.add_argument("--backend", choices=("auto", "batch", "sequential", "ray"), default="auto",
+                   help="auto (default): batch on a GPU, sequential on a CPU; batch: all cases in one batched "
+                        "solver program; sequential: one after another; ray: cases on long-lived Ray actors "
+                        "(pip install \"minattention[ray]\")")
+    p.add_argument("--address", metavar="HOST:PORT", default=None,
+                   help="--backend ray: the Ray cluster to join (default: start a local Ray)")
+    p.add_argument("--workers", type=int, default=None, metavar="W",
+                   help="--backend ray: actors (default: the cluster's CPUs, at most the cases)")
+    p.add_argument("--batch-size", type=int, default=None, metavar="B",
+                   help="--backend batch: problems solved at once (default: all, at most 64)")
     p.add_argument("--quiet", action="store_true", help="one line per case only")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_sweep)
@@ -298,9 +309,16 @@ def _cmd_sweep(args) -> int:
         raise UsageError(f"--particles must be >= 1, got {args.particles}")
     if args.max_iterations < 1:
         raise UsageError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    for flag, value in (("--workers", args.workers), ("--batch-size", args.batch_size)):
+        if value is not None and value < 1:
+            raise UsageError(f"{flag} must be >= 1, got {value}")
+    if args.address is not None and args.backend != "ray":
+        raise UsageError(f"--address applies to --backend ray only, got --backend {args.backend}")
     out = prepare_out_dir(args.out)
     summary = run_sweep(args.goals, out, seed=args.seed, particles=args.particles,
-                        max_iterations=args.max_iterations, method=args.method, quiet=args.quiet)
+                        max_iterations=args.max_iterations, method=args.method, quiet=args.quiet,
+                        backend=args.backend, address=args.address, workers=args.workers,
+                        batch_size=args.batch_size)
     print(summary["markdown"], flush=True)
     return EXIT_OK
 

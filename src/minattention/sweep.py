@@ -68,24 +68,35 @@ def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[
     return cases
 
 
-def _run_case(case: dict, base, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
-    """Solve one case (Experiment 1's settings with the case's start, goal and elbow)."""
+def _case_config(case: dict, base, particles: int, max_iterations: int, method: str):
+    """Experiment 1's settings with the case's start, goal and elbow."""
     import dataclasses
 
     from .experiments import with_overrides
-    from .run import run_experiment
 
     cfg = with_overrides(base, f"sweep case {case['case']}", x_init=case["x_init"], goal=case["goal"],
                          elbow=case["elbow"], particles=particles, max_iterations=max_iterations, method=method)
-    cfg = dataclasses.replace(cfg, name=f"sweep{case['case']:03d}")
-    out = dict(case)
+    return dataclasses.replace(cfg, name=f"sweep{case['case']:03d}")
+
+
+def _run_case(case: dict, base, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
+    """Solve one case end to end with ``run_experiment`` (the sequential backend)."""
+    from .run import run_experiment
+
+    cfg = _case_config(case, base, particles, max_iterations, method)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         run = run_experiment(cfg)
+    return _case_result(case, run, [str(w.message) for w in caught])
+
+
+def _case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
+    """The sweep's row of one case from its :class:`~minattention.run.RunResult`."""
+    out = dict(case)
     out["initial_law_s"] = run.runtime_s["initial_law"]
     out["solve_s"] = run.runtime_s["solve"]
     out["extra_turn"] = bool(run.initial.extra_turn)
-    out["warnings"] = [str(w.message) for w in caught]
+    out["warnings"] = caught
     sol = run.solution
     err, err0 = run.terminal_errors("final"), run.terminal_errors("start")
     eta = np.asarray(sol.eta_history)
@@ -128,7 +139,7 @@ def _markdown(cases: list[dict], summary: dict) -> str:
     s = summary
     lines = [
         f"# Sweep: {s['cases']} random reachable goals (seed {s['seed']}, {s['particles']} particles, "
-        f"max {s['max_iterations']} iterations, method {s['method']})",
+        f"max {s['max_iterations']} iterations, method {s['method']}, backend {s.get('backend', 'sequential')})",
         "",
         f"Converged: **{s['converged']} / {s['cases']}** (down elbow {s['by_elbow']['down']['converged']}/"
         f"{s['by_elbow']['down']['cases']}, up elbow {s['by_elbow']['up']['converged']}/{s['by_elbow']['up']['cases']}); "
@@ -209,25 +220,34 @@ def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path
 
 
 def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: int = 64,
-              max_iterations: int = 150, method: str = "gradient", quiet: bool = False) -> dict[str, Any]:
-    """Run the sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``."""
+              max_iterations: int = 150, method: str = "gradient", quiet: bool = False,
+              backend: str = "auto", address: str | None = None, workers: int | None = None,
+              batch_size: int | None = None, ray_progress=None) -> dict[str, Any]:
+    """Run the sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``.
+
+    ``backend``: ``"auto"`` (default: ``"batch"`` on an accelerator, ``"sequential"`` on a
+    CPU, where the batch measured slower), ``"batch"`` (every Gauss–Newton solve in one batched program,
+    :func:`~minattention.solve_batch`, ``batch_size`` slots at once), ``"sequential"`` (one
+    case after another: the baseline) or ``"ray"`` (long-lived Ray actors, ``workers`` of
+    them, on the cluster at ``address`` or a local Ray started here; ``ray_progress`` receives
+    its events). Every backend gives the same rows (iterations, status, law; η to rounding).
+    """
+    from ._checks import check_choice
+    from ._sweep_backends import BACKENDS, resolve_backend, run_cases_batch, run_cases_sequential
     from .experiments import experiment_config
 
+    backend = resolve_backend(check_choice(backend, "backend", BACKENDS))
     out_dir = Path(out_dir)
     base = experiment_config(1)
     L1, L2 = base.arm.L1, base.arm.L2
     cases = draw_cases(num_goals, seed, L1, L2)
-    settings = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method)
-    results = []
+    settings = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method, backend=backend)
+    results: list[dict] = []
     start = time.perf_counter()
-    for case in cases:
-        try:
-            res = _run_case(case, base, particles, max_iterations, method)
-        except KeyboardInterrupt:
-            raise
-        except Exception as exc:  # one failed case must not end the sweep: record it
-            res = {**case, "error": f"{type(exc).__name__}: {exc}"}
+
+    def report(res: dict) -> None:
         results.append(res)
+        case = res
         if "error" in res:
             line = f"case {case['case']:3d} ({case['elbow']}): ERROR {res['error']}"
         else:
@@ -236,9 +256,21 @@ def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: 
                     f"{res['position_error_mm']:.3f} mm (initial law {res['initial_law_position_error_mm']:.3f}), "
                     f"{res['initial_law_s'] + res['solve_s']:.1f} s")
         print(line, file=sys.stderr, flush=True)
-        summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start})
-        write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(),
+        done = sorted(results, key=lambda c: c["case"])
+        summary = _summary(done, {**settings, "wall_time_s": time.perf_counter() - start})
+        write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": done, "versions": versions(),
                                           "complete": len(results) == len(cases)})
+
+    args = (cases, base, particles, max_iterations, method, report)
+    if backend == "sequential":
+        rows = run_cases_sequential(*args)
+    elif backend == "batch":
+        rows = run_cases_batch(*args, batch_size=batch_size)
+    else:
+        from ._sweep_ray import run_cases_ray
+
+        rows = run_cases_ray(*args, address=address, workers=workers, progress=ray_progress)
+    results = sorted(rows, key=lambda c: c["case"])
     summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start})
     markdown = _markdown(results, summary)
     (out_dir / SWEEP_TABLE).write_text(markdown)
