@@ -22,6 +22,7 @@ nav:
   - Troubleshooting: troubleshooting.md
   - GPU: gpu.md
   - Sweep over goals: sweep.md
+  - Sweeps on Ray: ray.md
   - API reference: api.md
 
 plugins:

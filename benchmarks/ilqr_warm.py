@@ -50,7 +50,10 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=15)
     ap.add_argument("--trajax", default=None, help="a google/trajax source checkout (the folder holding trajax/)")
     ap.add_argument("--out", default=str(RESULTS / "ilqr_warm.json"))
+    ap.add_argument("--quick", action="store_true", help="6 rounds")
     args = ap.parse_args()
+    if args.quick:
+        args.rounds = 6
 
     arm = ma.TwoLinkArm()
     ts = paper.time_grid()
@@ -114,7 +117,10 @@ def main() -> None:
 
         results = {}
         for label, opts in (("defaults", {}), ("tight", dict(grad_norm_threshold=1e-9, maxiter=100))):
-            call = lambda: tx.ilqr(cost, dynamics, jnp.asarray(x0), jnp.asarray(U0), **opts)
+            # trajax's ilqr closure-converts its functions on every call, so it is used (as in its own
+            # benchmarks) inside jit: one compiled program for the whole solve
+            solve = jax.jit(lambda x, U, opts=opts: tx.ilqr(cost, dynamics, x, U, **opts))
+            call = lambda: solve(jnp.asarray(x0), jnp.asarray(U0))
             X, U, obj, grad, *_rest, it = call()
             ms, all_ms = median_ms(call, args.rounds)
             err = np.asarray(arm.end_effector(X[-1])) - goal
