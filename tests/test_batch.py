@@ -76,3 +76,37 @@ def test_stack_problems_stacks_the_leaves(arm_problem):
     stacked = ma.stack_problems([base.replace(goal=g) for g in GOALS])
     assert stacked.goal.shape == (3, 4) and stacked.particles.shape == (3, 16, 4)
     np.testing.assert_array_equal(np.asarray(stacked.goal[2]), GOALS[2])
+
+
+def test_problems_of_equal_systems_share_their_static_parts(arm_initial):
+    """Two equal arms built apart give problems with one treedef (one compiled solver): the
+    default output map compares by the system's value, not by a bound method's identity."""
+    import jax
+
+    _, init = arm_initial
+    make = lambda: ma.AttentionProblem(ma.TwoLinkArm(), init.law.ts, ma.paper_arm_initial_density(np.zeros(4)), GOAL,
+                                       num_particles=4)
+    a, b = make(), make()
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+    x = np.array([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(np.asarray(a.output(x)), np.asarray(ma.TwoLinkArm().end_effector(x)))
+    other = ma.AttentionProblem(ma.TwoLinkArm(gravity=9.81), init.law.ts, ma.paper_arm_initial_density(np.zeros(4)),
+                                GOAL, num_particles=4)
+    assert jax.tree_util.tree_structure(other) != jax.tree_util.tree_structure(a)
+
+
+@pytest.mark.slow
+def test_sweep_backends_give_the_same_rows(tmp_path):
+    from minattention.sweep import run_sweep
+
+    kw = dict(particles=8, max_iterations=4, seed=5, quiet=True)
+    (tmp_path / "s").mkdir()
+    (tmp_path / "b").mkdir()
+    seq = run_sweep(2, tmp_path / "s", backend="sequential", **kw)["cases"]
+    bat = run_sweep(2, tmp_path / "b", backend="batch", **kw)["cases"]
+    for a, b in zip(seq, bat):
+        assert (a["result"], a["iterations"]) == (b["result"], b["iterations"])
+        assert b["eta_final"] == pytest.approx(a["eta_final"], rel=1e-8)
+        assert b["position_error_mm"] == pytest.approx(a["position_error_mm"], rel=1e-6)
+    assert (tmp_path / "b" / "sweep.png").exists()
+    assert "backend batch" in (tmp_path / "b" / "sweep.md").read_text()
