@@ -34,6 +34,7 @@ nav:
   - Troubleshooting: troubleshooting.md
   - GPU: gpu.md
   - Sweep over goals: sweep.md
+  - Sweeps on Ray: ray.md
 
 plugins:
   - search
