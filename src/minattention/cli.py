@@ -8,8 +8,13 @@
     minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
 
 Run options: ``--method paper|gradient``, ``--particles N``, ``--seed S``,
-``--checkpoint-every K`` (0 turns checkpointing off; default 10), ``--resume``, ``--quiet``,
-``--debug``.
+``--checkpoint-every K`` (0 turns checkpointing off; default 10), ``--resume``, ``--overwrite``,
+``--quiet``, ``--debug``.
+
+Output folders (:mod:`minattention._run_folder`): a folder holding a previous run is refused
+unless ``--resume`` or ``--overwrite`` (which removes every file of the old run first); a run
+holds ``DIR/.minattention.lock`` while it writes; every option is checked, and the run's memory
+estimated (:mod:`minattention._resources`), before anything is created.
 
 A run writes into DIR: ``config.json`` (the resolved configuration), ``checkpoint.npz`` (while
 solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` (+ ``fig4`` for Experiment 2,
@@ -70,6 +75,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                         "SIGINT/SIGTERM (0: no checkpoint; default 10)")
     p.add_argument("--resume", action="store_true",
                    help="continue from DIR/checkpoint.npz (same configuration and options)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="DIR holds a previous run: remove all its files first (default: refuse)")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress; one summary line")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     # Test/tuning options, not part of the documented interface.
@@ -125,6 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iterations", type=int, default=150, metavar="M",
                    help="iteration cap per case (default 150)")
     p.add_argument("--method", choices=("gradient", "paper"), default="gradient", help="solver (default gradient)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="DIR holds a previous sweep: remove its files first (default: refuse)")
     p.add_argument("--quiet", action="store_true", help="one line per case only")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_sweep)
@@ -143,7 +152,9 @@ def _info(msg: str, quiet: bool = False) -> None:
 
 def prepare_out_dir(path: str | os.PathLike) -> Path:
     """Create ``path`` (and parents) and check that files can be written there."""
-    out = Path(path)
+    from ._run_folder import check_out_argument
+
+    out = check_out_argument(path)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
@@ -163,17 +174,12 @@ def prepare_out_dir(path: str | os.PathLike) -> Path:
     return out
 
 
-def _raise_on_sigterm(signum, frame):
-    from ._solve import SolveInterrupted
-
-    raise SolveInterrupted("SIGTERM")
-
-
 @dataclass
 class RunOptions:
     out: Path
     checkpoint_every: int = 10
     resume: bool = False
+    overwrite: bool = False
     quiet: bool = False
     figures: bool = True
     gif: bool = True
@@ -185,13 +191,40 @@ def _overrides(args) -> dict[str, Any]:
                 max_iterations=args.max_iterations, tolerance=args.tolerance)
 
 
+def _check_seed_option(args) -> None:
+    """One rule for every seed (:func:`minattention._checks.check_seed`), named as typed."""
+    from ._checks import check_seed
+
+    if getattr(args, "seed", None) is not None:
+        check_seed(args.seed, "--seed")
+
+
+def _check_memory(cfg, args) -> None:
+    """Refuse, before anything is built, a run whose estimated memory exceeds the machine's."""
+    from ._resources import check_run_memory
+    from ._solve import GaussNewton
+    from .experiments import build_solver
+
+    solver = build_solver(cfg.solver)
+    T = cfg.task.intervals
+    keys = ("--particles" if getattr(args, "particles", None) is not None else "[density] particles",
+            "[task] intervals")
+    check_run_memory(cfg.density.particles, T, 4, 2, substeps=cfg.cost.substeps,
+                     num_basis=solver.resolved_basis(T + 1), reverse_mode=not isinstance(solver, GaussNewton), keys=keys)
+
+
 def _run_options(args, out: Path) -> RunOptions:
+    from ._run_folder import check_out_argument
+
+    check_out_argument(args.out)
+    if args.resume and args.overwrite:
+        raise UsageError("--resume and --overwrite contradict each other; give one of them")
     if args.checkpoint_every < 0:
         raise UsageError(f"--checkpoint-every must be >= 0 (0: no checkpoint), got {args.checkpoint_every}")
     if args.pause_after is not None and args.pause_after < 1:
         raise UsageError(f"--pause-after must be >= 1, got {args.pause_after}")
-    return RunOptions(out=out, checkpoint_every=args.checkpoint_every, resume=args.resume, quiet=args.quiet,
-                      figures=not args.no_figures, gif=not args.no_gif, pause_after=args.pause_after)
+    return RunOptions(out=out, checkpoint_every=args.checkpoint_every, resume=args.resume, overwrite=args.overwrite,
+                      quiet=args.quiet, figures=not args.no_figures, gif=not args.no_gif, pause_after=args.pause_after)
 
 
 def _pause(out: Path, limit_s: float = 600.0) -> None:
@@ -208,6 +241,8 @@ def run_config(cfg, opts: RunOptions) -> dict:
 
     Raises :class:`RunFailed` (after writing every file) when the solve did not converge.
     """
+    from . import _signals
+    from ._run_folder import FolderLock, claim_folder
     from .results import format_claims
     from .run import run_experiment
 
@@ -219,10 +254,17 @@ def run_config(cfg, opts: RunOptions) -> dict:
         if opts.pause_after is not None and record.accepted and record.iteration == opts.pause_after:
             _pause(opts.out)
 
-    run = run_experiment(
-        cfg, opts.out, progress=progress, log=lambda line: _info(line, opts.quiet),
-        checkpoint_every=opts.checkpoint_every, resume=opts.resume, figures=opts.figures, gif=opts.gif,
-    )
+    def log(line):  # between phases: a safe point for an interrupt whose exception was swallowed
+        _signals.raise_if_pending()
+        _info(line, opts.quiet)
+
+    with FolderLock(opts.out, command=" ".join(sys.argv[:1] + sys.argv[1:3])) as lock, _signals.emergency(lock.release):
+        claim_folder(opts.out, resume=opts.resume, overwrite=opts.overwrite)
+        run = run_experiment(
+            cfg, opts.out, progress=progress, log=log,
+            checkpoint_every=opts.checkpoint_every, resume=opts.resume, figures=opts.figures, gif=opts.gif,
+        )
+        _signals.raise_if_pending()
     result = run.to_json()
     out = opts.out
     if opts.quiet:
@@ -232,8 +274,8 @@ def run_config(cfg, opts: RunOptions) -> dict:
               f"{g['nominal_position_error_mm']:.3f} mm -> {out}", flush=True)
     else:
         print(format_claims(result), flush=True)
-        print(f"  files in {out}: " + ", ".join(sorted(p.name for p in out.iterdir() if not p.name.startswith("."))),
-              flush=True)
+        written = set(result.get("files", [])) | {"config.json"} | ({"checkpoint.npz"} if (out / "checkpoint.npz").exists() else set())
+        print(f"  files in {out}: " + ", ".join(sorted(written)), flush=True)
     if not run.converged:
         raise RunFailed(f"{name}: the solve did not converge: {result['status']} (results written to {out})")
     return result
@@ -243,12 +285,23 @@ def run_config(cfg, opts: RunOptions) -> dict:
 def _cmd_reproduce(args) -> int:
     from .experiments import experiment_config, with_overrides
 
+    from ._run_folder import claim_folder
+
     numbers = (1, 2) if args.experiment == "all" else (int(args.experiment),)
-    root = prepare_out_dir(args.out)
+    _check_seed_option(args)
     configs = [with_overrides(experiment_config(k), **_overrides(args)) for k in numbers]
+    root = Path(args.out)
+    outs = [root / f"experiment{k}" if len(numbers) > 1 else root for k in numbers]
+    for cfg, out in zip(configs, outs):  # every check before anything is created
+        _run_options(args, out)
+        _check_memory(cfg, args)
+        if args.resume:
+            _check_resumable(cfg, out)
+        elif out.is_dir() and not args.overwrite:
+            claim_folder(out)
     failures = []
-    for k, cfg in zip(numbers, configs):
-        out = prepare_out_dir(root / f"experiment{k}") if len(numbers) > 1 else root
+    for cfg, out in zip(configs, outs):
+        prepare_out_dir(out)
         try:
             run_config(cfg, _run_options(args, out))
         except RunFailed as exc:
@@ -261,15 +314,37 @@ def _cmd_reproduce(args) -> int:
 def _cmd_solve(args) -> int:
     from .experiments import load_config, with_overrides
 
+    from ._run_folder import claim_folder
+
+    _check_seed_option(args)
     cfg = with_overrides(load_config(args.config), **_overrides(args))
-    out = prepare_out_dir(args.out)
-    run_config(cfg, _run_options(args, out))
+    out = Path(args.out)
+    _run_options(args, out)
+    _check_memory(cfg, args)
+    if args.resume:
+        _check_resumable(cfg, out)
+    elif out.is_dir() and not args.overwrite:
+        claim_folder(out)
+    run_config(cfg, _run_options(args, prepare_out_dir(out)))
     return EXIT_OK
 
 
+def _check_resumable(cfg, out: Path) -> None:
+    """--resume: the folder must hold a checkpoint (checked again, with the configuration, by
+    :func:`minattention.run.run_experiment`)."""
+    from ._solve._checkpoint import read_checkpoint
+    from .results import CHECKPOINT_FILE
+
+    if not (out / CHECKPOINT_FILE).is_file():
+        raise UsageError(f"--resume: no checkpoint {str(out / CHECKPOINT_FILE)!r} (run without --resume first)")
+    read_checkpoint(out / CHECKPOINT_FILE)  # unreadable or truncated: one line naming it, now
+
+
 def _cmd_plot(args) -> int:
-    from .plots import redraw
+    from ._run_folder import check_out_argument, redraw_atomically
     from .results import LAW_FILE, RESULT_FILE
+
+    check_out_argument(args.dir, "DIR")
 
     root = Path(args.dir)
     if not root.is_dir():
@@ -282,53 +357,84 @@ def _cmd_plot(args) -> int:
         if not (run / LAW_FILE).exists():
             raise UsageError(f"{str(run / LAW_FILE)!r} is missing: cannot redraw {str(run)!r}")
         try:
-            paths = redraw(run, gif=not args.no_gif)
-        except (KeyError, ValueError, OSError) as exc:
-            raise UsageError(f"cannot redraw {str(run)!r} from its saved files: {type(exc).__name__}: {exc}") from exc
+            paths = redraw_atomically(run, gif=not args.no_gif)
+        except OSError as exc:
+            raise UsageError(f"cannot redraw {str(run)!r}: {exc.strerror or exc}") from exc
         print(f"{run}: " + ", ".join(p.name for p in paths), flush=True)
     return EXIT_OK
 
 
 def _cmd_sweep(args) -> int:
+    from . import _signals
+    from ._checks import check_seed
+    from ._resources import check_run_memory
+    from ._run_folder import FolderLock, check_out_argument, claim_folder
     from .sweep import run_sweep
 
+    check_out_argument(args.out)
+    check_seed(args.seed, "--seed")
     if args.goals < 1:
         raise UsageError(f"--goals must be >= 1, got {args.goals}")
     if args.particles < 1:
         raise UsageError(f"--particles must be >= 1, got {args.particles}")
     if args.max_iterations < 1:
         raise UsageError(f"--max-iterations must be >= 1, got {args.max_iterations}")
-    out = prepare_out_dir(args.out)
-    summary = run_sweep(args.goals, out, seed=args.seed, particles=args.particles,
-                        max_iterations=args.max_iterations, method=args.method, quiet=args.quiet)
+    check_run_memory(args.particles, 40, keys=("--particles", "intervals"), reverse_mode=args.method == "paper")
+    out = Path(args.out)
+    if out.is_dir() and not args.overwrite:
+        claim_folder(out, kind="sweep")
+    out = prepare_out_dir(out)
+    with FolderLock(out, command="sweep") as lock, _signals.emergency(lock.release):
+        claim_folder(out, overwrite=args.overwrite, kind="sweep")
+        summary = run_sweep(args.goals, out, seed=args.seed, particles=args.particles,
+                            max_iterations=args.max_iterations, method=args.method, quiet=args.quiet)
+        _signals.raise_if_pending()
     print(summary["markdown"], flush=True)
     return EXIT_OK
 
 
 # -------------------------------------------------------------------------------------- main
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``minattention`` console script; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    debug = getattr(args, "debug", False)
+    """Entry point of the ``minattention`` console script; returns the exit status.
+
+    SIGINT/SIGTERM (:mod:`minattention._signals`): exit status 130/143 with one line, whatever
+    phase they land in; SIGTERM ends the process within about a second even mid-iteration.
+    """
+    from . import _signals
+
+    with _signals.Guard():
+        debug = "--debug" in (sys.argv[1:] if argv is None else list(argv))
+        try:
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            debug = getattr(args, "debug", False)
+            code = _dispatch(args, debug)
+            if _signals.pending() and code not in (130, 143):  # an interrupt swallowed on its way (gc callback)
+                raise _signals.Interrupted(_signals.pending()[0])
+            return code
+        except KeyboardInterrupt as exc:
+            return _interrupted(exc, debug)
+
+
+def _interrupted(exc: BaseException, debug: bool) -> int:
+    code = getattr(exc, "exit_code", 130)  # a SolveInterrupted names its signal
+    text = str(exc) if getattr(exc, "signal", None) else "interrupted by SIGINT"
+    if getattr(exc, "checkpoint", None):
+        text += ", continue with --resume"
+    _err(text)
+    if debug:
+        traceback.print_exc()
+    return code
+
+
+def _dispatch(args, debug: bool) -> int:
+    from ._run_folder import FolderError
     from .errors import ConfigError, InputValueError, MinAttentionError, ShapeError, SolveError
 
-    previous = None
-    try:
-        previous = signal.signal(signal.SIGTERM, _raise_on_sigterm)
-    except ValueError:  # not in the main thread (e.g. called from a test thread)
-        previous = None
     try:
         return int(args.func(args))
     except KeyboardInterrupt as exc:
-        code = getattr(exc, "exit_code", 130)  # a SolveInterrupted names its signal
-        text = str(exc) if getattr(exc, "signal", None) else "interrupted by SIGINT"
-        if getattr(exc, "checkpoint", None):
-            text += ", continue with --resume"
-        _err(text)
-        if debug:
-            traceback.print_exc()
-        return code
+        return _interrupted(exc, debug)
     except RunFailed as exc:
         _err(str(exc))
         return EXIT_FAILED
@@ -337,8 +443,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             traceback.print_exc()
         return EXIT_FAILED
-    except (UsageError, ConfigError, InputValueError, ShapeError) as exc:
-        kind = "configuration" if isinstance(exc, ConfigError) else "input" if isinstance(exc, MinAttentionError) else ""
+    except (UsageError, FolderError, ConfigError, InputValueError, ShapeError) as exc:
+        kind = ("configuration" if isinstance(exc, ConfigError) else
+                "input" if isinstance(exc, MinAttentionError) and not isinstance(exc, FolderError) else "")
         _err(f"{kind + ': ' if kind else ''}{exc}")
         if debug:
             traceback.print_exc()
@@ -348,9 +455,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             traceback.print_exc()
         return EXIT_FAILED
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -290,10 +290,11 @@ def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bo
 
 
 def redraw(out_dir: str | Path, *, gif: bool = True, formats: tuple[str, ...] = _FORMATS) -> list[Path]:
-    """Redraw every figure of a run folder from its ``result.json``, ``law.npz``, ``config.json``."""
-    out_dir = Path(out_dir)
-    result = read_json(out_dir / RESULT_FILE)
-    law = read_law(out_dir / LAW_FILE)
-    cfg_path = out_dir / CONFIG_FILE
-    cfg = read_json(cfg_path) if cfg_path.exists() else result["config"]
-    return draw_all(out_dir, result, law, cfg, gif=gif, formats=formats)
+    """Redraw every figure of a run folder from its ``result.json``, ``law.npz``, ``config.json``.
+
+    The files are checked first (one-line errors naming the file; a law with NaN/inf is
+    refused) and the figures drawn into a temporary folder: they replace the old ones only when
+    all were drawn (:func:`minattention._run_folder.redraw_atomically`)."""
+    from ._run_folder import redraw_atomically
+
+    return redraw_atomically(out_dir, gif=gif, formats=formats)

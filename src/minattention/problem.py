@@ -33,6 +33,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ._checks import as_float_array, check_choice, check_positive, check_seed, check_shape
+from ._resources import check_run_memory
 from .errors import InputValueError, ShapeError
 from .law import check_time_grid
 from .systems import validate_system
@@ -190,6 +191,9 @@ class AttentionProblem:
         set_("num_particles", check_positive(self.num_particles, "num_particles", integer=True))
         set_("seed", check_seed(self.seed))
         set_("substeps", check_positive(self.substeps, "substeps", integer=True))
+        # refuse sizes whose solve cannot fit in memory, before drawing anything (minattention._resources)
+        check_run_memory(self.num_particles, int(self.ts.shape[0]) - 1, n, self.control_dim, substeps=self.substeps,
+                         keys=("num_particles", "intervals (len(ts) - 1)"))
         if self._particles is None:
             set_("_particles", self._draw_particles())
         else:

@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from .. import _signals
 from .._checks import check_positive
 from .._threads import single_threaded_blas
 from ..cost import attention_terms
@@ -31,6 +32,7 @@ from ._gauss_newton import GaussNewtonRunner
 from ._line_search import GradientRunner
 from ._objective import Objective, check_law, gain_scale, spline_basis_matrix
 from ._paper import PaperRunner
+from ._runner import Abandoned
 from ._solution import GaussNewtonModel, IterationRecord, Solution
 from ._solvers import LBFGS, Descent, GaussNewton, PaperAlgorithm1, Solver
 from ._status import SolveInterrupted, Status
@@ -145,13 +147,14 @@ def solve(
         raise InputValueError("law contains NaN/inf in K or v; start from a finite law")
     emit = _make_emitter(progress)
 
+    saved = None if resume is None else read_checkpoint(Path(resume))  # a bad file fails before any work
     start = time.perf_counter()
     use_scale = getattr(solver, "rescale", False)  # Levenberg–Marquardt is scale-invariant
     scale = gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)
     obj = Objective(problem, scale, basis)
     state = _RUNNERS[type(solver)](problem, law, obj, solver, tolerance, emit, warm_model)
     if resume is not None:
-        state.load(read_checkpoint(Path(resume)), str(resume))
+        state.load(saved, str(resume))
 
     def save() -> bool:
         if checkpoint is None:
@@ -159,9 +162,12 @@ def solve(
         write_checkpoint(Path(checkpoint), state.dump())
         return True
 
-    # SIGINT/SIGTERM are deferred to the end of the iteration in progress, so the checkpoint is
-    # always written from a consistent state; a second signal stops at once (the checkpoint on
-    # disk, written atomically, stays as it was).
+    # SIGINT/SIGTERM stop the solve at the next trial point (before a trial evaluation of η, or
+    # after an accepted step): the iteration in progress is dropped and the checkpoint is written
+    # from the last accepted state, which is consistent. A second signal stops at once (the
+    # checkpoint on disk, written atomically, stays as it was). Under the CLI a watchdog
+    # (minattention._signals) also ends the process GRACE_S after a SIGTERM, writing the last
+    # consistent state, when one evaluation takes longer than that.
     previous = {}
     pending: list[str] = []
 
@@ -174,10 +180,20 @@ def solve(
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, on_signal)
+    state.should_stop = lambda: bool(pending)
+    consistent = [state.dump()] if checkpoint is not None else None
+
+    def write_consistent() -> str | None:  # the watchdog's emergency action (another thread)
+        if consistent is None:
+            return None
+        write_checkpoint(Path(checkpoint), consistent[0])
+        return (f"checkpoint {checkpoint} written (iteration {consistent[0]['meta']['iteration']}; the "
+                "iteration in progress was abandoned), continue with --resume")
+
     # a converged checkpoint has nothing left to do; any other goes on (more iterations allowed now)
     reason = (state.result, state.detail) if state.result is not None and state.result.converged else None
     try:
-        with single_threaded_blas():  # see minattention._threads: 700× faster small solves
+        with single_threaded_blas(), _signals.emergency(write_consistent):  # BLAS: see minattention._threads
             while reason is None:
                 if pending:
                     written = save()
@@ -185,7 +201,12 @@ def solve(
                 if state.iteration >= max_iterations:
                     reason = (Status.MAX_ITERATIONS, f"reached max_iterations = {max_iterations}")
                     break
-                reason = state.iterate()
+                try:
+                    reason = state.iterate()
+                except Abandoned:
+                    continue  # pending is set: the top of the loop writes the checkpoint and raises
+                if consistent is not None:
+                    consistent[0] = state.dump()
                 if state.iteration % checkpoint_every == 0 and reason is None:
                     save()
     finally:

@@ -72,7 +72,9 @@ class GaussNewtonRunner(Runner):
         increases = nonfinite = 0
         if not bool(jnp.any(self.grad_half != 0)):
             return Status.GRADIENT_ZERO, "the gradient is zero"
+        self._begin()
         while True:
+            self._trial_point()
             delta = _damped_step(self.gn, self.grad_half, self.damping_diag, self.mu)
             z_new = self.z + jnp.asarray(delta)
             eta_new, terms_new = self.obj.value(z_new)
@@ -91,7 +93,7 @@ class GaussNewtonRunner(Runner):
         reason = self._accept(z_new, eta_new, terms_new)
         self._record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
         self.linearized_at_z = False
-        if reason is None:
+        if reason is None and not self.should_stop():  # stopping: resume re-linearises (load)
             self._linearize()
         return reason
 

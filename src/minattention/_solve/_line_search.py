@@ -61,7 +61,9 @@ class GradientRunner(Runner):
         else:
             alpha = self.eps
         halvings = nonfinite = 0
+        self._begin()
         while True:
+            self._trial_point()
             z_new = self.z + alpha * d
             eta_new, terms_new, grad_new = self.obj.value_and_grad(z_new)
             finite = np.isfinite(eta_new) and bool(jnp.all(jnp.isfinite(grad_new)))

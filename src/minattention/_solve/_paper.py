@@ -144,7 +144,9 @@ class PaperRunner(Runner):
         halvings = nonfinite = 0
         previous_trial = self.eta  # η_(−1) of the printed exit: the current iterate
         printed_exit = self.solver.line_search_exit == "printed"
+        self._begin()
         while True:
+            self._trial_point()
             z_new = self.z + eps * d
             eta_new, terms_new = self.obj.value(z_new)
             finite = np.isfinite(eta_new)

@@ -20,11 +20,21 @@ CHECKPOINT_VERSION = 2
 _TERM_KEYS = ("total", "terminal", "state_attention", "time_attention")
 
 
+class Abandoned(Exception):
+    """Raised by a runner at a trial point when :attr:`Runner.should_stop` says so: the
+    iteration in progress is dropped and the state is the last accepted one (consistent)."""
+
+
 class Runner:
     """Iterate, histories, stopping rule; ``iterate()`` returns None to go on, or a
-    (:class:`Status`, detail) pair to stop."""
+    (:class:`Status`, detail) pair to stop.
+
+    ``should_stop()`` is polled at every trial point (before each trial evaluation of η); when
+    it is true the runner restores what the iteration changed and raises :class:`Abandoned`
+    (a SIGTERM then waits for one evaluation, not for a whole iteration)."""
 
     record_type: type = IterationRecord
+    should_stop = staticmethod(lambda: False)
 
     def __init__(self, problem, law: AffineLaw, obj: Objective, solver, tolerance: float, emit, warm_model=None) -> None:
         self.problem, self.obj, self.solver, self.tolerance, self.emit = problem, obj, solver, tolerance, emit
@@ -60,6 +70,18 @@ class Runner:
         )
         self.records.append(rec)
         self.emit(rec)
+
+    def _begin(self) -> None:
+        """Remember what a trial changes, for :meth:`_trial_point`."""
+        self._saved = (self.obj.evaluations, getattr(self, "mu", None))
+
+    def _trial_point(self) -> None:
+        """Raise :class:`Abandoned` (state restored to the iteration's start) if asked to stop."""
+        if self.should_stop():
+            self.obj.evaluations, mu = self._saved
+            if mu is not None:
+                self.mu = mu
+            raise Abandoned()
 
     def _fail(self, trials: int, nonfinite: int, what: str, **extra) -> tuple[Status, str]:
         """Record a search that found no acceptable step; return the stop reason."""

@@ -1,0 +1,63 @@
+"""The ``minattention`` console script's entry point, outside the package on purpose.
+
+``import minattention`` imports jax (seconds): a Ctrl-C landing there would end in a Python
+traceback before :func:`minattention.cli.main` could handle it. This module installs the SIGINT
+and SIGTERM handlers first, then imports the package inside them: an interrupt during start-up
+is one line and exit status 130 (143 for SIGTERM), never a traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+
+__all__ = ["main"]
+
+
+class _StartupInterrupt(KeyboardInterrupt):
+    def __init__(self, name: str) -> None:
+        super().__init__(name)
+        self.signal = name
+
+
+def _on_signal(signum, frame):
+    raise _StartupInterrupt(signal.Signals(signum).name)
+
+
+def _test_pause() -> None:
+    """Test hook: with MINATTENTION_TEST_PAUSE_AT_STARTUP=DIR, write DIR/.paused and wait for
+    DIR/.continue before importing the package (tests signal the process during start-up)."""
+    folder = os.environ.get("MINATTENTION_TEST_PAUSE_AT_STARTUP")
+    if not folder:
+        return
+    with open(os.path.join(folder, ".paused"), "w") as fh:
+        fh.write(str(os.getpid()))
+    deadline = time.monotonic() + 600
+    while not os.path.exists(os.path.join(folder, ".continue")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
+def main(argv=None) -> int:
+    """Install the signal handlers, import :mod:`minattention.cli`, run its ``main``."""
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _on_signal)
+        _test_pause()
+        from minattention.cli import main as cli_main
+    except KeyboardInterrupt as exc:
+        name = getattr(exc, "signal", "SIGINT")
+        print(f"minattention: error: interrupted by {name} during start-up; nothing was written",
+              file=sys.stderr, flush=True)
+        return 143 if name == "SIGTERM" else 130
+    try:
+        return cli_main(argv)  # installs its own handlers at once
+    except KeyboardInterrupt as exc:  # the few instructions before it does
+        name = getattr(exc, "signal", "SIGINT")
+        print(f"minattention: error: interrupted by {name}", file=sys.stderr, flush=True)
+        return 143 if name == "SIGTERM" else 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
