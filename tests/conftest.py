@@ -10,6 +10,7 @@ Markers: ``slow`` marks the tests that start subprocesses or run whole experimen
 
 from __future__ import annotations
 
+import gc
 import os
 import subprocess
 import sys
@@ -53,6 +54,21 @@ class Gaussian:
     def log_pdf(self, x):
         z = (x - self.mean) / self.std
         return -0.5 * jnp.sum(z**2, -1) - jnp.sum(jnp.log(self.std)) - 0.5 * self.mean.shape[0] * jnp.log(2 * jnp.pi)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """After each test file: drop jax's in-memory compiled programs and trace caches.
+
+    Each file compiles programs for its own shapes (particle counts, grids, solvers); kept for
+    the whole session they made one ``make test`` process grow to 5.4 GB although no file alone
+    needs more than 1.2 GB. A later file that needs a program again recompiles it (the
+    persistent compilation cache makes that cheap). ``MINATTENTION_TEST_KEEP_CACHES=1`` keeps
+    them (to measure the difference)."""
+    yield
+    if os.environ.get("MINATTENTION_TEST_KEEP_CACHES") != "1":
+        jax.clear_caches()
+        gc.collect()
 
 
 @pytest.fixture

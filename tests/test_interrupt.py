@@ -34,7 +34,9 @@ PAUSE_AFTER = 3
 
 def start(args, cache_dir: Path) -> subprocess.Popen:
     cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
-    env = dict(os.environ, MINATTENTION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu")
+    # a long grace: these victims stop cooperatively (at the trial point after their pause), never
+    # by the watchdog (tests/test_hostile.py covers that), so the checkpoint's iteration is exact
+    env = dict(os.environ, MINATTENTION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu", MINATTENTION_SIGTERM_GRACE_S="600")
     return subprocess.Popen(cmd + [str(a) for a in args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
 
@@ -77,7 +79,7 @@ def runs(tmp_path_factory):
         wait_until_paused(proc, out_dir)
         seen = checkpoint_iteration(ckpt)
         proc.send_signal(sig)
-        (out_dir / ".continue").write_text("")  # SIGTERM is deferred to the iteration's end: let it get there
+        (out_dir / ".continue").write_text("")  # SIGTERM stops at the next trial point: let it get there
         out, err = proc.communicate(timeout=300)
         snapshot = tmp / f"{sig.name}-checkpoint-after-signal.npz"
         shutil.copyfile(ckpt, snapshot)  # the resume below overwrites the checkpoint

@@ -213,7 +213,9 @@ def solve(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     state.result, state.detail = reason
-    save()
+    written = save()
+    if pending:  # a signal after the last iteration: the checkpoint holds the finished solve
+        raise SolveInterrupted(pending[0], str(checkpoint) if written else None)
     given = state.initial_terms if basis is None else attention_terms(problem, law).as_dict()
     solution = state.solution(time.perf_counter() - start, law, given)
     if throw and not solution.converged:
