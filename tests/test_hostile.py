@@ -384,3 +384,9 @@ def test_sigterm_mid_iteration_ends_the_process_without_waiting_for_the_iteratio
         assert json.loads(bytes(data["meta"]).decode())["iteration"] == 1
     assert not (out / ".minattention.lock").exists()  # released on the way out
     assert elapsed < 60, elapsed  # ~1 s by design; the bound only guards against waiting forever
+    resumed = start(["solve", cfg, "--out", out, "--checkpoint-every", 1, "--no-figures", "--quiet", "--resume"],
+                    cache_dir=cache)
+    _, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 1, err[-2000:]  # 6 iterations at tolerance 1e-12: finished, not converged
+    result = json.loads((out / "result.json").read_text())
+    assert result["resumed"] is True and result["iterations"] == 6

@@ -182,6 +182,8 @@ def solve(
             previous[sig] = signal.signal(sig, on_signal)
     state.should_stop = lambda: bool(pending)
     consistent = [state.dump()] if checkpoint is not None else None
+    if consistent is not None:
+        state.consistent_point = lambda: consistent.__setitem__(0, state.dump())
 
     def write_consistent() -> str | None:  # the watchdog's emergency action (another thread)
         if consistent is None:

@@ -93,6 +93,7 @@ class GaussNewtonRunner(Runner):
         reason = self._accept(z_new, eta_new, terms_new)
         self._record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
         self.linearized_at_z = False
+        self.consistent_point()  # the step is accepted; the linearisation below may take long
         if reason is None and not self.should_stop():  # stopping: resume re-linearises (load)
             self._linearize()
         return reason

@@ -35,6 +35,9 @@ class Runner:
 
     record_type: type = IterationRecord
     should_stop = staticmethod(lambda: False)
+    #: called where the state is consistent inside an iteration (after an accepted step, before
+    #: more work), so an emergency checkpoint can hold that step
+    consistent_point = staticmethod(lambda: None)
 
     def __init__(self, problem, law: AffineLaw, obj: Objective, solver, tolerance: float, emit, warm_model=None) -> None:
         self.problem, self.obj, self.solver, self.tolerance, self.emit = problem, obj, solver, tolerance, emit
