@@ -69,6 +69,17 @@ def _release_compiled_programs():
     if os.environ.get("MINATTENTION_TEST_KEEP_CACHES") != "1":
         jax.clear_caches()
         gc.collect()
+        _return_freed_memory()
+
+
+def _return_freed_memory() -> None:
+    """glibc keeps freed heap pages; ``malloc_trim(0)`` hands them back (Linux only, else no-op)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 @pytest.fixture

@@ -24,7 +24,6 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .results import CONFIG_FILE, LAW_FILE, RESULT_FILE, read_json, read_law
 
 __all__ = ["draw_all", "redraw", "fig1", "fig2", "fig3", "fig_feedforward_feedback", "animate", "FIGURES"]
 
