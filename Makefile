@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/minattention reproduce --experiment 1 --out out/experiment1
+	$(BIN)/minattention reproduce --experiment 1 --out out/experiment1 --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
