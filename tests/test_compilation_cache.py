@@ -129,6 +129,7 @@ def test_key_names_versions_architecture_and_cpu():
 
 
 # --------------------------------------------------------------------------- across processes
+@pytest.mark.slow  # a child process
 def test_second_process_loads_the_cache_and_results_are_bit_identical(first_run, cache_off):
     root, first = first_run
     folder = Path(first["cache_dir"])
@@ -150,6 +151,7 @@ def test_second_process_loads_the_cache_and_results_are_bit_identical(first_run,
     assert first["warnings"] == second["warnings"] == off["warnings"] == []
 
 
+@pytest.mark.slow  # a child process
 def test_default_folder_under_home_and_entries_do_not_depend_on_the_folder(tmp_path, first_run):
     res = run_child(None, home=tmp_path, extra_env={"CHILD_COMPILE_FIRST": "1"})
     folder = tmp_path / ".cache" / "minattention" / "jax" / cc.cache_key()
@@ -162,6 +164,7 @@ def test_default_folder_under_home_and_entries_do_not_depend_on_the_folder(tmp_p
     assert other <= mine and all(name.startswith("jit__lambda-") for name in mine - other), mine - other
 
 
+@pytest.mark.slow  # a child process
 @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
                     reason="root can write to a read-only folder")
 def test_read_only_folder_turns_the_cache_off_with_one_warning(tmp_path):
@@ -176,6 +179,7 @@ def test_read_only_folder_turns_the_cache_off_with_one_warning(tmp_path):
     assert len(res["warnings"]) == 1 and "compilation cache off" in res["warnings"][0]
 
 
+@pytest.mark.slow  # a child process
 def test_unusable_folder_turns_the_cache_off_with_one_warning(tmp_path, cache_off):
     # a regular file where the folder should be: cannot be created, for root as well
     blocker = tmp_path / "file"
@@ -188,6 +192,7 @@ def test_unusable_folder_turns_the_cache_off_with_one_warning(tmp_path, cache_of
     assert res["states"] == cache_off["states"] and res["logdet"] == cache_off["logdet"]
 
 
+@pytest.mark.slow  # a child process
 def test_a_users_own_jax_cache_folder_is_left_alone(tmp_path):
     mine = tmp_path / "mine"
     res = run_child(str(tmp_path / "jc"), extra_env={"JAX_COMPILATION_CACHE_DIR": str(mine)})

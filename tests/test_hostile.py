@@ -189,9 +189,12 @@ def test_a_sweep_folder_is_refused_without_overwrite(tmp_path, capsys):
     assert code == 2 and "holds a previous sweep (sweep.json); pass --overwrite to replace it, or choose another folder" in line
 
 
-def test_a_folder_locked_by_a_live_process_is_refused(tmp_path, capsys):
+@pytest.mark.parametrize("with_run", [False, True], ids=["empty", "holding-a-run"])
+def test_a_folder_locked_by_a_live_process_is_refused(tmp_path, capsys, with_run):
     out = tmp_path / "o"
     out.mkdir()
+    if with_run:  # the other run has written its config already: still "in use", not "previous run"
+        fake_run(out)
     holder = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdin.read()"], stdin=subprocess.PIPE)
     try:
         (out / ".minattention.lock").write_text(json.dumps({"pid": holder.pid, "host": socket.gethostname(),

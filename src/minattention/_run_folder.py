@@ -99,6 +99,7 @@ def claim_folder(folder: Path, *, resume: bool = False, overwrite: bool = False,
     """
     if resume and overwrite:
         raise FolderError("--resume and --overwrite contradict each other; give one of them")
+    FolderLock(folder).check_free()  # a run writing it right now: say so, not "holds a previous run"
     old = previous_run_files(folder, kind)
     if not old or resume:
         return []
@@ -150,6 +151,22 @@ class FolderLock:
         except (OSError, ValueError, UnicodeDecodeError):
             return None
 
+    def check_free(self) -> None:
+        """Raise the "in use" :class:`FolderError` if another live process holds the lock."""
+        holder = self._holder()
+        if holder is None or self.held:
+            return
+        if holder.get("host") == socket.gethostname() and not _pid_alive(holder["pid"]):
+            return
+        if holder["pid"] == os.getpid() and holder.get("host") == socket.gethostname():
+            return  # ours (e.g. claim_folder inside run_config's lock)
+        raise FolderError(self._in_use(holder))
+
+    def _in_use(self, holder: dict) -> str:
+        return (f"output folder {str(self.folder)!r} is in use by process {holder['pid']} on "
+                f"{holder.get('host')} since {holder.get('started')} (lock {str(self.path)!r}); wait "
+                "for it to finish or choose another folder (delete the lock only if that process is gone)")
+
     def acquire(self) -> "FolderLock":
         me = {"pid": os.getpid(), "host": socket.gethostname(),
               "started": time.strftime("%Y-%m-%d %H:%M:%S"), "command": self.command}
@@ -168,11 +185,7 @@ class FolderLock:
                     if holder is not None and holder["pid"] == me["pid"] and holder.get("host") == me["host"]:
                         raise FolderError(f"{str(self.folder)!r} is already being written by this process") from None
                     if not stale:
-                        raise FolderError(
-                            f"output folder {str(self.folder)!r} is in use by process {holder['pid']} on "
-                            f"{holder.get('host')} since {holder.get('started')} (lock {str(self.path)!r}); wait "
-                            "for it to finish or choose another folder (delete the lock only if that process is gone)"
-                        ) from None
+                        raise FolderError(self._in_use(holder)) from None
                     try:
                         self.path.unlink()
                     except FileNotFoundError:
