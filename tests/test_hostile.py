@@ -393,3 +393,39 @@ def test_sigterm_mid_iteration_ends_the_process_without_waiting_for_the_iteratio
     assert resumed.returncode == 1, err[-2000:]  # 6 iterations at tolerance 1e-12: finished, not converged
     result = json.loads((out / "result.json").read_text())
     assert result["resumed"] is True and result["iterations"] == 6
+
+
+# ------------------------------------------------------------- signals inside a solve (API)
+@pytest.mark.parametrize(
+    "signals, checkpoint_iteration, message",
+    [
+        ([signal.SIGINT], 2, r"interrupted by SIGINT; checkpoint .*checkpoint.npz written"),
+        ([signal.SIGTERM], 2, r"interrupted by SIGTERM; checkpoint .*checkpoint.npz written"),
+        ([signal.SIGINT, signal.SIGINT], 1, r"interrupted by SIGINT \(second signal\); no checkpoint written"),
+    ],
+    ids=["SIGINT", "SIGTERM", "second-SIGINT"],
+)
+def test_a_signal_inside_an_iteration_stops_the_solve_at_the_next_trial_point(tmp_path, arm_problem, arm_initial,
+                                                                            signals, checkpoint_iteration, message):
+    """The signal arrives inside iteration 2 (from its progress callback): the solve stops before
+    any further evaluation, the checkpoint holds the accepted iteration 2; a second signal stops
+    at once and says that it wrote no checkpoint (the file on disk is iteration 1's)."""
+    ckpt = tmp_path / "checkpoint.npz"
+    evaluations = []
+
+    def progress(record):
+        evaluations.append(record.evaluations)
+        if record.iteration == 2:
+            for sig in signals:
+                signal.raise_signal(sig)
+
+    with pytest.raises(ma.SolveInterrupted, match=message) as info:
+        ma.solve(arm_problem(4, 0), arm_initial[1].law, progress=progress, checkpoint=ckpt, checkpoint_every=1,
+                 max_iterations=5, tolerance=1e-12)
+    exc = info.value
+    assert exc.exit_code == (143 if signals[0] == signal.SIGTERM else 130)
+    assert (exc.checkpoint is None) == (len(signals) == 2)
+    assert len(evaluations) == 2  # no record after the signal's iteration
+    with np.load(ckpt) as data:
+        meta = json.loads(bytes(data["meta"]).decode())
+    assert meta["iteration"] == checkpoint_iteration
