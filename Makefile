@@ -29,7 +29,7 @@ $(DOCS_STAMP): $(STAMP) docs/requirements.txt
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/minattention reproduce --experiment 1 --out out/experiment1
+	$(BIN)/minattention reproduce --experiment 1 --out out/experiment1 --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

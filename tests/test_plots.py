@@ -38,7 +38,7 @@ def synthetic_run(name: str = "experiment2", num_particles: int = 12):
     u = np.einsum("kmn,kn->km", K, x)[:-1] + v[:-1]
     particles = x[None] + 0.01 * rng.standard_normal((num_particles, 41, 4))
     law = dict(t=t, K=K, v=v, x=x, u=u, K0=K0, v0=v0, x0=x0, u0=u0, x_star=x0, u_star=u0,
-               joint_goal=joint_goal, goal=goal, x_init=x_init, eta=np.array([3.0, 2.0, 1.5]),
+               joint_goal=joint_goal, goal_state=joint_goal, goal=goal, x_init=x_init, eta=np.array([3.0, 2.0, 1.5]),
                particles=particles, particles0=particles)
     result = {
         "experiment": name, "method": "gradient", "particles": num_particles,
