@@ -24,6 +24,9 @@ nav:
   - Getting started: getting-started.md
   - Concepts: concepts.md
   - Paper errata and choices: paper-errata-and-choices.md
+  - Systems: systems.md
+  - Density targets: density-targets.md
+  - Studies at scale: studies.md
   - Architecture: architecture.md
   - Compilation cache: compilation-cache.md
   - Reference:

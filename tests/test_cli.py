@@ -128,7 +128,8 @@ def test_result_json_and_law_npz_have_exactly_the_documented_keys(run1):
     assert sorted(r) == sorted(_documented_keys("## `result.json`"))
     assert sorted(r["claims"]) == sorted(_documented_keys("### `claims`"))
     with np.load(out / "law.npz") as data:
-        assert sorted(data.files) == sorted(_documented_keys("## `law.npz`")) == sorted(LAW_KEYS)
+        assert sorted(data.files) == sorted(_documented_keys("## `law.npz`"))  # the arm's: all of them
+        assert set(data.files) - set(LAW_KEYS) == {"joint_goal"}  # every run's keys, and the arm's own
 
 
 @pytest.mark.slow

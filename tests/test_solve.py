@@ -8,9 +8,10 @@ import pytest
 import minattention as ma
 from minattention import AttentionProblem, Descent, GaussNewton, LBFGS, PaperAlgorithm1, Status, attention_terms
 from minattention import exact_gradient, grid_oscillation, paper_direction, solve
-from minattention._solve import spline_basis_matrix
+from minattention import spline_basis_matrix
+from minattention.linearization import causal_segments, normal_equations, residual_jacobian
 
-from conftest import Gaussian as _Gaussian
+from conftest import Gaussian as _Gaussian, coefficients, law_of_coefficients, reference_jacobian
 
 
 def _linear_problem(**kw):
@@ -249,22 +250,22 @@ def test_paper_direction_matches_its_formula_on_a_linear_system():
      ("density", "partial", "centred"), ("box", "partial", "difference")],
 )
 def test_sensitivity_jacobian_equals_forward_mode_autodiff(domain, deriv, stencil):
-    from minattention._solve._objective import Objective  # the solver's scaled variables z
-
     problem, law = _linear_problem(attention_domain=domain, time_derivative=deriv, time_stencil=stencil, substeps=2)
-    obj = Objective(problem, np.array([0.5, 2.0]))
+    basis = np.eye(problem.ts.shape[0])  # the grid values
     rng = np.random.default_rng(4)
-    z = obj.pack(law.K + 0.1 * rng.normal(size=law.K.shape), law.v)
-    r_fast, J_fast = obj.residuals_and_jacobian(z)
-    r_ref, J_ref = obj.residuals_and_jacobian(z, reference=True)
+    z = coefficients(basis, law.K + 0.1 * rng.normal(size=law.K.shape), law.v)
+    K, v = law_of_coefficients(basis, z, 1, 2)
+    r_fast, J_fast = residual_jacobian(problem, K, v, jnp.asarray(basis))
+    r_ref, J_ref = reference_jacobian(problem, basis, z)
     np.testing.assert_allclose(r_fast, r_ref, rtol=1e-13, atol=0)
     np.testing.assert_allclose(J_fast, J_ref, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(J_ref))))
-    # ‖r‖² is η and 2Jᵀr its gradient.
-    total, _, grad = obj.value_and_grad(z)
-    assert float(jnp.sum(r_fast**2)) == pytest.approx(total, rel=1e-12)
+    # ‖r‖² is η and 2Jᵀr its gradient (with respect to the grid values of K and v).
+    terms, gK, gv = exact_gradient(problem, ma.AffineLaw(problem.ts, K, v))
+    grad = jnp.concatenate([gK.ravel(), gv.ravel()])
+    assert float(jnp.sum(r_fast**2)) == pytest.approx(float(terms.total), rel=1e-12)
     np.testing.assert_allclose(2 * J_fast.T @ r_fast, grad, rtol=1e-9, atol=1e-12 * float(jnp.max(jnp.abs(grad))))
-    eta, jtr, jtj = obj.normal_equations(z)
-    assert eta == pytest.approx(total, rel=1e-12)
+    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
+    assert float(eta) == pytest.approx(float(terms.total), rel=1e-12)
     np.testing.assert_allclose(jtr, J_fast.T @ r_fast, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(jtr))))
     np.testing.assert_allclose(jtj, J_fast.T @ J_fast, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(jtj))))
 
@@ -293,13 +294,11 @@ def test_spline_basis_is_a_partition_of_unity_and_reproduces_cubics():
 
 
 def test_spline_jacobian_equals_forward_mode_autodiff():
-    from minattention._solve._objective import Objective
-
     problem, law = _linear_problem()
-    obj = Objective(problem, np.array([0.5, 2.0]), spline_basis_matrix(problem.ts, 5))
-    z = obj.pack(law.K, law.v) + 0.05
-    r_fast, J_fast = obj.residuals_and_jacobian(z)
-    r_ref, J_ref = obj.residuals_and_jacobian(z, reference=True)
+    basis = spline_basis_matrix(problem.ts, 5)
+    z = coefficients(basis, law.K, law.v) + 0.05
+    r_fast, J_fast = residual_jacobian(problem, *law_of_coefficients(basis, z, 1, 2), jnp.asarray(basis))
+    r_ref, J_ref = reference_jacobian(problem, basis, z)
     assert J_fast.shape == (r_fast.shape[0], 5 * 3)
     np.testing.assert_allclose(J_fast, J_ref, rtol=1e-10, atol=1e-12 * float(np.max(np.abs(J_ref))))
 

@@ -351,8 +351,8 @@ def run_experiment(
 
 def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: bool = True,
               log: Callable[[str], None] | None = None, reporter=None) -> RunResult:
-    """Write ``law.npz``, ``result.json`` and (optionally) the figures of ``run`` into ``out``;
-    returns the run with ``files`` and ``runtime_s["figures"]`` filled in."""
+    """Write ``law.npz``, (optionally) the figures, and last ``result.json`` of ``run`` into
+    ``out``; returns the run with ``files`` and ``runtime_s["figures"]`` filled in."""
     import dataclasses
 
     from ._progress import log_reporter
@@ -362,7 +362,8 @@ def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: boo
     out = Path(out)
     arrays = run.arrays()
     write_npz(out / LAW_FILE, arrays)
-    write_json(out / RESULT_FILE, run.to_json())
+    # result.json is written last, after every figure: its presence marks a finished run (an
+    # interrupt while drawing leaves law.npz and the checkpoint, never a result that looks complete)
     files = [LAW_FILE, RESULT_FILE]
     if figures:
         rep = reporter if reporter is not None else log_reporter(log)
