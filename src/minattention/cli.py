@@ -318,20 +318,13 @@ def run_config(cfg, opts: RunOptions) -> dict:
 def _cmd_reproduce(args) -> int:
     from .experiments import experiment_config, with_overrides
 
-    from ._run_folder import claim_folder
-
     numbers = (1, 2) if args.experiment == "all" else (int(args.experiment),)
     _check_seed_option(args)
     configs = [with_overrides(experiment_config(k), **_overrides(args)) for k in numbers]
     root = Path(args.out)
     outs = [root / f"experiment{k}" if len(numbers) > 1 else root for k in numbers]
     for cfg, out in zip(configs, outs):  # every check before anything is created
-        _run_options(args, out)
-        _check_memory(cfg, args)
-        if args.resume:
-            _check_resumable(cfg, out)
-        elif out.is_dir() and not args.overwrite:
-            claim_folder(out)
+        _check_run(cfg, args, out)
     failures = []
     for cfg, out in zip(configs, outs):
         prepare_out_dir(out)
@@ -344,20 +337,25 @@ def _cmd_reproduce(args) -> int:
     return EXIT_OK
 
 
-def _cmd_solve(args) -> int:
-    from .experiments import load_config, with_overrides
-
+def _check_run(cfg, args, out: Path) -> None:
+    """Every check of one run before anything is created: options, memory, the folder's state."""
     from ._run_folder import claim_folder
 
-    _check_seed_option(args)
-    cfg = with_overrides(load_config(args.config), **_overrides(args))
-    out = Path(args.out)
     _run_options(args, out)
     _check_memory(cfg, args)
     if args.resume:
         _check_resumable(cfg, out)
     elif out.is_dir() and not args.overwrite:
         claim_folder(out)
+
+
+def _cmd_solve(args) -> int:
+    from .experiments import load_config, with_overrides
+
+    _check_seed_option(args)
+    cfg = with_overrides(load_config(args.config), **_overrides(args))
+    out = Path(args.out)
+    _check_run(cfg, args, out)
     run_config(cfg, _run_options(args, prepare_out_dir(out)))
     return EXIT_OK
 
