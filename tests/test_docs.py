@@ -11,8 +11,7 @@ import pytest
 
 from minattention.cli import build_parser, main
 from minattention.experiments import config_to_dict, experiment_config, load_config
-from minattention.experiments._reference import KEY_DOCS, config_reference_markdown, config_template
-from minattention.experiments._schema import _SCHEMA
+from minattention.experiments import KEY_DOCS, SCHEMA as _SCHEMA, config_reference_markdown, config_template
 
 ROOT = Path(__file__).resolve().parents[1]
 

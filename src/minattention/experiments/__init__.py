@@ -32,8 +32,14 @@ from ._config import (
     parse_config,
     with_overrides,
 )
+from ._reference import KEY_DOCS, config_reference_markdown, config_template
+from ._schema import _SCHEMA as SCHEMA
 
 __all__ = [
+    "SCHEMA",
+    "KEY_DOCS",
+    "config_template",
+    "config_reference_markdown",
     "SHIPPED_EXPERIMENTS",
     "ArmConfig",
     "BuiltExperiment",
