@@ -260,14 +260,18 @@ def initial_law(
     the paper's R and the ``"position"`` reading of P_f, and the same numbers as before.
 
     Args:
-        system, x_init [n], goal [p], ts [T+1] (s).
+        system: a system of the protocol (the arm: :class:`~minattention.TwoLinkArm`).
+        x_init: the start state [n].
+        goal: φ_f [p], the goal on the output.
+        ts: the time grid [T+1] (s); required for a system other than the arm.
         output: φ, x [n] -> [p] (general systems).
         reference: iLQR's start: controls [T, m], states [T+1, n] (general systems), or
             ``"interpolate"`` / ``"zero"``; the arm takes controls only (``reference_controls``).
         control_weight: R [m, m] of iLQR and TV-LQR (for the arm: where ``R`` /
             ``control_cost_weight`` are not given).
         terminal_weight: W [p, p] of iLQR's terminal cost.
-        P_f, R: TV-LQR weights (defaults as above).
+        P_f: TV-LQR terminal weight [n, n] or a reading name (defaults as above).
+        R: TV-LQR control weight [m, m] (default as above).
         **options: the remaining keywords of :func:`arm_initial_law` or
             :func:`~minattention.initialization.general_initial_law` (``Q``, ``lqr_method``,
             ``substeps``, ``max_iterations``, ``tolerance``, ``throw``; the arm: ``elbow``,
