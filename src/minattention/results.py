@@ -106,14 +106,20 @@ def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
 
 
 def read_json(path: str | Path) -> dict:
-    with open(path, "rb") as fh:
-        return json.loads(fh.read().decode())
+    """The JSON object of a run file (``result.json``, ``config.json``); one line naming the file
+    when it is missing, not text, not JSON or not an object
+    (:func:`minattention._run_folder.read_result_json`, the one reader of these files)."""
+    from ._run_folder import read_result_json
+
+    return read_result_json(path, what="run file")
 
 
 def read_law(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a ``law.npz`` as a dict."""
-    with np.load(Path(path)) as data:
-        return {k: data[k] for k in data.files}
+    """The arrays of a ``law.npz`` as a dict; one line naming the file when it is unreadable or
+    holds NaN/inf (:func:`minattention._run_folder.read_law_npz`, the one reader of these files)."""
+    from ._run_folder import read_law_npz
+
+    return read_law_npz(path)
 
 
 def versions() -> dict[str, str]:
