@@ -126,10 +126,10 @@ def _matrix(n: int, *, semi: bool, allow_diagonal: bool = True) -> Callable:
     return check
 
 
-def _p_f() -> Callable:
-    names = ("position", "printed", "end_effector")
-    matrix = _matrix(4, semi=True)
-    desc = "one of " + ", ".join(repr(a) for a in names) + ", or " + matrix.desc
+def _named_or_matrix(n: int, names: tuple[str, ...], names_desc: str) -> Callable:
+    """A reading's name from ``names`` or a symmetric PSD n×n matrix (a P_f)."""
+    matrix = _matrix(n, semi=True)
+    desc = names_desc + matrix.desc
 
     def check(x):
         if isinstance(x, str):
@@ -143,6 +143,11 @@ def _p_f() -> Callable:
 
     check.desc = desc
     return check
+
+
+def _p_f() -> Callable:
+    names = ("position", "printed", "end_effector")
+    return _named_or_matrix(4, names, "one of " + ", ".join(repr(a) for a in names) + ", or ")
 
 
 def _spline() -> Callable:
@@ -381,21 +386,7 @@ GENERAL_CELLS = 64
 
 
 def _p_f_general(n: int) -> Callable:
-    matrix = _matrix(n, semi=True)
-    desc = "'output' (J_phi^T W J_phi) or " + matrix.desc
-
-    def check(x):
-        if isinstance(x, str):
-            if x == "output":
-                return x
-            raise _Bad(desc)
-        try:
-            return matrix(x)
-        except _Bad:
-            raise _Bad(desc) from None
-
-    check.desc = desc
-    return check
+    return _named_or_matrix(n, ("output",), "'output' (J_phi^T W J_phi) or ")
 
 
 def schema_for(n: int, m: int, p: int, arm: bool) -> dict[str, tuple[type, dict[str, Callable]]]:
