@@ -228,6 +228,15 @@ def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ..
     return _save(fig, out_dir, stem, formats)
 
 
+def feedforward_feedback_terms(K, v, x, x_goal, *, about_goal: bool = False):
+    """(‖feedforward‖ [k], ‖feedback‖ [k], their labels) of u = K x + v on a path x [k, n]; with
+    ``about_goal`` the law written about the goal state: u = K (x − x_f) + (v + K x_f)."""
+    if about_goal:
+        return (np.linalg.norm(v + np.einsum("kmn,n->km", K, x_goal), axis=1),
+                np.linalg.norm(np.einsum("kmn,kn->km", K, x - x_goal), axis=1), ("‖v + K x_f‖", "‖K (x − x_f)‖"))
+    return np.linalg.norm(v, axis=1), np.linalg.norm(np.einsum("kmn,kn->km", K, x), axis=1), ("‖v‖", "‖K x‖")
+
+
 def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str = "fig5_feedforward_feedback",
                              formats: tuple[str, ...] = _FORMATS) -> list[Path]:
     """‖v‖ against ‖Kx‖ on the nominal path (a), and about the goal state x_f (b); initial red, converged blue.
@@ -243,14 +252,7 @@ def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str =
     for panel, ax in enumerate(axes):
         for K, v, x, color, name in ((law["K0"], law["v0"], law["x0"], RED, "initial (TV-LQR)"),
                                      (law["K"], law["v"], law["x"], BLUE, "converged")):
-            K, v, x = K[:T], v[:T], x[:T]
-            if panel == 0:
-                ff, fb = np.linalg.norm(v, axis=1), np.linalg.norm(np.einsum("kmn,kn->km", K, x), axis=1)
-                labels = ("‖v‖", "‖K x‖")
-            else:
-                ff = np.linalg.norm(v + np.einsum("kmn,n->km", K, xg), axis=1)
-                fb = np.linalg.norm(np.einsum("kmn,kn->km", K, x - xg), axis=1)
-                labels = ("‖v + K x_f‖", "‖K (x − x_f)‖")
+            ff, fb, labels = feedforward_feedback_terms(K[:T], v[:T], x[:T], xg, about_goal=panel == 1)
             # log scale: exact zeros (e.g. K x at x = 0) are left out, not clamped
             _held(ax, t, ff, "-", color=color, lw=1.8, log=True, label=f"{labels[0]} feedforward, {name}")
             _held(ax, t, fb, "--", color=color, lw=1.8, log=True, label=f"{labels[1]} feedback, {name}")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plots import BLUE, RED, _FORMATS, _held, _new_figure, _save, _title, fig3
+from .plots import BLUE, RED, _FORMATS, _held, _new_figure, _save, _title, feedforward_feedback_terms, fig3
 
 __all__ = ["draw_general", "fig_states", "fig_controls", "fig_feedforward_feedback_general", "fig_cloud",
            "GENERAL_FIGURES"]
@@ -105,13 +105,7 @@ def fig_feedforward_feedback_general(law: dict, result: dict, out_dir: Path, ste
     for panel, ax in enumerate(axes):
         for K, v, x, color, name in ((law["K0"], law["v0"], law["x0"], RED, "initial"),
                                      (law["K"], law["v"], law["x"], BLUE, "converged")):
-            if panel == 0:
-                ff, fb = np.linalg.norm(v, axis=1), np.linalg.norm(np.einsum("kmn,kn->km", K, x), axis=1)
-                labels = ("‖v‖", "‖K x‖")
-            else:
-                ff = np.linalg.norm(v + np.einsum("kmn,n->km", K, xg), axis=1)
-                fb = np.linalg.norm(np.einsum("kmn,kn->km", K, x - xg), axis=1)
-                labels = ("‖v + K x_f‖", "‖K (x − x_f)‖")
+            ff, fb, labels = feedforward_feedback_terms(K, v, x, xg, about_goal=panel == 1)
             ax.set_yscale("log")
             _held(ax, t, ff, "-", color=color, lw=1.8, label=f"{labels[0]} feedforward, {name}", log=True)
             _held(ax, t, fb, "--", color=color, lw=1.8, label=f"{labels[1]} feedback, {name}", log=True)
