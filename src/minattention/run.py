@@ -103,11 +103,10 @@ class RunResult:
         goal = self.built.problem.goal
         goal = np.asarray(self.config.task.goal if goal is None else goal)  # a density target: [task] goal
         e_nom = np.asarray(output(traj.nominal_states[-1])) - goal
+        e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(traj.cloud_states[:, -1]))) - goal
         if not self.is_arm:
-            e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(traj.cloud_states[:, -1]))) - goal
             return {"output": float(np.linalg.norm(e_nom)), "cloud_output": np.linalg.norm(e_cloud, axis=1),
                     "nominal_vector": e_nom}
-        e_cloud = np.asarray(output(traj.cloud_states[:, -1])) - goal
         half = goal.shape[0] // 2
         return {
             "position": float(np.linalg.norm(e_nom[:half])), "velocity": float(np.linalg.norm(e_nom[half:])),
