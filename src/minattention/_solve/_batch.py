@@ -31,7 +31,14 @@ from ..cost import attention_terms
 from ..errors import InputValueError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
-from ._gauss_newton import _damped_step
+from ._gauss_newton import (
+    _damped_step,
+    damping_diagonal,
+    damping_failure_text,
+    decreased_damping,
+    increased_damping,
+)
+from ._runner import search_failure
 from ._objective import Objective, _normal_equations_jit, _value, check_law, spline_basis_matrix
 from ._solution import GaussNewtonModel, GaussNewtonRecord, Solution
 from ._solvers import GaussNewton
@@ -112,8 +119,7 @@ class _Case:
         self.wall_time = 0.0
 
     def set_matrix(self, gn, grad_half) -> None:
-        diag = np.diag(gn).copy()
-        self.damping_diag = np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
+        self.damping_diag = damping_diagonal(gn)
         self.gn, self.grad_half = gn, grad_half
         self.linearized_at_z = True
 
@@ -308,11 +314,9 @@ def solve_batch(
                         c.nonfinite += c.trial_nonfinite
                         c.record(c.eta, c.terms_hist[-1], False, c.trial_nonfinite, emit, damping=c.mu,
                                  damping_increases=c.increases)
-                        status = Status.NONFINITE if c.trial_nonfinite == c.increases + 1 else Status.LINE_SEARCH_FAILED
-                        c.stop(status, f"no decrease of eta after {c.increases} increases of the damping "
-                                       f"(mu {c.mu:.3e}) ({c.trial_nonfinite} non-finite trial(s))")
+                        c.stop(*search_failure(c.increases, c.trial_nonfinite, damping_failure_text(c.mu)))
                         continue
-                    c.mu *= 4.0
+                    c.mu = increased_damping(c.mu)
                     c.increases += 1
                     still.append(s)
                 trialing = still
@@ -331,7 +335,7 @@ def solve_batch(
 def _accept(c: _Case, s: int, z_new, eta_new: float, terms_new: dict, tolerance: float, emit) -> None:
     c.nonfinite += c.trial_nonfinite
     mu_used = c.mu
-    c.mu = max(c.mu / 3.0, 1e-12)
+    c.mu = decreased_damping(c.mu)
     rel = abs(c.eta - eta_new) / max(abs(c.eta), 1e-300)
     c.z, c.eta = np.array(z_new), eta_new
     c.terms_hist.append(terms_new)

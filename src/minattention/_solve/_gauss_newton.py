@@ -26,6 +26,28 @@ from ._solution import GaussNewtonModel, GaussNewtonRecord
 from ._status import Status
 
 
+def damping_diagonal(gn) -> np.ndarray:
+    """Marquardt's scaling D = diag(JᵀJ), floored at 1e-12 of its largest entry (a variable with
+    no curvature still gets some damping)."""
+    diag = np.diag(np.asarray(gn)).copy()
+    return np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300))
+
+
+def increased_damping(mu: float) -> float:
+    """μ after a rejected trial (×4)."""
+    return mu * 4.0
+
+
+def decreased_damping(mu: float) -> float:
+    """μ after an accepted step (÷3, floored at 1e-12)."""
+    return max(mu / 3.0, 1e-12)
+
+
+def damping_failure_text(mu: float) -> str:
+    """How the failed trials of a damping search are named in ``Solution.detail``."""
+    return f"increases of the damping (mu {mu:.3e})"
+
+
 @jax.jit
 def _damped_step(gn, grad_half, damping_diag, mu):
     """Solve (JᵀJ + μ diag(D)) δ = −Jᵀr. In XLA, not NumPy: OpenBLAS's spinning threads would
@@ -55,8 +77,7 @@ class GaussNewtonRunner(Runner):
         return self.obj.value(self.z)
 
     def _set_matrix(self, gn):
-        diag = np.diag(np.asarray(gn)).copy()
-        self.damping_diag = jnp.asarray(np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300)))
+        self.damping_diag = jnp.asarray(damping_diagonal(gn))
         self.gn = jnp.asarray(gn)
 
     def _normal_equations(self, z):
@@ -83,13 +104,13 @@ class GaussNewtonRunner(Runner):
             if finite and eta_new < self.eta:
                 break
             if increases >= self.solver.max_halvings:
-                return self._fail(increases, nonfinite, f"increases of the damping (mu {self.mu:.3e})",
+                return self._fail(increases, nonfinite, damping_failure_text(self.mu),
                                   damping=self.mu, damping_increases=increases)
-            self.mu *= 4.0
+            self.mu = increased_damping(self.mu)
             increases += 1
         self.nonfinite += nonfinite
         mu_used = self.mu
-        self.mu = max(self.mu / 3.0, 1e-12)
+        self.mu = decreased_damping(self.mu)
         reason = self._accept(z_new, eta_new, terms_new)
         self._record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
         self.linearized_at_z = False

@@ -25,6 +25,13 @@ class Abandoned(Exception):
     iteration in progress is dropped and the state is the last accepted one (consistent)."""
 
 
+def search_failure(trials: int, nonfinite: int, what: str) -> tuple[Status, str]:
+    """Why a search of ``trials`` + 1 rejected trials stopped: NONFINITE when every trial was
+    non-finite, else LINE_SEARCH_FAILED; ``what`` names the trials (e.g. "halvings (step …)")."""
+    status = Status.NONFINITE if nonfinite == trials + 1 else Status.LINE_SEARCH_FAILED
+    return status, f"no decrease of eta after {trials} {what} ({nonfinite} non-finite trial(s))"
+
+
 class Runner:
     """Iterate, histories, stopping rule; ``iterate()`` returns None to go on, or a
     (:class:`Status`, detail) pair to stop.
@@ -90,8 +97,7 @@ class Runner:
         """Record a search that found no acceptable step; return the stop reason."""
         self.nonfinite += nonfinite
         self._record(self.eta, self.terms_hist[-1], False, nonfinite, **extra)
-        status = Status.NONFINITE if nonfinite == trials + 1 else Status.LINE_SEARCH_FAILED
-        return status, f"no decrease of eta after {trials} {what} ({nonfinite} non-finite trial(s))"
+        return search_failure(trials, nonfinite, what)
 
     def _accept(self, z_new, eta_new, terms_new) -> tuple[Status, str] | None:
         """Accept a step; return the stop reason if the stopping rule |Δη|/η ≤ tol holds."""
