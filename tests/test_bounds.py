@@ -1,6 +1,6 @@
 """Control and state bounds over the particle cloud: the penalty term of η, its gradient, the
-violation report, validation (first part of the limits issue; the fused Gauss–Newton path does
-not cover bounded problems yet: they take the generic Jacobian)."""
+saturated plant u = sat(K x + v), the violation report, validation, box-constrained iLQR and
+the bounded initial law."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -99,7 +99,9 @@ def test_bad_bounds_are_clear_errors(kwargs, error, match):
 
 
 @pytest.mark.parametrize("bounds", [dict(control_lower=[-0.3], control_upper=[0.4]),
-                                    dict(state_limit_lower=[-np.inf, 0.02], state_limit_upper=[0.05, np.inf])])
+                                    dict(state_limit_lower=[-np.inf, 0.02], state_limit_upper=[0.05, np.inf]),
+                                    dict(control_lower=[-0.3], control_upper=[0.4], control_bound_method="saturation")],
+                         ids=["penalty", "state", "saturation"])
 def test_fused_normal_equations_with_bounds_equal_forward_mode_autodiff(bounds):
     from minattention.linearization import causal_segments, normal_equations
 
@@ -111,9 +113,177 @@ def test_fused_normal_equations_with_bounds_equal_forward_mode_autodiff(bounds):
     law = ma.AffineLaw.constant(problem.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
     z = coefficients(basis, law.K, law.v) + 0.2 * rng.normal(size=5 * 3)
     K, v = law_of_coefficients(basis, z, 1, 2)
-    assert float(attention_terms(problem, ma.AffineLaw(problem.ts, K, v)).bounds) > 0  # active
+    law = ma.AffineLaw(problem.ts, K, v)
+    if problem.saturates:  # active: the plant clips some commanded controls
+        assert 0.05 < bound_violations(problem, law)["saturated_fraction"] < 0.95
+    else:
+        assert float(attention_terms(problem, law).bounds) > 0  # active
     eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
     r, J = reference_jacobian(problem, basis, z)
     assert float(eta) == pytest.approx(float(jnp.sum(r**2)), rel=1e-12)
     np.testing.assert_allclose(jtr, J.T @ r, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ r))))
     np.testing.assert_allclose(jtj, J.T @ J, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ J))))
+
+
+# ------------------------------------------------------------------------- the saturated plant
+def test_saturated_rollout_applies_the_clipped_control():
+    from minattention.simulate import held_step
+
+    problem = _problem(control_lower=[-0.3], control_upper=[0.4], control_bound_method="saturation")
+    law = ma.AffineLaw.constant(problem.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    law = law.replace(v=law.v + 1.0 * np.sin(np.arange(9.0))[:, None])
+    res = ma.rollout(problem.system, law, problem.particles[:3], control_limits=problem.control_limits)
+    # the same plant by hand: clip the commanded control, hold it over the interval
+    x = np.asarray(problem.particles[:3])
+    for k in range(8):
+        u = np.clip(x @ np.asarray(law.K[k]).T + np.asarray(law.v[k]), -0.3, 0.4)
+        np.testing.assert_allclose(np.asarray(res.controls[:, k]), u, rtol=1e-14, atol=1e-15)
+        x = np.stack([np.asarray(held_step(problem.system, jnp.asarray(xi), jnp.asarray(ui), problem.ts[k],
+                                              problem.ts[k + 1] - problem.ts[k])) for xi, ui in zip(x, u)])
+        np.testing.assert_allclose(np.asarray(res.states[:, k + 1]), x, rtol=1e-14, atol=1e-15)
+    assert np.any(np.asarray(res.controls) == 0.4) and np.any(np.asarray(res.controls) == -0.3)
+
+
+def test_a_fully_saturated_law_moves_the_density_like_the_open_loop():
+    # v far outside the box: every component is clipped, so the feedback K has no effect on the
+    # flow and the volume change is the open-loop one (a K-independent, exact property)
+    system = ma.LinearSystem([[0.0, 1.0], [-1.0, -0.2]], [[0.0], [1.0]])
+    ts = jnp.linspace(0.0, 1.0, 9)
+    x0s = jnp.array([[0.1, 0.0], [0.0, 0.2], [-0.1, 0.1]])
+    limits = (jnp.array([-0.3]), jnp.array([0.4]))
+    law = ma.AffineLaw.constant(ts, jnp.array([[-3.0, -2.0]]), jnp.array([50.0]))
+    sat = ma.rollout(system, law, x0s, with_log_density=True, control_limits=limits)
+    open_loop = ma.rollout(system, ma.AffineLaw.constant(ts, jnp.zeros((1, 2)), jnp.array([0.4])), x0s, with_log_density=True)
+    np.testing.assert_allclose(sat.states, open_loop.states, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(sat.log_density_change, open_loop.log_density_change, rtol=1e-13, atol=1e-14)
+    unsat = ma.rollout(system, law, x0s, with_log_density=True)
+    assert not np.allclose(unsat.log_density_change, open_loop.log_density_change)
+
+
+def test_saturated_arm_rollout_agrees_on_both_paths(arm_problem):
+    problem = arm_problem(8, 0)
+    law = ma.AffineLaw.constant(problem.ts, 30.0 * jnp.ones((2, 4)), jnp.array([5.0, -3.0]))
+    limits = (jnp.array([-4.0, -2.0]), jnp.array([6.0, 2.5]))
+    a = ma.rollout(problem.system, law, problem.particles, with_log_density=True, control_limits=limits, path="components")
+    b = ma.rollout(problem.system, law, problem.particles, with_log_density=True, control_limits=limits, path="generic")
+    u = np.asarray(a.controls)
+    assert np.all(u >= np.array([-4.0, -2.0])) and np.all(u <= np.array([6.0, 2.5])) and np.any(u == 2.5)
+    np.testing.assert_allclose(a.states, b.states, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(a.log_density_change, b.log_density_change, rtol=1e-9, atol=1e-10)
+
+
+def test_saturation_reports_no_violation_and_how_often_it_clips():
+    problem = _problem(control_lower=[-0.3], control_upper=[0.4], control_bound_method="saturation")
+    law = ma.AffineLaw.constant(problem.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    report = bound_violations(problem, law)
+    assert report["control_max"][0] == 0.0 and report["control_fraction"] == 0.0
+    penalty = bound_violations(problem.replace(control_bound_method="penalty"), law)
+    assert penalty["control_fraction"] > 0 and penalty["saturated_fraction"] == 0.0
+    # the saturated plant clips where the commanded control leaves the box (its own states)
+    assert 0.0 < report["saturated_fraction"] <= 1.0
+    # no control penalty in η: the plant never exceeds the box
+    assert float(attention_terms(problem, law).bounds) == 0.0
+
+
+def test_gauss_newton_solves_a_saturated_problem_inside_the_box():
+    free = _problem()
+    law = ma.AffineLaw.constant(free.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    unbounded = ma.solve(free, law, GaussNewton(), max_iterations=100, tolerance=1e-10)
+    peak = float(np.max(np.abs(np.asarray(ma.rollout(free.system, unbounded.law, free.particles).controls))))
+    bounded = free.replace(control_lower=[-0.6 * peak], control_upper=[0.6 * peak], control_bound_method="saturation")
+    sol = ma.solve(bounded, unbounded.law, GaussNewton(), max_iterations=200, tolerance=1e-10)
+    assert sol.result == ma.Status.CONVERGED
+    assert np.all(np.diff(sol.eta_history) <= 0)
+    report = bound_violations(bounded, sol.law)
+    assert report["control_max"][0] == 0.0 and report["saturated_fraction"] > 0
+    # the saturated plant under the converged law is what η judged: η equals its rollout's terms
+    assert float(attention_terms(bounded, sol.law).total) == pytest.approx(sol.eta_history[-1], rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(control_bound_method="saturation"), ma.InputValueError,
+         r"control_bound_method='saturation' needs finite control bounds \(control_lower/control_upper\)"),
+        (dict(control_upper=[1.0], control_bound_method="clip"), ma.InputValueError, r"control_bound_method"),
+    ],
+)
+def test_bad_bound_methods_are_clear_errors(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        _problem(**kwargs)
+
+
+def test_the_paper_algorithm_refuses_bounds():
+    problem = _problem(control_upper=[1.0])
+    law = ma.AffineLaw.constant(problem.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    with pytest.raises(ma.InputValueError, match=r"PaperAlgorithm1\(\) cannot honour control or state bounds"):
+        ma.solve(problem, law, ma.PaperAlgorithm1())
+
+
+def test_rollout_control_limits_are_checked():
+    system = ma.LinearSystem([[0.0, 1.0], [-1.0, -0.2]], [[0.0], [1.0]])
+    law = ma.AffineLaw.constant(jnp.linspace(0, 1, 3), jnp.zeros((1, 2)), jnp.zeros(1))
+    with pytest.raises(ma.InputValueError, match=r"control_limits\[0\] \(lower\)\[0\] = 1 must be < control_limits\[1\] \(upper\)\[0\] = 0"):
+        ma.rollout(system, law, jnp.zeros(2), control_limits=([1.0], [0.0]))
+    with pytest.raises(ma.InputValueError, match=r"control_limits must be a pair \(lower \[m\], upper \[m\]\) or None"):
+        ma.rollout(system, law, jnp.zeros(2), control_limits=[1.0])
+
+
+# ------------------------------------------------------------------ box-constrained iLQR, start
+def _di_ilqr(**kw):
+    from jax.tree_util import Partial
+
+    system = ma.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
+    ts = np.linspace(0.0, 1.0, 21)
+    term = Partial(lambda g, x: 100.0 * jnp.sum((x - g) ** 2), jnp.array([1.0, 0.0]))
+    args = (system, ts, np.zeros(2))
+    return args, dict(terminal_cost=term, control_cost_weight=0.01 * np.eye(1)), ma.ilqr(*args, terminal_cost=term,
+                                                                                        control_cost_weight=0.01 * np.eye(1), **kw)
+
+
+def test_box_ilqr_solves_the_box_constrained_quadratic_program():
+    import scipy.optimize as so
+
+    from minattention._ilqr import cost_gradient, trajectory_cost
+
+    args, costs, free = _di_ilqr()
+    limit = 0.6 * float(np.max(np.abs(np.asarray(free.controls))))
+    _, _, boxed = _di_ilqr(control_lower=[-limit], control_upper=[limit])
+    assert boxed.converged and float(np.max(np.abs(np.asarray(boxed.controls)))) <= limit
+    # a linear system with a quadratic cost and a box: a convex QP; L-BFGS-B solves it independently
+    f = lambda U: float(trajectory_cost(*args, U.reshape(-1, 1), **costs))
+    g = lambda U: np.asarray(cost_gradient(*args, U.reshape(-1, 1), **costs)).ravel()
+    ref = so.minimize(f, np.zeros(20), jac=g, method="L-BFGS-B", bounds=[(-limit, limit)] * 20,
+                      options=dict(ftol=1e-15, gtol=1e-12, maxiter=5000))
+    np.testing.assert_allclose(np.asarray(boxed.controls).ravel(), ref.x, atol=1e-8)
+    assert boxed.cost == pytest.approx(ref.fun, rel=1e-10)
+    assert np.sum(np.abs(np.asarray(boxed.controls)) >= limit - 1e-12) >= 4  # the box is active
+
+
+def test_box_ilqr_with_an_inactive_box_is_the_unbounded_solution():
+    _, _, free = _di_ilqr()
+    _, _, wide = _di_ilqr(control_lower=[-1e3], control_upper=[1e3])
+    np.testing.assert_allclose(wide.controls, free.controls, rtol=1e-9, atol=1e-10)
+
+
+def test_box_ilqr_rejects_bad_boxes():
+    with pytest.raises(ma.InputValueError, match=r"control_lower\[0\] = 2 must be < control_upper\[0\] = 1"):
+        _di_ilqr(control_lower=[2.0], control_upper=[1.0])
+
+
+def test_bounded_initial_law_respects_the_box_on_its_nominal_path(arm_initial):
+    arm, free = arm_initial
+    peak = np.max(np.abs(np.asarray(free.controls)), axis=0)
+    lower, upper = -0.6 * peak, 0.6 * peak
+    from conftest import GOAL, X_INIT
+
+    init = ma.initial_law(arm, X_INIT, GOAL, control_lower=lower, control_upper=upper)
+    U = np.asarray(init.controls)
+    assert np.all(U >= lower - 1e-12) and np.all(U <= upper + 1e-12) and np.any(np.isclose(np.abs(U), upper))
+    # the TV-LQR law reproduces the bounded reference on its nominal path (K x* + v = u*)
+    nominal = ma.rollout(arm, init.law, jnp.asarray(X_INIT))
+    np.testing.assert_allclose(np.asarray(nominal.controls[0]), U, atol=1e-9)
+    # box iLQR converges slowly on the arm (measured: ~170 iterations against ~10 unbounded);
+    # within the default 100 the hand is already at the goal
+    assert init.ilqr.iterations == 100 and init.position_error < 1e-3
+    assert init.ilqr.cost < 1e-3 * init.ilqr.cost_history[0]

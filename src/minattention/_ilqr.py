@@ -67,7 +67,7 @@ __all__ = [
 _RUNNING, _GRAD, _RELCOST, _EXPECTED, _MAXITER, _MUMAX, _BADINIT = range(7)
 _STATUS = {
     _RUNNING: "running",
-    _GRAD: "converged: gradient norm below grad_tolerance",
+    _GRAD: "converged: (projected) gradient norm below grad_tolerance",
     _RELCOST: "converged: relative cost decrease below tolerance",
     _EXPECTED: "converged: predicted relative decrease below tolerance",
     _MAXITER: "not converged: max_iterations reached",
@@ -140,6 +140,8 @@ class _Problem(NamedTuple):
     R: jax.Array  # [m, m]
     terminal_cost: Partial  # x [n] -> scalar
     running_cost: Partial | None  # (x [n], t) -> scalar rate
+    control_lower: jax.Array | None = None  # [m] (−inf: none); None: unbounded (a static choice)
+    control_upper: jax.Array | None = None  # [m] (+inf: none)
 
 
 class _Options(NamedTuple):
@@ -226,6 +228,97 @@ def _adjoint_gradient(lin: _Linearization):
     return g
 
 
+def _clip_controls(problem: _Problem, u):
+    """``u`` clipped to the control box (unchanged for an unbounded problem)."""
+    if problem.control_lower is None:
+        return u
+    return jnp.clip(u, problem.control_lower, problem.control_upper)
+
+
+def _projected_gradient(problem: _Problem, U, g):
+    """∂J/∂U [T, m] with the components zeroed that push a control at its bound outwards (the
+    first-order optimality measure of the box-constrained problem; ``g`` itself when unbounded)."""
+    if problem.control_lower is None:
+        return g
+    blocked = ((U <= problem.control_lower) & (g > 0)) | ((U >= problem.control_upper) & (g < 0))
+    return jnp.where(blocked, 0.0, g)
+
+
+def _box_qp(H, g, lower, upper, iterations: int = 8):
+    """argmin ½ δᵀHδ + gᵀδ subject to lower ≤ δ ≤ upper ([m]; H SPD [m, m]) by projected Newton
+    (Bertsekas 1982; the box-DDP step of Tassa, Mansard & Todorov 2014), and the free set.
+
+    Each iteration fixes the clamped set (at a bound with the gradient pushing out), takes the
+    Newton step on the free components and backtracks (α = 1, ½, ¼, ⅛) on the QP value. The
+    small fixed number of iterations suits the m ≤ a few controls of this library; the
+    result is feasible whatever happens. Returns (δ [m], free [m] bool, ok)."""
+    m = g.shape[0]
+    eye = jnp.eye(m, dtype=g.dtype)
+    value = lambda d: 0.5 * d @ H @ d + g @ d
+
+    def free_hessian(free):
+        both = free[:, None] & free[None, :]
+        return jnp.where(both, H, eye)
+
+    def body(_, carry):
+        d, ok = carry
+        grad = H @ d + g
+        clamped = ((d <= lower) & (grad > 0)) | ((d >= upper) & (grad < 0))
+        free = ~clamped
+        chol = jnp.linalg.cholesky(free_hessian(free))
+        ok = ok & jnp.all(jnp.isfinite(chol))
+        newton = -cho_solve((chol, True), jnp.where(free, grad, 0.0))
+        newton = jnp.where(free, newton, 0.0)
+        trials = jnp.stack([jnp.clip(d + a * newton, lower, upper) for a in (1.0, 0.5, 0.25, 0.125)])
+        values = jax.vmap(value)(trials)
+        better = values < value(d)
+        pick = jnp.argmax(better)
+        d = jnp.where(jnp.any(better) & ok, trials[pick], d)
+        return d, ok
+
+    d0 = jnp.clip(jnp.zeros_like(g), lower, upper)
+    d, ok = jax.lax.fori_loop(0, iterations, body, (d0, jnp.array(True)))
+    grad = H @ d + g
+    free = ~(((d <= lower) & (grad > 0)) | ((d >= upper) & (grad < 0)))
+    return d, free, ok
+
+
+def _box_backward_pass(lin: _Linearization, mu, U, lower, upper):
+    """:func:`_backward_pass` with the controls ū_k + δ_k kept in [lower, upper]: the feedforward
+    solves the box QP of :func:`_box_qp` and the feedback acts only on the free components
+    (K = −H_ff⁻¹ Q_ux on them, 0 on the clamped ones: a clamped control cannot respond)."""
+    m = lin.B.shape[-1]
+    eye = jnp.eye(m, dtype=lin.B.dtype)
+
+    def body(carry, inp):
+        Vx, Vxx, ok = carry
+        A, B, lx, lu, lxx, lux, luu, u = inp
+        Qx = lx + A.T @ Vx
+        Qu = lu + B.T @ Vx
+        Qxx = lxx + A.T @ Vxx @ A
+        Qux = lux + B.T @ Vxx @ A
+        Quu = luu + B.T @ Vxx @ B
+        Quu = 0.5 * (Quu + Quu.T)
+        H = Quu + mu * eye
+        chol_full = jnp.linalg.cholesky(H)  # NaN when not positive-definite
+        ok = ok & jnp.all(jnp.isfinite(chol_full))
+        k, free, qp_ok = _box_qp(H, Qu, lower - u, upper - u)
+        ok = ok & qp_ok
+        both = free[:, None] & free[None, :]
+        chol = jnp.linalg.cholesky(jnp.where(both, H, eye))
+        K = jnp.where(free[:, None], -cho_solve((chol, True), jnp.where(free[:, None], Qux, 0.0)), 0.0)
+        Vx = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k
+        Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
+        Vxx = 0.5 * (Vxx + Vxx.T)
+        return (Vx, Vxx, ok), (k, K, k @ Qu, 0.5 * k @ Quu @ k)
+
+    init = (lin.px, 0.5 * (lin.pxx + lin.pxx.T), jnp.array(True))
+    (_, _, ok), (k, K, dv1, dv2) = jax.lax.scan(
+        body, init, (lin.A, lin.B, lin.lx, lin.lu, lin.lxx, lin.lux, lin.luu, U), reverse=True
+    )
+    return k, K, jnp.sum(dv1), jnp.sum(dv2), ok
+
+
 def _backward_pass(lin: _Linearization, mu):
     """Feedforward k [T, m], feedback K [T, m, n], predicted decrease terms, success flag.
 
@@ -266,7 +359,7 @@ def _forward_pass(problem: _Problem, substeps: int, X, U, k, K, alpha):
 
     def body(x, inp):
         xbar, ubar, kk, KK, t, dt = inp
-        u = ubar + alpha * kk + KK @ (x - xbar)
+        u = _clip_controls(problem, ubar + alpha * kk + KK @ (x - xbar))
         x_next = _dynamics(problem, substeps, x, u, t, dt)
         return x_next, (x_next, u)
 
@@ -306,13 +399,16 @@ def _solve(problem: _Problem, U0, opts: _Options, substeps: int, max_iterations:
 
     def body(s: _LoopState):
         lin = _linearize(problem, substeps, s.X, s.U)
-        gnorm = jnp.max(jnp.abs(_adjoint_gradient(lin)))
+        gnorm = jnp.max(jnp.abs(_projected_gradient(problem, s.U, _adjoint_gradient(lin))))
         scale = jnp.maximum(jnp.abs(s.J), jnp.finfo(s.J.dtype).tiny)
         gnorms = s.gnorms.at[s.it].set(gnorm)
         grad_small = gnorm <= opts.grad_tolerance * jnp.maximum(1.0, jnp.abs(s.J))
 
         def iterate(_):
-            k, K, dv1, dv2, bp_ok = _backward_pass(lin, s.mu)
+            if problem.control_lower is None:
+                k, K, dv1, dv2, bp_ok = _backward_pass(lin, s.mu)
+            else:
+                k, K, dv1, dv2, bp_ok = _box_backward_pass(lin, s.mu, s.U, problem.control_lower, problem.control_upper)
             # Predicted decrease of the full step; with μ = 0 and convex Q_uu it is ½ Quᵀ Quu⁻¹ Qu.
             # Only an unregularised prediction counts: a large μ shrinks it artificially.
             predicted_small = bp_ok & (s.mu <= opts.mu_min) & (-(dv1 + dv2) <= opts.tolerance * scale)
@@ -510,6 +606,8 @@ def ilqr(
     mu_factor: float = 10.0,
     armijo: float = 1e-4,
     substeps: int = 1,
+    control_lower: Any = None,
+    control_upper: Any = None,
     throw: bool = False,
 ) -> ILQRResult:
     """Discrete-time iLQR for ``system`` on the grid ``ts`` (see the module docstring).
@@ -538,6 +636,12 @@ def ilqr(
         mu_factor: μ is multiplied by it after a failure and divided by it after a success.
         armijo: accepted trials reach this fraction of the predicted decrease.
         substeps: RK4 steps per interval (use the same value in ``rollout``).
+        control_lower, control_upper: optional box [m] on every control u_k (units of u; ±inf
+            where a component is unbounded; None: that side unbounded). With a box, iLQR is
+            box-constrained (control-limited DDP): the backward pass solves a box QP for the
+            feedforward by projected Newton and gives the clamped components no feedback, the
+            forward pass clips, ``controls_init`` is clipped into the box, and the gradient
+            stop uses the projected gradient. Every returned control lies in the box.
         throw: raise :class:`~minattention.errors.SolveError` when not converged.
 
     Returns:
@@ -545,6 +649,12 @@ def ilqr(
     """
     problem = _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_state_cost)
     U0 = _check_controls(controls_init, problem, "controls_init")
+    if control_lower is not None or control_upper is not None:
+        from ._checks import check_bound_pair
+
+        lower, upper = check_bound_pair(control_lower, control_upper, problem.R.shape[0], "control_lower", "control_upper", "m")
+        problem = problem._replace(control_lower=lower, control_upper=upper)
+        U0 = _clip_controls(problem, U0)
     max_iterations = check_positive(max_iterations, "max_iterations", integer=True)
     max_line_search = check_positive(max_line_search, "max_line_search", integer=True)
     substeps = check_positive(substeps, "substeps", integer=True)

@@ -320,6 +320,8 @@ def arm_initial_law(
     max_iterations: int = 100,
     tolerance: float = 1e-10,
     reference_controls: Any = None,
+    control_lower: Any = None,
+    control_upper: Any = None,
     throw: bool = False,
 ) -> InitialLawResult:
     """iLQR reference (x*, u*) to an end-effector goal, then TV-LQR: the initial law (K0, v0).
@@ -345,6 +347,9 @@ def arm_initial_law(
         reference_controls: iLQR's starting controls u [T, 2] (N·m); default (None) the
             inverse dynamics of the minimum-jerk joint path to the chosen elbow's goal. Zero torque,
             for one, can end a full forearm turn further (flagged by ``extra_turn``).
+        control_lower, control_upper: optional torque box [2] (N·m; ±inf: none). iLQR is then
+            box-constrained (:func:`~minattention.ilqr`), so the reference torques, and hence the
+            law's torques on its nominal path (``K x* + v = u*``), respect it.
         throw: raise :class:`~minattention.errors.SolveError` if iLQR does not converge.
 
     Returns:
@@ -383,7 +388,8 @@ def arm_initial_law(
         ref = ilqr(
             system, ts, x_init,
             terminal_cost=terminal, control_cost_weight=R_ilqr, controls_init=u_init,
-            max_iterations=max_iterations, tolerance=tolerance, substeps=substeps, throw=throw,
+            max_iterations=max_iterations, tolerance=tolerance, substeps=substeps,
+            control_lower=control_lower, control_upper=control_upper, throw=throw,
         )
         X, U = ref.states, ref.controls
         P_f_mat = _resolve_P_f(P_f, system, X[-1])

@@ -245,11 +245,17 @@ def general_initial_law(
     substeps: int = 1,
     max_iterations: int = 100,
     tolerance: float = 1e-10,
+    control_lower: Any = None,
+    control_upper: Any = None,
     throw: bool = False,
 ):
     """iLQR reference to φ_f, then TV-LQR, for any system (module docstring); returns an
     :class:`~minattention.InitialLawResult` with the arm-only fields ``joint_goal``,
-    ``joint_goal_error``, ``joint_excursion``, ``joint_travel`` and ``velocity_error`` None."""
+    ``joint_goal_error``, ``joint_excursion``, ``joint_travel`` and ``velocity_error`` None.
+
+    ``control_lower``/``control_upper`` [m] (units of u; ±inf: none) make iLQR box-constrained
+    (:func:`~minattention.ilqr`): the reference controls, hence the law's controls on its
+    nominal path, respect the box."""
     from ._initial_law import InitialLawResult
 
     validate_system(system)
@@ -278,7 +284,8 @@ def general_initial_law(
     with single_threaded_blas():
         ref = ilqr(system, ts, x_init, terminal_cost=terminal, control_cost_weight=R_ilqr,
                    controls_init=u_init, max_iterations=max_iterations, tolerance=tolerance,
-                   substeps=substeps, throw=throw)
+                   substeps=substeps, control_lower=control_lower, control_upper=control_upper,
+                   throw=throw)
         X, U = ref.states, ref.controls
         if isinstance(P_f, str):
             if P_f != "output":

@@ -54,6 +54,7 @@ __all__ = [
     "residual_blocks",
     "bound_residuals",
     "bound_violations",
+    "rollout_problem",
     "violation",
     "trapezoid_weights",
     "box_moments",
@@ -176,7 +177,7 @@ def bound_residuals(problem: AttentionProblem, K, v, states) -> jax.Array:
     Smooth where no particle sits exactly on a bound (a squared hinge: C¹, exact gradient)."""
     blocks = []
     num, dts = states.shape[0], jnp.diff(problem.ts)
-    if problem.has_control_bounds:
+    if problem.has_control_penalty:  # a saturated plant applies controls inside the box
         u = _closed_loop_controls(K[:-1], v[:-1], states[:, :-1])  # [N, T, m]: the applied samples
         scale = jnp.sqrt(problem.bound_weight * dts / num)[None, :, None]
         blocks.append((scale * violation(u, problem.control_lower, problem.control_upper)).ravel())
@@ -220,13 +221,21 @@ def _terms_from_states(problem: AttentionProblem, K, v, states, log_density_chan
     return AttentionTerms(terminal + state_att + time_att + bounds, terminal, state_att, time_att, bounds)
 
 
+def rollout_problem(problem: AttentionProblem, law: AffineLaw, with_log_density: bool = False):
+    """The rollout (no input checks) of the problem's particles under ``law`` with the problem's
+    substeps and plant (saturated when ``control_bound_method="saturation"``): the one rollout
+    that η, its derivatives' checks, the solvers and the reports share."""
+    return _rollout(problem.system, law, problem.particles, problem.substeps, with_log_density,
+                    control_limits=problem.control_limits)
+
+
 def evaluate_residuals(problem: AttentionProblem, K: Float[Array, "T+1 m n"], v: Float[Array, "T+1 m"]) -> Float[Array, "R"]:
     """All residuals of η at the problem's particles, concatenated (‖r‖² = η). Pure; jit or
     differentiate it. A density-target problem has none (:func:`residual_blocks` raises)."""
     if problem.has_target_density:
         residual_blocks(problem, K, v, None)  # raises the one clear error
     law = AffineLaw.tree_unflatten(None, (problem.ts, K, v))
-    states = _rollout(problem.system, law, problem.particles, problem.substeps, False).states
+    states = rollout_problem(problem, law).states
     return jnp.concatenate(residual_blocks(problem, K, v, states))
 
 
@@ -235,7 +244,7 @@ def evaluate(problem: AttentionProblem, K: Float[Array, "T+1 m n"], v: Float[Arr
     Pure; jit it."""
     law = AffineLaw.tree_unflatten(None, (problem.ts, K, v))
     density = problem.has_target_density  # the density term needs log ρ along the particles
-    result = _rollout(problem.system, law, problem.particles, problem.substeps, density)
+    result = rollout_problem(problem, law, density)
     return _terms_from_states(problem, K, v, result.states, result.log_density_change), result.states
 
 
@@ -261,20 +270,27 @@ def bound_violations(problem: AttentionProblem, law: AffineLaw, x0s: Any | None 
     Returns a dict of NumPy values: ``control_max`` [m] and ``state_max`` [n], the largest
     violation per component (units of u and x; 0 where the component has no bound or is never
     violated), ``control_fraction`` and ``state_fraction``, the fraction of (particle, grid time)
-    pairs where any component is violated (controls at the applied times k < T, states at k >= 1).
+    pairs where any component is violated (controls at the applied times k < T, states at k >= 1),
+    and ``saturated_fraction``, the fraction of (particle, applied time) pairs where a saturated
+    plant clipped a commanded component (0 for the penalty method). The controls judged are the
+    applied ones: with ``control_bound_method="saturation"`` they lie in the box by
+    construction, and ``saturated_fraction`` says how often the law leaned on the limit.
     """
     import numpy as np
 
     if x0s is not None:
         problem = problem.with_particles(x0s)
-    states = np.asarray(_rollout(problem.system, law, problem.particles, problem.substeps, False).states)
-    u = np.einsum("kmn,ikn->ikm", np.asarray(law.K)[:-1], states[:, :-1]) + np.asarray(law.v)[None, :-1]
-    cv = np.asarray(violation(u, problem.control_lower, problem.control_upper))
+    result = rollout_problem(problem, law)
+    states, applied = np.asarray(result.states), np.asarray(result.controls)
+    commanded = np.einsum("kmn,ikn->ikm", np.asarray(law.K)[:-1], states[:, :-1]) + np.asarray(law.v)[None, :-1]
+    cv = np.asarray(violation(applied, problem.control_lower, problem.control_upper))
     sv = np.asarray(violation(states[:, 1:], problem.state_limit_lower, problem.state_limit_upper))
+    clipped = np.asarray(violation(commanded, problem.control_lower, problem.control_upper)) > 0 if problem.saturates else np.zeros_like(cv, bool)
     return {
         "control_max": cv.max(axis=(0, 1)), "state_max": sv.max(axis=(0, 1)),
         "control_fraction": float(np.mean(np.any(cv > 0, axis=2))),
         "state_fraction": float(np.mean(np.any(sv > 0, axis=2))),
+        "saturated_fraction": float(np.mean(np.any(clipped, axis=2))),
         "particles": int(states.shape[0]),
     }
 

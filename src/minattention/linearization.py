@@ -24,7 +24,17 @@ from .simulate import held_step
 __all__ = ["state_sensitivities", "residual_jacobian", "causal_segments", "normal_equations"]
 
 
-def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None) -> tuple[jax.Array, jax.Array]:
+def _saturation_mask(u, control_limits):
+    """(applied u, ∂applied/∂u as a 0/1 mask) of the plant (:func:`~minattention.simulate.saturate`):
+    the mask is 1 where a component is inside its limits, 0 where it is clipped."""
+    if control_limits is None:
+        return u, None
+    lower, upper = control_limits
+    inside = (u > lower) & (u < upper)
+    return jnp.clip(u, lower, upper), inside.astype(u.dtype)
+
+
+def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None, control_limits=None) -> tuple[jax.Array, jax.Array]:
     """States [N, T+1, n] and their sensitivities ∂x_{i,k}/∂z [N, T+1, n, Z] to the law's
     parameters z = (C_K.ravel(), C_v.ravel()), where K = Φ C_K and v = Φ C_v for a time basis
     Φ = ``basis`` [T+1, b] (default identity: z are the grid values, Z = (T+1)(mn + m)), by the
@@ -32,7 +42,9 @@ def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None) ->
 
         S_{k+1} = (F_k + G_k K_k) S_k + G_k ∂u_k/∂z,   F_k = ∂x_{k+1}/∂x_k|_u,  G_k = ∂x_{k+1}/∂u_k,
 
-    with ∂u_k/∂C_K[b, a, c] = Φ[k, b] δ_a x_k[c] and ∂u_k/∂C_v[b, a] = Φ[k, b] δ_a. It needs the
+    with ∂u_k/∂C_K[b, a, c] = Φ[k, b] δ_a x_k[c] and ∂u_k/∂C_v[b, a] = Φ[k, b] δ_a. A saturated
+    plant (``control_limits``) applies sat(u_k): G_k is then taken at the applied control and
+    multiplied by the saturation mask (a clipped component does not move the state). It needs the
     n×n and n×m step Jacobians only (n + m tangents per step), instead of pushing Z tangents
     through every Runge–Kutta stage as ``jax.jacfwd`` of the rollout would.
     """
@@ -47,9 +59,10 @@ def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None) ->
     def one_particle(x0):
         def body(carry, k):
             x, sens = carry
-            u = K[k] @ x + v[k]
+            u, mask = _saturation_mask(K[k] @ x + v[k], control_limits)
             x_next = held(x, u, ts[k], dts[k])
             F, G = jax.jacfwd(held, argnums=(0, 1))(x, u, ts[k], dts[k])
+            G = G if mask is None else G * mask[None, :]
             direct_K = jnp.einsum("ia,b,c->ibac", G, basis[k], x).reshape(n, -1)
             direct_v = jnp.einsum("ia,b->iba", G, basis[k]).reshape(n, -1)
             sens_next = (F + G @ K[k]) @ sens + jnp.concatenate([direct_K, direct_v], axis=1)
@@ -78,7 +91,8 @@ def residual_jacobian(
     n_t, m, n = K.shape
     basis = jnp.eye(n_t, dtype=K.dtype) if basis is None else basis
     nb = basis.shape[1]
-    states, sens = state_sensitivities(problem.system, problem.ts, K, v, problem.particles, problem.substeps, basis)
+    states, sens = state_sensitivities(problem.system, problem.ts, K, v, problem.particles, problem.substeps, basis,
+                                       problem.control_limits)
 
     def r_of(K_, v_, states_):
         return jnp.concatenate(residual_blocks(problem, K_, v_, states_))
@@ -211,8 +225,11 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
 
         def body(inner, k):
             x, S, u, du, jtj, jtr = inner
-            x_next = step_all(x, u, ts[k], dts[k])
-            F, G = step_jacobians(x, u, ts[k], dts[k])  # [N, n, n], [N, n, m]
+            applied, mask = _saturation_mask(u, problem.control_limits)  # u: the commanded control
+            x_next = step_all(x, applied, ts[k], dts[k])
+            F, G = step_jacobians(x, applied, ts[k], dts[k])  # [N, n, n], [N, n, m]
+            if mask is not None:  # a saturated plant: clipped components do not act
+                G = G * mask[:, None, :]
             closed_loop = F + jnp.einsum("Nia,aj->Nij", G, K[k])
             phi = basis[k, :width]
             direct_K = phi[None, None, :, None, None] * G[:, :, None, :, None] * x[:, None, None, None, :]
@@ -225,7 +242,7 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
             jtj, jtr, squares = jtj + rows.T @ rows, jtr + rows.T @ r, jnp.sum(r**2)
             # the bound penalty's rows (cost.bound_residuals): the applied u_k, the state x_{k+1}
             for on, value, sens, lower, upper in (
-                (problem.has_control_bounds, u.T, du, problem.control_lower, problem.control_upper),
+                (problem.has_control_penalty, u.T, du, problem.control_lower, problem.control_upper),
                 (problem.has_state_bounds, x_next.T, S_next, problem.state_limit_lower, problem.state_limit_upper),
             ):
                 if on:  # static

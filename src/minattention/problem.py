@@ -54,6 +54,8 @@ __all__ = ["AttentionProblem", "ATTENTION_DOMAINS", "TIME_DERIVATIVES", "TIME_ST
 ATTENTION_DOMAINS = ("density", "box")
 TIME_DERIVATIVES = ("total", "partial")
 TIME_STENCILS = ("difference", "centred")
+#: Accepted ``control_bound_method`` values: how control bounds are honoured.
+CONTROL_BOUND_METHODS = ("penalty", "saturation")
 
 # Fields that are leaves of the pytree (arrays; traced under jit), in flattening order.
 _LEAVES = ("ts", "goal", "terminal_weight", "terminal_matrix", "state_lower", "state_upper",
@@ -66,7 +68,7 @@ _TARGET = "target_density"
 TARGET_SQ_SAMPLES = 1 << 16
 # Fields that select the compiled program (hashed).
 _STATIC = ("system", "output", "attention_domain", "time_derivative", "time_stencil", "substeps",
-           "grid_cells", "_bounded")
+           "grid_cells", "control_bound_method", "_bounded")
 # Provenance of the particles: carried along, never compared (compiled code does not read it).
 _PROVENANCE = ("initial_density", "num_particles", "seed")
 
@@ -165,6 +167,14 @@ class AttentionProblem:
             (the ``bounds`` term; see :mod:`minattention.cost`). The law stays affine: a bound is
             honoured by this smooth penalty on the particles (exact gradient); how closely it
             holds on fresh particles is reported by :func:`minattention.bound_violations`.
+        control_bound_method: how the control bounds are honoured: ``"penalty"`` (default) adds
+            the smooth penalty above on the commanded u = K x + v (which can still exceed the
+            bounds away from the particles); ``"saturation"`` models the plant as
+            ``u = sat(K x + v)``: every rollout applies the clipped control (so the applied
+            control never leaves the box, on any particle) and the flow's Jacobian, hence the
+            density, uses the saturated Jacobian; the attention terms stay those of the law
+            (K and the commanded u), and the control penalty is dropped. State limits are
+            always penalised. ``"saturation"`` needs control bounds.
     """
 
     system: Any
@@ -191,6 +201,7 @@ class AttentionProblem:
     state_limit_lower: Any = None
     state_limit_upper: Any = None
     bound_weight: float = 1e6
+    control_bound_method: str = "penalty"
     _particles: Any = field(default=None, repr=False)
     _bounded: Any = field(default=(False, False), init=False, repr=False)
     target_density: Any = field(default=None, kw_only=True)
@@ -309,6 +320,12 @@ class AttentionProblem:
         set_("bound_weight", check_positive(self.bound_weight, "bound_weight"))
         bounded = lambda lo, hi: bool(np.any(np.isfinite(np.asarray(lo))) or np.any(np.isfinite(np.asarray(hi))))
         set_("_bounded", (bounded(cl, cu), bounded(sl, su)))
+        check_choice(self.control_bound_method, "control_bound_method", CONTROL_BOUND_METHODS)
+        if self.control_bound_method == "saturation" and not self._bounded[0]:
+            raise InputValueError(
+                "control_bound_method='saturation' needs finite control bounds (control_lower/control_upper); "
+                "give them, or use the default 'penalty'"
+            )
 
     @property
     def has_control_bounds(self) -> bool:
@@ -317,6 +334,22 @@ class AttentionProblem:
     @property
     def has_state_bounds(self) -> bool:
         return self._bounded[1]
+
+    @property
+    def saturates(self) -> bool:
+        """Whether the plant saturates its controls (``control_bound_method="saturation"``)."""
+        return self.control_bound_method == "saturation"
+
+    @property
+    def has_control_penalty(self) -> bool:
+        """Whether η carries the control-bound penalty (bounded, not saturated)."""
+        return self._bounded[0] and not self.saturates
+
+    @property
+    def control_limits(self) -> tuple[jax.Array, jax.Array] | None:
+        """``(lower [m], upper [m])`` of a saturated plant (for :func:`~minattention.rollout`'s
+        ``control_limits``), else None."""
+        return (self.control_lower, self.control_upper) if self.saturates else None
 
     def _draw_particles(self) -> jax.Array:
         key = jax.random.PRNGKey(int(self.seed))

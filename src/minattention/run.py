@@ -48,7 +48,7 @@ class Trajectories:
         from .simulate import rollout
 
         starts = np.concatenate([np.asarray(x_init, float)[None], np.asarray(problem.particles)], axis=0)
-        res = rollout(problem.system, law, starts, substeps=problem.substeps)
+        res = rollout(problem.system, law, starts, substeps=problem.substeps, control_limits=problem.control_limits)
         states, controls = np.asarray(res.states), np.asarray(res.controls)
         return cls(states[0], controls[0], states[1:])
 
@@ -66,6 +66,9 @@ class RunResult:
         runtime_s: seconds by phase (``initial_law``, ``solve``, ``rollouts``, ``figures``).
         resumed: the solve continued from a checkpoint.
         files: names of the files written (empty when no folder was given).
+        presolve: for a saturated plant (``[limits] method = "saturation"``), the
+            :class:`~minattention.Solution` of the same problem without control bounds that the
+            bounded solve started from (None otherwise, and on a resumed run).
     """
 
     config: Any
@@ -77,6 +80,7 @@ class RunResult:
     runtime_s: dict[str, float]
     resumed: bool = False
     files: tuple[str, ...] = field(default=())
+    presolve: Any = None
 
     @property
     def name(self) -> str:
@@ -197,6 +201,20 @@ class RunResult:
                 "reference_output_error": float(init.position_error), "P_f": np.asarray(init.P_f),
             }
             result["goal_state"] = xg
+        if problem.has_control_bounds or problem.has_state_bounds:
+            from .cost import bound_violations
+
+            report = bound_violations(problem, sol.law)
+            report0 = bound_violations(problem, init.law)
+            result["bounds"] = {
+                "method": problem.control_bound_method, "weight": float(problem.bound_weight),
+                "control_lower": np.asarray(problem.control_lower), "control_upper": np.asarray(problem.control_upper),
+                "state_lower": np.asarray(problem.state_limit_lower), "state_upper": np.asarray(problem.state_limit_upper),
+                "violations": report, "initial_law_violations": report0,
+                "presolve": None if self.presolve is None else {
+                    "iterations": int(self.presolve.iterations), "result": self.presolve.result.name.lower(),
+                    "eta": float(self.presolve.eta_history[-1])},
+            }
         result.update({
             "evaluations": int(sol.evaluations),
             "nonfinite_trials": int(sol.nonfinite_trials),
@@ -332,8 +350,22 @@ def run_experiment(
     say(f"[{name}] solving: {type(solver).__name__}, {config.density.particles} particles, seed "
         f"{config.density.seed}" + (f", checkpoint every {checkpoint_every} -> {ckpt}" if ckpt_arg else "")
         + (" (resumed)" if resume else ""))
+    start_law, presolve = init.law, None
+    if built.problem.saturates and not resume:
+        # Continuation: from the TV-LQR law the saturated cloud is clipped so hard that Gauss-Newton
+        # ends in a poor minimum (measured on Experiment 1 at 60 % of the peak torque: hand error
+        # 66 mm); from the unbounded optimum it converges to 1.5 mm. A resumed run continues the
+        # bounded stage from its checkpoint.
+        say(f"[{name}] saturated plant: solving without control bounds first (the bounded solve starts there)")
+        t1 = time.perf_counter()
+        unbounded = built.problem.replace(control_lower=None, control_upper=None, control_bound_method="penalty")
+        presolve = solve(unbounded, init.law, progress=progress, **built.solve_kwargs)
+        runtime["solve_unbounded"] = time.perf_counter() - t1
+        start_law = presolve.law
+        say(f"[{name}] unbounded solve: {presolve.iterations} iterations, eta {presolve.eta_history[-1]:.6g} "
+            f"({presolve.result.name.lower()}) in {runtime['solve_unbounded']:.1f} s")
     t1 = time.perf_counter()
-    solution = solve(built.problem, init.law, progress=progress, checkpoint=ckpt_arg,
+    solution = solve(built.problem, start_law, progress=progress, checkpoint=ckpt_arg,
                      checkpoint_every=max(checkpoint_every, 1), resume=ckpt if resume else None,
                      **built.solve_kwargs)
     runtime["solve"] = time.perf_counter() - t1
@@ -342,7 +374,7 @@ def run_experiment(
     final = Trajectories.of(built.problem, solution.law, x_init)
     start = Trajectories.of(built.problem, init.law, x_init)
     runtime["rollouts"] = time.perf_counter() - t2
-    run = RunResult(config, built, init, solution, final, start, runtime, resumed=bool(resume))
+    run = RunResult(config, built, init, solution, final, start, runtime, resumed=bool(resume), presolve=presolve)
     if out is not None:
         run = write_run(run, out, figures=figures, gif=gif, log=say, reporter=reporter)
     return run

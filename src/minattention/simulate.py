@@ -12,11 +12,15 @@ and, because the feedback acts through ``x_k``, the volume change of one step is
 so that ``log ρ(x_k, t_k) = log ρ0(x_0) + log_density_change[k]`` (the discrete Liouville
 equation; the characteristic density solver builds on it). As Δt → 0 it tends to
 ``−∫ tr(A + B K) dt``; ``−∫ ∇ₓ·f dt`` with ``u`` frozen would miss the feedback's effect.
+
+A saturated plant (``control_limits = (lower [m], upper [m])``) applies
+``u_k = sat(K_k x_k + v_k)``, each component clipped to its limits; the flow map, hence the
+volume change, then uses the saturated Jacobian (a clipped component does not respond to x).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +30,8 @@ from .errors import InputValueError, ShapeError
 from .law import AffineLaw
 from .systems import System, validate_system
 
-__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step", "ROLLOUT_PATHS", "has_components", "log_abs_det_columns"]
+__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step", "saturate", "ROLLOUT_PATHS", "has_components",
+           "log_abs_det_columns"]
 
 #: Accepted ``path`` values of :func:`rollout`.
 ROLLOUT_PATHS = ("auto", "components", "generic")
@@ -37,7 +42,8 @@ class RolloutResult(NamedTuple):
 
     Attributes:
         states: [N, T+1, n] states on the law's grid (``states[:, 0]`` = ``x0s``).
-        controls: [N, T, m] the held controls ``u_k = K_k x_k + v_k``.
+        controls: [N, T, m] the held (applied) controls ``u_k = K_k x_k + v_k``, saturated when
+            the rollout had ``control_limits``.
         log_density_change: [N, T+1] ``−Σ log|det ∂x_{j+1}/∂x_j|`` (zeros at k = 0), or
             ``None`` when not requested.
     """
@@ -87,13 +93,21 @@ def step(
     return held_step(system, x, gain @ x + feedforward, t, dt, substeps)
 
 
-def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto"):
+def saturate(u, control_limits):
+    """``u [..., m]`` with each component clipped to ``control_limits = (lower [m], upper [m])``
+    (±inf: that side unbounded); ``u`` itself when ``control_limits`` is None."""
+    if control_limits is None:
+        return u
+    return jnp.clip(u, control_limits[0], control_limits[1])
+
+
+def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None):
     if path == "components" or (path == "auto" and has_components(system)):
-        return _rollout_components(system, law, x0s, substeps, with_log_density)
-    return _rollout_vmap(system, law, x0s, substeps, with_log_density)
+        return _rollout_components(system, law, x0s, substeps, with_log_density, control_limits)
+    return _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits)
 
 
-def _rollout_vmap(system, law, x0s, substeps, with_log_density):
+def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=None):
     """The generic rollout: vmap over particles of a scan over time of :func:`step`."""
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)
@@ -102,8 +116,8 @@ def _rollout_vmap(system, law, x0s, substeps, with_log_density):
         def body(carry, inputs):
             x, logdet = carry
             gain, ff, t, dt = inputs
-            u = gain @ x + ff
-            flow = lambda y: step(system, y, gain, ff, t, dt, substeps)
+            u = saturate(gain @ x + ff, control_limits)
+            flow = lambda y: held_step(system, y, saturate(gain @ y + ff, control_limits), t, dt, substeps)
             if with_log_density:
                 x_next = flow(x)
                 jac = jax.jacfwd(flow)(x)
@@ -195,7 +209,7 @@ def log_abs_det_columns(cols):
     return total
 
 
-def _rollout_components(system, law, x0s, substeps, with_log_density):
+def _rollout_components(system, law, x0s, substeps, with_log_density, control_limits=None):
     """:func:`rollout` (no checks) on the structure-of-arrays path: x0s [N, n] → states
     [N, T+1, n], controls [N, T, m], log-density change [N, T+1] or None, as _rollout_vmap."""
     ts, K, v = law.ts, law.K, law.v
@@ -203,8 +217,11 @@ def _rollout_components(system, law, x0s, substeps, with_log_density):
     f = system._dynamics_components
     x0 = tuple(x0s[:, j] for j in range(n))
 
-    def feedback(y, gain, ff):  # u = K y + v as broadcast multiply-adds
-        return tuple(sum(gain[i, j] * y[j] for j in range(n)) + ff[i] for i in range(m))
+    def feedback(y, gain, ff):  # u = K y + v as broadcast multiply-adds (saturated if limited)
+        u = tuple(sum(gain[i, j] * y[j] for j in range(n)) + ff[i] for i in range(m))
+        if control_limits is None:
+            return u
+        return tuple(jnp.clip(u[i], control_limits[0][i], control_limits[1][i]) for i in range(m))
 
     def body(carry, inputs):
         x, logdet = carry
@@ -243,10 +260,12 @@ def _is_pytree(system) -> bool:
     return not jax.tree_util.all_leaves([system])
 
 
-def _rollout(system, law, x0s, substeps, with_log_density, path="auto"):
+def _rollout(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None):
     """Compiled rollout (no input checks); dispatches on whether ``system`` is a pytree."""
     fn = _rollout_traced if _is_pytree(system) else _rollout_static
-    return fn(system, law, x0s, substeps, with_log_density, path)
+    if control_limits is None:  # the call (and its cache key) of an unlimited rollout, unchanged
+        return fn(system, law, x0s, substeps, with_log_density, path)
+    return fn(system, law, x0s, substeps, with_log_density, path, control_limits)
 
 
 _VALIDATED: dict = {}  # validation keys of systems that passed (bounded below)
@@ -292,6 +311,7 @@ def rollout(
     substeps: int = 1,
     with_log_density: bool = False,
     path: str = "auto",
+    control_limits: Any = None,
 ) -> RolloutResult:
     """Roll particles ``x0s`` [N, n] (or one state [n]) forward under the sampled-data ``law``.
 
@@ -306,6 +326,8 @@ def rollout(
             ``_dynamics_components`` for its own dynamics (:func:`has_components`, e.g.
             :class:`~minattention.TwoLinkArm`), else the generic one; ``"components"`` or
             ``"generic"`` forces one (the two agree to rounding; tested).
+        control_limits: None (default), or ``(lower [m], upper [m])``: a saturated plant that
+            applies ``sat(K x + v)`` componentwise (±inf: that side unbounded; lower < upper).
 
     Returns:
         :class:`RolloutResult` with states [N, T+1, n], controls [N, T, m] and optionally the
@@ -334,4 +356,13 @@ def rollout(
             f"path='components' needs a system with _dynamics_components for its own dynamics; "
             f"{type(system).__name__} has none: use path='auto' or 'generic'"
         )
-    return _rollout(system, law, x0s, substeps, bool(with_log_density), path)
+    if control_limits is not None:
+        from ._checks import check_bound_pair
+
+        if not isinstance(control_limits, (tuple, list)) or len(control_limits) != 2:
+            raise InputValueError(
+                f"control_limits must be a pair (lower [m], upper [m]) or None, got {type(control_limits).__name__}"
+            )
+        control_limits = check_bound_pair(control_limits[0], control_limits[1], m, "control_limits[0] (lower)",
+                                          "control_limits[1] (upper)", "m")
+    return _rollout(system, law, x0s, substeps, bool(with_log_density), path, control_limits)

@@ -19,12 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..cost import AttentionTerms, evaluate, evaluate_residuals
+from ..cost import AttentionTerms, evaluate, evaluate_residuals, rollout_problem
 from ..errors import InputValueError, ShapeError
 from ..law import AffineLaw
 from ..linearization import causal_segments, normal_equations, residual_jacobian
 from ..problem import AttentionProblem
-from ..simulate import _rollout
 
 __all__ = ["Objective", "spline_basis_matrix", "exact_gradient", "check_law", "gain_scale"]
 
@@ -158,7 +157,7 @@ def check_law(problem: AttentionProblem, law: AffineLaw) -> None:
 
 def gain_scale(problem: AttentionProblem, law: AffineLaw) -> np.ndarray:
     """RMS of each state over the particle trajectories of ``law`` (floored), [n]."""
-    states = _rollout(problem.system, law, problem.particles, problem.substeps, False).states
+    states = rollout_problem(problem, law).states
     rms = np.sqrt(np.nanmean(np.asarray(states) ** 2, axis=(0, 1)))
     floor = 1e-3 * max(float(np.nanmax(rms)), 1e-12)
     return np.where(np.isfinite(rms), np.maximum(rms, floor), 1.0)

@@ -29,7 +29,8 @@ import numpy as np
 from ..density import characteristic_density, count_particles
 from ..law import AffineLaw, time_derivative
 from ..problem import AttentionProblem
-from ..simulate import _rollout, step
+from ..cost import rollout_problem
+from ..simulate import step
 from ._objective import check_law
 from ._runner import Runner
 from ._solution import LineSearchRecord
@@ -104,7 +105,7 @@ def _nominal_density(problem: AttentionProblem, K, v, q, center, density: str) -
     if density == "characteristic":
         return characteristic_density(problem.initial_density, center[None], q["log_density_change"][None]).density[0]
     law = AffineLaw.tree_unflatten(None, (problem.ts, K, v))
-    particles = _rollout(problem.system, law, problem.particles, problem.substeps, False).states
+    particles = rollout_problem(problem, law).states
     counts = count_particles(np.asarray(particles), problem.grid)
     return jnp.asarray(counts.density_at_particles(np.asarray(q["states"])[None])[0])
 

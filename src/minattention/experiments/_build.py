@@ -112,6 +112,9 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
         time_attention_weight=c.time_attention_weight, attention_domain=c.attention_domain,
         time_derivative=c.time_derivative, time_stencil=c.time_stencil,
         num_particles=cfg.density.particles, seed=cfg.density.seed, substeps=c.substeps,
+        control_lower=cfg.limits.control_lower, control_upper=cfg.limits.control_upper,
+        state_limit_lower=cfg.limits.state_lower, state_limit_upper=cfg.limits.state_upper,
+        bound_weight=cfg.limits.weight, control_bound_method=cfg.limits.method,
     )
     il = cfg.initial_law
     P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)
@@ -121,6 +124,8 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
         lqr_method=il.lqr_method, substeps=c.substeps, max_iterations=il.max_iterations,
         tolerance=il.tolerance,
     )
+    if problem.has_control_bounds:  # a start that respects the box on its nominal path
+        initial_law_kwargs.update(control_lower=np.asarray(problem.control_lower), control_upper=np.asarray(problem.control_upper))
     if arm:
         initial_law_kwargs["elbow"] = cfg.task.elbow
     else:

@@ -32,6 +32,10 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
                    covariance ([[n x n]] | [n] diagonal; gaussian), spacing ([n]; smoothed_delta,
                    default the grid's), kernel (smoothed_delta): match rho(x, T) to this density
                    psi, gamma * integral (rho_T - psi)^2 dx (needs optimizer "lbfgs" or "descent")
+    [limits]       control_lower [m], control_upper [m] (N·m for the arm), state_lower [n],
+                   state_upper [n] (inf / -inf: no bound on a component), method ("penalty" |
+                   "saturation": the plant applies sat(K x + v)), weight (1e6): bounds over the
+                   whole cloud; the initial law's iLQR is then box-constrained
 
 Every problem is reported as a :class:`~minattention.errors.ConfigError` whose message names the
 file, the key (``[table] key``), the value found and what is accepted.
@@ -65,6 +69,7 @@ from ._schema import (
     GridConfig,
     InitialLawConfig,
     SolverConfig,
+    LimitsConfig,
     TargetConfig,
     TaskConfig,
     _Bad,
@@ -82,6 +87,7 @@ __all__ = [
     "CostConfig",
     "SolverConfig",
     "TargetConfig",
+    "LimitsConfig",
     "BuiltExperiment",
     "SystemConfig",
     "system_of",
@@ -256,6 +262,33 @@ def _check_solver(cfg: ExperimentConfig) -> None:
                 f"{src}: [solver] spline_basis = {sb}: at most intervals + 1 = {cfg.task.intervals + 1} coefficients"
             )
     _check_target(cfg, len(cfg.grid.state_lower))
+    _check_limits(cfg)
+
+
+def _check_limits(cfg: ExperimentConfig) -> None:
+    """[limits]: each lower below its upper; saturation needs control bounds; a solver that honours them."""
+    src, lim = cfg.source, cfg.limits
+    for lo_key, hi_key in (("control_lower", "control_upper"), ("state_lower", "state_upper")):
+        lo, hi = getattr(lim, lo_key), getattr(lim, hi_key)
+        if lo is not None and hi is not None:
+            bad = [i for i, (a, b) in enumerate(zip(lo, hi)) if not a < b]
+            if bad:
+                i = bad[0]
+                raise ConfigError(
+                    f"{src}: [limits] {lo_key}[{i}] = {lo[i]:g} must be < {hi_key}[{i}] = {hi[i]:g} "
+                    f"({lo_key} = {_fmt(list(lo))}, {hi_key} = {_fmt(list(hi))})"
+                )
+    controls = [v for v in (lim.control_lower, lim.control_upper) if v is not None]
+    if lim.method == "saturation" and not any(math.isfinite(x) for v in controls for x in v):
+        raise ConfigError(
+            f"{src}: [limits] method = 'saturation' needs finite control bounds: give [limits] control_lower "
+            "and/or control_upper, or use method = 'penalty'"
+        )
+    if lim.active and cfg.solver.method == "paper":
+        raise ConfigError(
+            f"{src}: [limits] cannot be honoured by [solver] method = 'paper' (the paper's update has no bound "
+            "term); use method = 'gradient'"
+        )
 
 
 def _check_target(cfg: ExperimentConfig, n: int) -> None:
@@ -335,6 +368,8 @@ def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
     for table in _SCHEMA:
         if general and table == "arm":
             continue
+        if table == "limits" and cfg.limits == LimitsConfig():
+            continue  # no bounds: the dict (and config_hash) of an unbounded config as before [limits]
         section = getattr(cfg, table)
         out[table] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)
                       if not (general and table == "task" and f.name == "elbow")}

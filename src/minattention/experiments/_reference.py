@@ -77,6 +77,15 @@ KEY_DOCS: dict[str, dict[str, str]] = {
         "spacing": "ψ's kernel spacing h [n] per state (smoothed_delta); default the grid's spacing",
         "kernel": "ψ's kernel (smoothed_delta): \"cosine\" or \"peskin4\"",
     },
+    "limits": {
+        "control_lower": "lower bound [m] on each control component over the whole cloud (N·m for the arm; -inf: none)",
+        "control_upper": "upper bound [m] on each control component (inf: none)",
+        "state_lower": "lower limit [n] on chosen state components (joint angles, velocities; -inf: none)",
+        "state_upper": "upper limit [n] on chosen state components (inf: none)",
+        "method": "how control bounds are honoured: \"penalty\" (a smooth penalty on the particles) or "
+                  "\"saturation\" (the plant applies sat(K x + v))",
+        "weight": "weight w of the bound penalty w Σ_k Δt_k mean_i ‖violation‖² in η",
+    },
     "solver": {
         "method": "'gradient': exact gradient of η (see optimizer); 'paper': Algorithm 1",
         "optimizer": "with method 'gradient': 'gauss_newton' (Levenberg–Marquardt on η = ‖r‖², the "

@@ -190,6 +190,28 @@ def _any_matrix() -> Callable:
     return check
 
 
+def _bound_vector(n: int, fill: float) -> Callable:
+    """A list of n bounds: numbers, ±inf where a component has no bound (TOML: ``inf``/``-inf``;
+    JSON's null, which is how a run folder stores an infinite bound, reads as ``fill``)."""
+    desc = f"a list of {n} numbers (inf or -inf where a component has no bound; no NaN)"
+
+    def check(x):
+        if not isinstance(x, list) or len(x) != n:
+            raise _Bad(desc)
+        out = []
+        for e in x:
+            if e is None:
+                out.append(fill)
+            elif _is_number(e) and not math.isnan(e):
+                out.append(float(e))
+            else:
+                raise _Bad(desc)
+        return tuple(out)
+
+    check.desc = desc
+    return check
+
+
 def _optional(inner: Callable) -> Callable:
     def check(x):
         return None if x is None else inner(x)
@@ -309,6 +331,27 @@ class TargetConfig:
 
 
 @dataclass(frozen=True)
+class LimitsConfig:
+    """``[limits]``: bounds on the controls [m] and on chosen state components [n] over the
+    whole particle cloud (±inf where a component is unbounded; a missing key: no bounds on that
+    side), how control bounds are honoured (``method``: "penalty" or "saturation") and the
+    penalty weight (:class:`~minattention.AttentionProblem`'s ``control_lower`` ...
+    ``bound_weight``, ``control_bound_method``)."""
+
+    control_lower: tuple | None = None
+    control_upper: tuple | None = None
+    state_lower: tuple | None = None
+    state_upper: tuple | None = None
+    method: str = "penalty"
+    weight: float = 1e6
+
+    @property
+    def active(self) -> bool:
+        """Whether any bound is given."""
+        return any(getattr(self, k) is not None for k in ("control_lower", "control_upper", "state_lower", "state_upper"))
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole experiment (see the module docstring). ``source`` is the file it came from."""
 
@@ -322,6 +365,7 @@ class ExperimentConfig:
     cost: CostConfig
     solver: SolverConfig
     target: TargetConfig = TargetConfig()
+    limits: LimitsConfig = LimitsConfig()
     source: str = "<dict>"
     system: SystemConfig = SystemConfig()
 
@@ -377,6 +421,11 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "covariance": _optional(_any_matrix()), "spacing": _optional(_any_vector()),
         "kernel": _choice("cosine", "peskin4"),
     }),
+    "limits": (LimitsConfig, {
+        "control_lower": _optional(_bound_vector(2, -math.inf)), "control_upper": _optional(_bound_vector(2, math.inf)),
+        "state_lower": _optional(_bound_vector(4, -math.inf)), "state_upper": _optional(_bound_vector(4, math.inf)),
+        "method": _choice("penalty", "saturation"), "weight": _float(0.0, open_lo=True),
+    }),
 }
 _TOP_LEVEL = ("name", "description", "system", *_SCHEMA)
 #: Tables and keys that only the arm has.
@@ -398,6 +447,8 @@ def schema_for(n: int, m: int, p: int, arm: bool) -> dict[str, tuple[type, dict[
     out["task"][1].update(x_init=_vector(n), goal=_vector(p))
     out["grid"][1].update(state_lower=_vector(n), state_upper=_vector(n), cells=_vector(n, _int(1), "integers >= 1"))
     out["initial_law"][1].update(P_f=_p_f_general(n), R=_matrix(m, semi=False))
+    out["limits"][1].update(control_lower=_optional(_bound_vector(m, -math.inf)), control_upper=_optional(_bound_vector(m, math.inf)),
+                            state_lower=_optional(_bound_vector(n, -math.inf)), state_upper=_optional(_bound_vector(n, math.inf)))
     return out
 
 
