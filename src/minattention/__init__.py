@@ -10,7 +10,8 @@ Layers (each uses only the ones above it):
   ``ilqr``, ``initial_law``;
 * the paper: ``paper`` (its constants) and ``experiments`` (its experiments as TOML);
 * the application: ``run`` (one experiment end to end, :class:`RunResult`), ``results``,
-  ``plots``, ``sweep`` and the ``cli``.
+  ``plots``, ``sweep``, ``evaluate`` (a saved law out of sample, :func:`evaluate_run`) and the
+  ``cli``.
 """
 
 from . import _config  # noqa: F401  (enables float64 before anything is traced)
@@ -74,7 +75,9 @@ from .systems import (
     closed_loop_divergence,
     linearize,
     validate_system,
+    with_scaled_parameters,
 )
+from .evaluate import EvaluationResult, LawEvaluation, evaluate_run, write_evaluation
 
 __version__ = "0.1.0"
 
@@ -136,6 +139,11 @@ __all__ = [
     "linearize",
     "closed_loop_divergence",
     "validate_system",
+    "with_scaled_parameters",
+    "evaluate_run",
+    "write_evaluation",
+    "EvaluationResult",
+    "LawEvaluation",
     "MinAttentionError",
     "ShapeError",
     "InputValueError",

@@ -7,7 +7,8 @@ Policy (see ``docs/troubleshooting.md``):
 * A folder that already holds a run (``config.json``, ``result.json``, ``checkpoint.npz`` or
   ``law.npz``) is refused unless ``--resume`` (continue its checkpoint) or ``--overwrite`` (remove
   every file of the old run first: the files its ``result.json`` lists, the run's fixed files,
-  its figures ``fig*.png``/``fig*.pdf``, ``arm.gif`` and left-over temporary files; files that no
+  its figures ``fig*.png``/``fig*.pdf``, ``arm.gif``, ``evaluate.json``/``evaluate.png`` and left-over
+  temporary files; files that no
   run writes are kept). A sweep folder (``sweep.json``) is treated the same way.
 * While a run writes a folder it holds ``DIR/.minattention.lock`` (JSON: pid, host, start time,
   command). A second process is refused with the holder's PID; a lock whose process is gone
@@ -44,6 +45,9 @@ RUN_MARKERS = ("config.json", "result.json", "checkpoint.npz", "law.npz")
 SWEEP_MARKERS = ("sweep.json",)
 _SWEEP_FILES = ("sweep.json", "sweep.md", "sweep.png", "sweep.pdf")
 _HOOK_FILES = (".paused", ".continue")
+#: What ``minattention evaluate`` writes into a run folder (:mod:`minattention.evaluate`); an
+#: ``--overwrite`` removes them with the old run (they judged its law).
+EVALUATION_FILES = ("evaluate.json", "evaluate.png")
 
 
 class FolderError(MinAttentionError, ValueError):
@@ -76,7 +80,7 @@ def _run_file_names(folder: Path, kind: str) -> set[str]:
     for name in present:
         figure = name.startswith("fig") and name.rsplit(".", 1)[-1] in ("png", "pdf")
         leftover = name.endswith((".tmp", ".part")) or ".part." in name
-        if figure or leftover or name == "arm.gif" or name in _HOOK_FILES:
+        if figure or leftover or name == "arm.gif" or name in _HOOK_FILES or name in EVALUATION_FILES:
             names.add(name)
     return names
 

@@ -8,6 +8,8 @@
     minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
                        [--backend auto|batch|sequential|ray] [--address HOST:PORT] [--workers W]
     minattention config --template [--experiment N]
+    minattention evaluate DIR [--particles N] [--seed S] [--param NAME=SCALE ...] [--torque-noise STD]
+                          [--initial-spread SCALE] [--out DIR] [--no-figure]
 
 Run options: ``--method gradient|paper``, ``--optimizer gauss_newton|lbfgs|descent``,
 ``--particles N``, ``--seed S``, ``--max-iterations M``, ``--tolerance EPS``,
@@ -157,6 +159,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="one line per case only")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("evaluate", help="judge a run's saved laws out of sample: fresh particles, model mismatch, "
+                                        "torque noise",
+                       description="Evaluate the converged and the TV-LQR law of a finished run folder (no re-solve) "
+                                   "on fresh particles from rho0, optionally with scaled plant parameters, per-step "
+                                   "control noise and a wider rho0; prints both laws side by side and writes "
+                                   "evaluate.json and evaluate.png.")
+    p.add_argument("dir", metavar="DIR", help="a finished run folder (result.json, law.npz, config.json)")
+    p.add_argument("--particles", type=int, default=10000, metavar="N", help="fresh particles (default 10000)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed of the fresh particles and the noise (default: the solve's seed + 1)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=SCALE",
+                   help="scale a physical parameter of the plant, e.g. M2=1.2 for the arm (M1 M2 L1 L2 S1 S2 I1 I2 "
+                        "viscosity gravity) or mass=1.2 (the library systems' fields); repeatable; the law is not re-solved")
+    p.add_argument("--torque-noise", type=float, default=0.0, metavar="STD",
+                   help="std of i.i.d. Gaussian noise added to each held control u_k per particle and interval "
+                        "(N m for the arm; default 0)")
+    p.add_argument("--initial-spread", type=float, default=1.0, metavar="SCALE",
+                   help="draw the particles from rho0 widened about its mean by SCALE (covariance x SCALE^2; default 1)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="folder for evaluate.json and evaluate.png (default: the run folder; created if missing)")
+    p.add_argument("--no-figure", action="store_true", help="write evaluate.json only")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("config", help="print a commented configuration file to start from",
                        description="Print a complete, commented experiment configuration (TOML) on stdout: "
@@ -428,6 +454,59 @@ def _cmd_sweep(args) -> int:
                             batch_size=args.batch_size)
         _signals.raise_if_pending()
     print(summary["markdown"], flush=True)
+    return EXIT_OK
+
+
+def _parse_params(items: list[str]) -> dict[str, float]:
+    """``--param NAME=SCALE`` values as {name: scale}; one line naming a malformed one."""
+    import math
+
+    scales: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise UsageError(f"--param {item!r} must be NAME=SCALE, e.g. --param M2=1.2")
+        try:
+            scale = float(text)
+        except ValueError:
+            raise UsageError(f"--param {item!r}: SCALE must be a number, got {text!r}") from None
+        if not math.isfinite(scale) or scale <= 0:
+            raise UsageError(f"--param {item!r}: SCALE must be a finite number > 0, got {text.strip()}")
+        if name in scales:
+            raise UsageError(f"--param {name!r} is given twice; give each parameter once")
+        scales[name] = scale
+    return scales
+
+
+def _cmd_evaluate(args) -> int:
+    import math
+
+    from ._run_folder import check_out_argument
+    from .evaluate import evaluate_run, write_evaluation
+
+    check_out_argument(args.dir, "DIR")
+    if args.out is not None:
+        check_out_argument(args.out)
+    _check_seed_option(args)
+    if args.particles < 1:
+        raise UsageError(f"--particles must be >= 1, got {args.particles}")
+    if not math.isfinite(args.torque_noise) or args.torque_noise < 0:
+        raise UsageError(f"--torque-noise must be a finite number >= 0 (the noise std; 0: none), got {args.torque_noise}")
+    if not math.isfinite(args.initial_spread) or args.initial_spread <= 0:
+        raise UsageError(f"--initial-spread must be a finite number > 0 (1: rho0 as solved), got {args.initial_spread}")
+    scales = _parse_params(args.param)
+    run = Path(args.dir)
+    if not run.is_dir():
+        raise UsageError(f"{str(run)!r} is not a folder (give a run folder that solve or reproduce wrote)")
+    _info(f"evaluating {run} on {args.particles} particles")
+    t = time.perf_counter()
+    ev = evaluate_run(run, particles=args.particles, seed=args.seed, param_scales=scales,
+                      control_noise_std=args.torque_noise, initial_spread=args.initial_spread)
+    out = run if args.out is None else prepare_out_dir(args.out)
+    paths = write_evaluation(ev, out, figure=not args.no_figure)
+    print(ev.table(), flush=True)
+    print(f"  wrote {', '.join(str(p) for p in paths)} ({time.perf_counter() - t:.1f} s)", flush=True)
     return EXIT_OK
 
 

@@ -26,7 +26,7 @@ from jaxtyping import Array, Float
 
 from .errors import InputValueError
 
-__all__ = ["Trajectories", "RunResult", "run_experiment", "write_run"]
+__all__ = ["Trajectories", "RunResult", "run_experiment", "write_run", "terminal_output_errors"]
 
 
 @dataclass(frozen=True)
@@ -99,20 +99,7 @@ class RunResult:
         ``cloud_position`` / ``cloud_velocity``. Any other system: ``output`` = ‖φ(x_T) − φ_f‖
         (the output's units), ``cloud_output`` [N] and ``nominal_vector`` = φ(x_T) − φ_f [p]."""
         traj = self.final if which == "final" else self.start
-        output = self.built.problem.output
-        goal = self.built.problem.goal
-        goal = np.asarray(self.config.task.goal if goal is None else goal)  # a density target: [task] goal
-        e_nom = np.asarray(output(traj.nominal_states[-1])) - goal
-        e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(traj.cloud_states[:, -1]))) - goal
-        if not self.is_arm:
-            return {"output": float(np.linalg.norm(e_nom)), "cloud_output": np.linalg.norm(e_cloud, axis=1),
-                    "nominal_vector": e_nom}
-        half = goal.shape[0] // 2
-        return {
-            "position": float(np.linalg.norm(e_nom[:half])), "velocity": float(np.linalg.norm(e_nom[half:])),
-            "cloud_position": np.linalg.norm(e_cloud[:, :half], axis=1),
-            "cloud_velocity": np.linalg.norm(e_cloud[:, half:], axis=1),
-        }
+        return terminal_output_errors(self.built.problem, self.config, traj.nominal_states[-1], traj.cloud_states[:, -1])
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays of ``law.npz`` (see :mod:`minattention.results`)."""
@@ -212,6 +199,29 @@ class RunResult:
         result = _jsonable(result)
         result["claims"] = measure_claims(result)
         return result
+
+
+def terminal_output_errors(problem, config, nominal_final, cloud_final, *, output=None) -> dict[str, Any]:
+    """Output errors at T of one nominal final state [n] and a cloud's final states [N, n]: the
+    one computation behind :meth:`RunResult.terminal_errors` (same keys) and
+    :func:`minattention.evaluate_run`.
+
+    The goal is ``problem.goal`` (a density target: ``config.task.goal``); φ is ``output`` if
+    given (e.g. the output map of a perturbed plant), else ``problem.output``."""
+    output = problem.output if output is None else output
+    goal = problem.goal
+    goal = np.asarray(config.task.goal if goal is None else goal)  # a density target: [task] goal
+    e_nom = np.asarray(output(nominal_final)) - goal
+    e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(cloud_final))) - goal
+    if not config.system.is_arm:
+        return {"output": float(np.linalg.norm(e_nom)), "cloud_output": np.linalg.norm(e_cloud, axis=1),
+                "nominal_vector": e_nom}
+    half = goal.shape[0] // 2
+    return {
+        "position": float(np.linalg.norm(e_nom[:half])), "velocity": float(np.linalg.norm(e_nom[half:])),
+        "cloud_position": np.linalg.norm(e_cloud[:, :half], axis=1),
+        "cloud_velocity": np.linalg.norm(e_cloud[:, half:], axis=1),
+    }
 
 
 def _plot_info(system, travel, n: int) -> dict[str, Any]:

@@ -37,7 +37,8 @@ class RolloutResult(NamedTuple):
 
     Attributes:
         states: [N, T+1, n] states on the law's grid (``states[:, 0]`` = ``x0s``).
-        controls: [N, T, m] the held controls ``u_k = K_k x_k + v_k``.
+        controls: [N, T, m] the held controls ``u_k = K_k x_k + v_k`` (plus ``control_noise``
+            when given).
         log_density_change: [N, T+1] ``−Σ log|det ∂x_{j+1}/∂x_j|`` (zeros at k = 0), or
             ``None`` when not requested.
     """
@@ -87,21 +88,22 @@ def step(
     return held_step(system, x, gain @ x + feedforward, t, dt, substeps)
 
 
-def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto"):
+def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto", control_noise=None):
     if path == "components" or (path == "auto" and has_components(system)):
-        return _rollout_components(system, law, x0s, substeps, with_log_density)
-    return _rollout_vmap(system, law, x0s, substeps, with_log_density)
+        return _rollout_components(system, law, x0s, substeps, with_log_density, control_noise)
+    return _rollout_vmap(system, law, x0s, substeps, with_log_density, control_noise)
 
 
-def _rollout_vmap(system, law, x0s, substeps, with_log_density):
+def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_noise=None):
     """The generic rollout: vmap over particles of a scan over time of :func:`step`."""
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)
 
-    def one_particle(x0):
+    def one_particle(x0, noise):
         def body(carry, inputs):
             x, logdet = carry
-            gain, ff, t, dt = inputs
+            gain, ff, t, dt, w = inputs
+            ff = ff if w is None else ff + w  # additive control noise: held with u_k (None: no op)
             u = gain @ x + ff
             flow = lambda y: step(system, y, gain, ff, t, dt, substeps)
             if with_log_density:
@@ -114,12 +116,12 @@ def _rollout_vmap(system, law, x0s, substeps, with_log_density):
             return (x_next, logdet), (x_next, u, logdet)
 
         init = (x0, jnp.zeros((), x0.dtype))
-        _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], dts))
+        _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], dts, noise))
         states = jnp.concatenate([x0[None], xs], axis=0)
         logs = jnp.concatenate([jnp.zeros((1,), x0.dtype), logs], axis=0)
         return states, us, logs
 
-    states, controls, logs = jax.vmap(one_particle)(x0s)
+    states, controls, logs = jax.vmap(one_particle)(x0s, control_noise)
     return RolloutResult(states, controls, logs if with_log_density else None)
 
 
@@ -195,7 +197,7 @@ def log_abs_det_columns(cols):
     return total
 
 
-def _rollout_components(system, law, x0s, substeps, with_log_density):
+def _rollout_components(system, law, x0s, substeps, with_log_density, control_noise=None):
     """:func:`rollout` (no checks) on the structure-of-arrays path: x0s [N, n] → states
     [N, T+1, n], controls [N, T, m], log-density change [N, T+1] or None, as _rollout_vmap."""
     ts, K, v = law.ts, law.K, law.v
@@ -204,11 +206,12 @@ def _rollout_components(system, law, x0s, substeps, with_log_density):
     x0 = tuple(x0s[:, j] for j in range(n))
 
     def feedback(y, gain, ff):  # u = K y + v as broadcast multiply-adds
-        return tuple(sum(gain[i, j] * y[j] for j in range(n)) + ff[i] for i in range(m))
+        return tuple(sum(gain[i, j] * y[j] for j in range(n)) + ff[..., i] for i in range(m))
 
     def body(carry, inputs):
         x, logdet = carry
-        gain, ff, t, dt = inputs
+        gain, ff, t, dt, w = inputs
+        ff = ff if w is None else ff + w  # additive control noise: ff [N, m] (None: no op, ff [m])
         u = feedback(x, gain, ff)
         # u is recomputed from y inside the flow so that its Jacobian includes the feedback.
         flow = lambda y: _step_components(f, y, feedback(y, gain, ff), t, dt, substeps)
@@ -226,7 +229,8 @@ def _rollout_components(system, law, x0s, substeps, with_log_density):
         return (x_next, logdet), (jnp.stack(x_next, -1), jnp.stack(u, -1), logdet)
 
     init = (x0, jnp.zeros(x0s.shape[:1], x0s.dtype))
-    _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], jnp.diff(ts)))
+    noise = None if control_noise is None else control_noise.transpose(1, 0, 2)  # [T, N, m]
+    _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], jnp.diff(ts), noise))
     states = jnp.concatenate([x0s[None], xs], axis=0).transpose(1, 0, 2)
     logs = jnp.concatenate([jnp.zeros((1,) + x0s.shape[:1], x0s.dtype), logs], axis=0).T
     return RolloutResult(states, us.transpose(1, 0, 2), logs if with_log_density else None)
@@ -243,10 +247,10 @@ def _is_pytree(system) -> bool:
     return not jax.tree_util.all_leaves([system])
 
 
-def _rollout(system, law, x0s, substeps, with_log_density, path="auto"):
+def _rollout(system, law, x0s, substeps, with_log_density, path="auto", control_noise=None):
     """Compiled rollout (no input checks); dispatches on whether ``system`` is a pytree."""
     fn = _rollout_traced if _is_pytree(system) else _rollout_static
-    return fn(system, law, x0s, substeps, with_log_density, path)
+    return fn(system, law, x0s, substeps, with_log_density, path, control_noise)
 
 
 _VALIDATED: dict = {}  # validation keys of systems that passed (bounded below)
@@ -292,6 +296,7 @@ def rollout(
     substeps: int = 1,
     with_log_density: bool = False,
     path: str = "auto",
+    control_noise: jax.Array | None = None,
 ) -> RolloutResult:
     """Roll particles ``x0s`` [N, n] (or one state [n]) forward under the sampled-data ``law``.
 
@@ -306,6 +311,10 @@ def rollout(
             ``_dynamics_components`` for its own dynamics (:func:`has_components`, e.g.
             :class:`~minattention.TwoLinkArm`), else the generic one; ``"components"`` or
             ``"generic"`` forces one (the two agree to rounding; tested).
+        control_noise: optional [N, T, m] disturbance added to the held control of each particle
+            and interval (control units, N·m for the arm): over [t_k, t_{k+1}) particle i applies
+            ``K_k x_k + v_k + control_noise[i, k]`` (e.g. i.i.d. torque noise); ``controls`` then
+            holds these applied controls. None (default): no noise, the same program as before.
 
     Returns:
         :class:`RolloutResult` with states [N, T+1, n], controls [N, T, m] and optionally the
@@ -334,4 +343,6 @@ def rollout(
             f"path='components' needs a system with _dynamics_components for its own dynamics; "
             f"{type(system).__name__} has none: use path='auto' or 'generic'"
         )
-    return _rollout(system, law, x0s, substeps, bool(with_log_density), path)
+    if control_noise is not None:
+        control_noise = as_float_array(control_noise, "control_noise", (x0s.shape[0], law.num_intervals, m))
+    return _rollout(system, law, x0s, substeps, bool(with_log_density), path, control_noise)

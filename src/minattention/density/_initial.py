@@ -107,6 +107,18 @@ class InitialDensity(abc.ABC):
         """``∫ ρ0(x)² dx``."""
         raise NotImplementedError(f"{type(self).__name__} has no closed-form ∫ρ²")
 
+    def widened(self, scale: float) -> "InitialDensity":
+        """ρ0 widened about its mean by ``scale`` > 0: the law of ``μ + scale (x − μ)``, x ~ ρ0,
+        of the same class (covariance × scale², a compact support × scale about μ).
+
+        :class:`SmoothedDelta` (spacing × scale), :class:`GaussianDensity` (covariance × scale²)
+        and :class:`EmpiricalDensity` (samples moved about their mean) implement it; any other
+        density raises :class:`~minattention.InputValueError`."""
+        raise InputValueError(
+            f"{type(self).__name__} cannot be widened: widened(scale) is implemented by SmoothedDelta, "
+            "GaussianDensity and EmpiricalDensity"
+        )
+
 
 # ---------------------------------------------------------------------------------------------
 @partial(jax.jit, static_argnames=("pdf", "batch_size"))
@@ -326,6 +338,11 @@ class SmoothedDelta(InitialDensity):
         """``∫ ρ0² = Π (∫ φ²) / h_i`` (``∫φ² = 3/(4w)`` cosine, ``3/8`` peskin4)."""
         return jnp.prod(self._kernel.sq_integral / self._spacing)
 
+    def widened(self, scale: float) -> "SmoothedDelta":
+        """The smoothed delta with spacing ``scale · h``: exactly the law of ``c + scale (x − c)``."""
+        scale = check_positive(scale, "scale")
+        return SmoothedDelta(self._center, self._spacing * scale, kernel=self._kernel.name, half_width=self._half_width)
+
     def sample(self, key: jax.Array, num: int, *, method: str = "exact") -> jax.Array:
         """``num`` draws ``[num, n]``.
 
@@ -459,6 +476,11 @@ class GaussianDensity(InitialDensity):
     def covariance(self) -> jax.Array:
         return self._cov
 
+    def widened(self, scale: float) -> "GaussianDensity":
+        """``N(μ, scale² Σ)``."""
+        scale = check_positive(scale, "scale")
+        return GaussianDensity(self._mean, self._cov * scale**2)
+
     def sq_integral(self) -> float:
         """``∫ N(x; μ, Σ)² dx = (4π)^{−n/2} det(Σ)^{−1/2}``."""
         n = self.state_dim
@@ -581,6 +603,13 @@ class EmpiricalDensity(InitialDensity):
     def covariance(self) -> jax.Array:
         n = self.state_dim
         return jnp.cov(self._samples, rowvar=False, ddof=0).reshape(n, n)
+
+    def widened(self, scale: float) -> "EmpiricalDensity":
+        """The samples moved to ``x̄ + scale (x_j − x̄)`` (the same bandwidth factor): the empirical
+        covariance × scale² exactly, the mean unchanged."""
+        scale = check_positive(scale, "scale")
+        mean = jnp.mean(self._samples, axis=0)
+        return EmpiricalDensity(mean + scale * (self._samples - mean), bandwidth=self._factor)
 
     def sq_integral(self) -> float:
         """``∫ KDE² = (1/M²) Σ_ij N(x_i − x_j; 0, 2H)`` (O(M²) work, O(M) memory)."""

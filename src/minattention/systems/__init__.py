@@ -7,7 +7,7 @@ a configuration's ``[system] name`` to the classes.
 """
 
 from ._arm import ArmParams, LibmTrigArm, TwoLinkArm
-from ._base import full_state
+from ._base import full_state, scalable_parameters, with_scaled_parameters
 from ._mechanical import CartPole, DoubleIntegrator, Pendulum
 from ._protocol import (
     Linearization,
@@ -47,5 +47,7 @@ __all__ = [
     "Unicycle",
     "PlanarQuadrotor",
     "full_state",
+    "with_scaled_parameters",
+    "scalable_parameters",
     "LIBRARY",
 ]

@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..errors import InputValueError
 
-__all__ = ["static_system", "full_state", "check_params"]
+__all__ = ["static_system", "full_state", "check_params", "scalable_parameters", "with_scaled_parameters"]
 
 
 def static_system(cls):
@@ -54,3 +56,107 @@ def check_params(obj, positive: tuple[str, ...] = (), nonnegative: tuple[str, ..
         val = getattr(obj, key)
         if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
             raise InputValueError(f"{name}.{key} must be a finite number, got {val!r}")
+
+
+# ----------------------------------------------------------------------------- model mismatch
+def _is_real(value: Any) -> bool:
+    """A real scalar, a nested tuple of them, or a float array: a value a scale can multiply."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return True
+    if isinstance(value, tuple):
+        return len(value) > 0 and all(_is_real(v) for v in value)
+    dtype = getattr(value, "dtype", None)
+    return dtype is not None and np.issubdtype(dtype, np.floating)
+
+
+def _scaled(value: Any, scale: float) -> Any:
+    if isinstance(value, tuple):
+        return tuple(_scaled(v, scale) for v in value)
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return float(value) * scale
+    return value * scale
+
+
+def _real_fields(obj: Any) -> list[str]:
+    """The init fields of dataclass ``obj`` holding real values, less those annotated ``int``
+    (counts such as ``DoubleIntegrator.dimension`` are structure, not physics)."""
+    names = []
+    for f in dataclasses.fields(obj):
+        if not f.init or f.type in (int, "int"):
+            continue
+        if _is_real(getattr(obj, f.name)):
+            names.append(f.name)
+    return names
+
+
+def _parameter_owners(system: Any) -> dict[str, tuple[str | None, Any]]:
+    """name -> (field of ``system`` that holds it, or None for the system itself; its owner)."""
+    if not dataclasses.is_dataclass(system) or isinstance(system, type):
+        return {}
+    owners: dict[str, tuple[str | None, Any]] = {name: (None, system) for name in _real_fields(system)}
+    for f in dataclasses.fields(system):  # a parameter dataclass inside (TwoLinkArm.params: ArmParams)
+        inner = getattr(system, f.name, None)
+        if f.init and dataclasses.is_dataclass(inner) and not isinstance(inner, type):
+            for name in _real_fields(inner):
+                owners.setdefault(name, (f.name, inner))
+    return owners
+
+
+def scalable_parameters(system: Any) -> tuple[str, ...]:
+    """The names :func:`with_scaled_parameters` accepts for ``system`` (sorted; empty for a
+    system that is not a dataclass)."""
+    return tuple(sorted(_parameter_owners(system)))
+
+
+def with_scaled_parameters(system: Any, scales: Mapping[str, float]) -> Any:
+    """A copy of ``system`` with named physical parameters multiplied: ``{name: scale}``.
+
+    Works for every library system: the dataclass systems (``mass``, ``length``, ``gravity``,
+    ... of :class:`Pendulum`, :class:`CartPole`, ...; a matrix such as
+    :class:`LinearSystem`'s ``A`` is scaled elementwise) and :class:`TwoLinkArm`, whose
+    parameters live in its :class:`ArmParams` (``M1``, ``M2``, ``L1``, ``L2``, ``S1``, ``S2``,
+    ``I1``, ``I2``, ``viscosity``, ``gravity``). Each parameter is scaled on its own: the
+    others keep their values (the arm's I1, I2 are inertias about the joints, independent of
+    M1, M2). The copy is built through the class's constructor, so its checks apply (e.g. a
+    mass matrix that is no longer positive-definite is refused). Use it to model a plant that
+    differs from the one a law was designed for; the law itself is unchanged.
+
+    Args:
+        system: a dataclass system, or one with a parameter dataclass field.
+        scales: parameter name -> factor, each finite and > 0 (1.0 leaves it unchanged).
+
+    Raises:
+        InputValueError: an unknown name (the message lists the accepted ones), a factor that
+            is not a finite number > 0, or a system without named parameters.
+    """
+    owners = _parameter_owners(system)
+    kind = type(system).__name__
+    if not owners:
+        raise InputValueError(
+            f"{kind} has no named parameters to scale: with_scaled_parameters needs a dataclass system "
+            "(the library's systems) or one holding a parameter dataclass (TwoLinkArm.params)"
+        )
+    checked: dict[str, float] = {}
+    for name, scale in dict(scales).items():
+        if name not in owners:
+            raise InputValueError(f"{kind} has no parameter {name!r}; accepted: {', '.join(sorted(owners))}")
+        ok = isinstance(scale, (int, float, np.integer, np.floating)) and not isinstance(scale, bool)
+        if not ok or not math.isfinite(float(scale)) or float(scale) <= 0:
+            raise InputValueError(f"the scale of parameter {name!r} must be a finite number > 0, got {scale!r}")
+        checked[name] = float(scale)
+    if not checked:
+        return system
+    outer: dict[str, Any] = {}
+    inner: dict[str, dict[str, Any]] = {}
+    for name, scale in checked.items():
+        field_name, owner = owners[name]
+        value = _scaled(getattr(owner, name), scale)
+        if field_name is None:
+            outer[name] = value
+        else:
+            inner.setdefault(field_name, {})[name] = value
+    for field_name, changes in inner.items():
+        outer[field_name] = dataclasses.replace(getattr(system, field_name), **changes)
+    return dataclasses.replace(system, **outer)
