@@ -132,6 +132,11 @@ def test_the_arms_parameters_are_scaled_inside_its_params():
     q = np.array([0.2, 0.9])
     dm11 = 0.2 * base.M2 * (base.L1**2 + 2 * base.L1 * base.S2 * np.cos(0.9))
     np.testing.assert_allclose(arm.mass_matrix(q)[0, 0] - ma.TwoLinkArm().mass_matrix(q)[0, 0], dm11, rtol=1e-12)
+    # docs/evaluate.md: with gravity 0, M1 enters no term (I1 carries the upper link's inertia)
+    x, u = np.array([0.2, 0.9, 1.0, -2.0]), np.array([0.5, -0.3])
+    assert np.array_equal(with_scaled_parameters(ma.TwoLinkArm(), {"M1": 1.2}).dynamics(x, u), ma.TwoLinkArm().dynamics(x, u))
+    assert not np.array_equal(with_scaled_parameters(ma.TwoLinkArm(gravity=9.81), {"M1": 1.2}).dynamics(x, u),
+                              ma.TwoLinkArm(gravity=9.81).dynamics(x, u))
 
 
 def test_bad_parameter_names_and_scales_are_refused():
