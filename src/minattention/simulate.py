@@ -43,7 +43,7 @@ class RolloutResult(NamedTuple):
     Attributes:
         states: [N, T+1, n] states on the law's grid (``states[:, 0]`` = ``x0s``).
         controls: [N, T, m] the held (applied) controls ``u_k = K_k x_k + v_k``, saturated when
-            the rollout had ``control_limits``.
+            the rollout had ``control_limits``, plus ``control_noise`` when given.
         log_density_change: [N, T+1] ``−Σ log|det ∂x_{j+1}/∂x_j|`` (zeros at k = 0), or
             ``None`` when not requested.
     """
@@ -101,23 +101,28 @@ def saturate(u, control_limits):
     return jnp.clip(u, control_limits[0], control_limits[1])
 
 
-def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None):
+def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None, control_noise=None):
     if path == "components" or (path == "auto" and has_components(system)):
-        return _rollout_components(system, law, x0s, substeps, with_log_density, control_limits)
-    return _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits)
+        return _rollout_components(system, law, x0s, substeps, with_log_density, control_limits, control_noise)
+    return _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits, control_noise)
 
 
-def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=None):
+def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=None, control_noise=None):
     """The generic rollout: vmap over particles of a scan over time of :func:`step`."""
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)
 
-    def one_particle(x0):
+    def one_particle(x0, noise):
         def body(carry, inputs):
             x, logdet = carry
-            gain, ff, t, dt = inputs
-            u = saturate(gain @ x + ff, control_limits)
-            flow = lambda y: held_step(system, y, saturate(gain @ y + ff, control_limits), t, dt, substeps)
+            gain, ff, t, dt, w = inputs
+
+            def applied(y):  # the plant: the (saturated) law's control, plus a disturbance w held with it
+                u = saturate(gain @ y + ff, control_limits)
+                return u if w is None else u + w
+
+            u = applied(x)
+            flow = lambda y: held_step(system, y, applied(y), t, dt, substeps)
             if with_log_density:
                 x_next = flow(x)
                 jac = jax.jacfwd(flow)(x)
@@ -128,12 +133,12 @@ def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=N
             return (x_next, logdet), (x_next, u, logdet)
 
         init = (x0, jnp.zeros((), x0.dtype))
-        _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], dts))
+        _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], dts, noise))
         states = jnp.concatenate([x0[None], xs], axis=0)
         logs = jnp.concatenate([jnp.zeros((1,), x0.dtype), logs], axis=0)
         return states, us, logs
 
-    states, controls, logs = jax.vmap(one_particle)(x0s)
+    states, controls, logs = jax.vmap(one_particle)(x0s, control_noise)
     return RolloutResult(states, controls, logs if with_log_density else None)
 
 
@@ -209,7 +214,7 @@ def log_abs_det_columns(cols):
     return total
 
 
-def _rollout_components(system, law, x0s, substeps, with_log_density, control_limits=None):
+def _rollout_components(system, law, x0s, substeps, with_log_density, control_limits=None, control_noise=None):
     """:func:`rollout` (no checks) on the structure-of-arrays path: x0s [N, n] → states
     [N, T+1, n], controls [N, T, m], log-density change [N, T+1] or None, as _rollout_vmap."""
     ts, K, v = law.ts, law.K, law.v
@@ -217,18 +222,20 @@ def _rollout_components(system, law, x0s, substeps, with_log_density, control_li
     f = system._dynamics_components
     x0 = tuple(x0s[:, j] for j in range(n))
 
-    def feedback(y, gain, ff):  # u = K y + v as broadcast multiply-adds (saturated if limited)
+    def feedback(y, gain, ff, w=None):  # u = K y + v as broadcast multiply-adds (saturated if limited)
         u = tuple(sum(gain[i, j] * y[j] for j in range(n)) + ff[i] for i in range(m))
-        if control_limits is None:
-            return u
-        return tuple(jnp.clip(u[i], control_limits[0][i], control_limits[1][i]) for i in range(m))
+        if control_limits is not None:
+            u = tuple(jnp.clip(u[i], control_limits[0][i], control_limits[1][i]) for i in range(m))
+        if w is not None:  # additive disturbance w [N, m], held with u_k
+            u = tuple(u[i] + w[:, i] for i in range(m))
+        return u
 
     def body(carry, inputs):
         x, logdet = carry
-        gain, ff, t, dt = inputs
-        u = feedback(x, gain, ff)
+        gain, ff, t, dt, w = inputs
+        u = feedback(x, gain, ff, w)
         # u is recomputed from y inside the flow so that its Jacobian includes the feedback.
-        flow = lambda y: _step_components(f, y, feedback(y, gain, ff), t, dt, substeps)
+        flow = lambda y: _step_components(f, y, feedback(y, gain, ff, w), t, dt, substeps)
         if with_log_density:
             # columns of ∂S/∂x_k (with the feedback through u = K x_k + v): one jvp per basis
             # direction (each also carries the primal; they are identical computations).
@@ -243,7 +250,8 @@ def _rollout_components(system, law, x0s, substeps, with_log_density, control_li
         return (x_next, logdet), (jnp.stack(x_next, -1), jnp.stack(u, -1), logdet)
 
     init = (x0, jnp.zeros(x0s.shape[:1], x0s.dtype))
-    _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], jnp.diff(ts)))
+    noise = None if control_noise is None else control_noise.transpose(1, 0, 2)  # [T, N, m]
+    _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], jnp.diff(ts), noise))
     states = jnp.concatenate([x0s[None], xs], axis=0).transpose(1, 0, 2)
     logs = jnp.concatenate([jnp.zeros((1,) + x0s.shape[:1], x0s.dtype), logs], axis=0).T
     return RolloutResult(states, us.transpose(1, 0, 2), logs if with_log_density else None)
@@ -260,12 +268,12 @@ def _is_pytree(system) -> bool:
     return not jax.tree_util.all_leaves([system])
 
 
-def _rollout(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None):
+def _rollout(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None, control_noise=None):
     """Compiled rollout (no input checks); dispatches on whether ``system`` is a pytree."""
     fn = _rollout_traced if _is_pytree(system) else _rollout_static
-    if control_limits is None:  # the call (and its cache key) of an unlimited rollout, unchanged
+    if control_limits is None and control_noise is None:  # the call (and cache key) of a plain rollout, unchanged
         return fn(system, law, x0s, substeps, with_log_density, path)
-    return fn(system, law, x0s, substeps, with_log_density, path, control_limits)
+    return fn(system, law, x0s, substeps, with_log_density, path, control_limits, control_noise)
 
 
 _VALIDATED: dict = {}  # validation keys of systems that passed (bounded below)
@@ -312,6 +320,7 @@ def rollout(
     with_log_density: bool = False,
     path: str = "auto",
     control_limits: Any = None,
+    control_noise: jax.Array | None = None,
 ) -> RolloutResult:
     """Roll particles ``x0s`` [N, n] (or one state [n]) forward under the sampled-data ``law``.
 
@@ -328,6 +337,11 @@ def rollout(
             ``"generic"`` forces one (the two agree to rounding; tested).
         control_limits: None (default), or ``(lower [m], upper [m])``: a saturated plant that
             applies ``sat(K x + v)`` componentwise (±inf: that side unbounded; lower < upper).
+        control_noise: optional [N, T, m] disturbance added to the held control of each particle
+            and interval (control units, N·m for the arm): over [t_k, t_{k+1}) particle i applies
+            ``sat(K_k x_k + v_k) + control_noise[i, k]`` (e.g. i.i.d. torque noise, a disturbance
+            acting after the actuator's limit); ``controls`` then holds these applied controls.
+            None (default): no noise, the same program as before.
 
     Returns:
         :class:`RolloutResult` with states [N, T+1, n], controls [N, T, m] and optionally the
@@ -365,4 +379,6 @@ def rollout(
             )
         control_limits = check_bound_pair(control_limits[0], control_limits[1], m, "control_limits[0] (lower)",
                                           "control_limits[1] (upper)", "m")
-    return _rollout(system, law, x0s, substeps, bool(with_log_density), path, control_limits)
+    if control_noise is not None:
+        control_noise = as_float_array(control_noise, "control_noise", (x0s.shape[0], law.num_intervals, m))
+    return _rollout(system, law, x0s, substeps, bool(with_log_density), path, control_limits, control_noise)
