@@ -8,7 +8,7 @@ Policy (see ``docs/troubleshooting.md``):
   ``law.npz``) is refused unless ``--resume`` (continue its checkpoint) or ``--overwrite`` (remove
   every file of the old run first: the files its ``result.json`` lists, the run's fixed files,
   its figures ``fig*.png``/``fig*.pdf``, ``arm.gif`` and left-over temporary files; files that no
-  run writes are kept). A sweep folder (``sweep.json``) is treated the same way.
+  run writes are kept). A sweep folder (``sweep.json`` or ``attention_sweep.json``) is treated the same way.
 * While a run writes a folder it holds ``DIR/.minattention.lock`` (JSON: pid, host, start time,
   command). A second process is refused with the holder's PID; a lock whose process is gone
   (same host, PID not alive) is stale and taken over.
@@ -41,8 +41,10 @@ __all__ = [
 LOCK_FILE = ".minattention.lock"
 #: Files whose presence means "this folder holds a run".
 RUN_MARKERS = ("config.json", "result.json", "checkpoint.npz", "law.npz")
-SWEEP_MARKERS = ("sweep.json",)
-_SWEEP_FILES = ("sweep.json", "sweep.md", "sweep.png", "sweep.pdf")
+SWEEP_MARKERS = ("sweep.json", "attention_sweep.json")
+#: The goal sweep's files and the attention sweep's (minattention._sweep_attention.ATTENTION_SWEEP_FILES).
+_SWEEP_FILES = ("sweep.json", "sweep.md", "sweep.png", "sweep.pdf", "attention_sweep.json", "attention_sweep.csv",
+                "attention_sweep.md", "attention_sweep_laws.npz", "attention_sweep.png", "attention_sweep.pdf")
 _HOOK_FILES = (".paused", ".continue")
 
 

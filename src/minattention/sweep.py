@@ -1,4 +1,8 @@
-"""Robustness sweep: many random reachable goals and initial states, how many converge.
+"""Sweeps: many random reachable goals (:func:`run_sweep`), and the attention–accuracy trade-off
+of one configured problem over the attention weight (:func:`run_attention_sweep`, implemented in
+:mod:`minattention._sweep_attention`; its docstring defines the weight s and the warm-start order).
+
+**Goal sweep** (robustness): many random reachable goals and initial states, how many converge.
 
 Cases are drawn with ``numpy.random.default_rng(seed)``; case ``i`` uses the ``"down"`` elbow
 for even ``i`` and ``"up"`` for odd ``i``:
@@ -26,9 +30,25 @@ from typing import Any
 import numpy as np
 
 from ._progress import eta_text
+from ._sweep_attention import (
+    ATTENTION_SWEEP_CSV,
+    ATTENTION_SWEEP_FILE,
+    ATTENTION_SWEEP_LAWS,
+    ATTENTION_SWEEP_TABLE,
+    ATTENTION_WEIGHTS_FORM,
+    WARM_STARTS,
+    AttentionPoint,
+    AttentionSweep,
+    parse_attention_weights,
+    run_attention_sweep,
+    scaled_attention_problem,
+)
 from .results import POSITION_THRESHOLD_MM, versions, write_json
 
-__all__ = ["draw_cases", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE"]
+__all__ = ["draw_cases", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE",
+           "run_attention_sweep", "parse_attention_weights", "scaled_attention_problem", "AttentionSweep",
+           "AttentionPoint", "ATTENTION_WEIGHTS_FORM", "WARM_STARTS", "ATTENTION_SWEEP_FILE", "ATTENTION_SWEEP_CSV",
+           "ATTENTION_SWEEP_TABLE", "ATTENTION_SWEEP_LAWS"]
 
 SWEEP_FILE = "sweep.json"
 SWEEP_TABLE = "sweep.md"

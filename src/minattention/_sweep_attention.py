@@ -1,0 +1,600 @@
+"""The attention–accuracy trade-off study: one configured problem solved at many attention weights
+(``minattention sweep CONFIG --attention-weights LO:HI:COUNT``; public names in
+:mod:`minattention.sweep`).
+
+**The attention weight s.** For a configured problem with terminal term ``terminal(K, v)`` (γ E‖
+W^{1/2}(φ(x_T) − φ_f)‖², or the density-matching term) and attention terms ``state(K, v)``,
+``time(K, v)`` (with the configured ``attention_weight`` a and ``state_attention_weight`` /
+``time_attention_weight`` already applied), the problem at weight s minimises
+
+    η_s(K, v) = terminal(K, v) + s · (state(K, v) + time(K, v)) (+ the bound penalty, unscaled).
+
+In :class:`~minattention.AttentionProblem` terms s multiplies ``attention_weight`` (a → s·a), so
+both scales a_x = ``state_attention_scale`` and a_t = ``time_attention_scale`` are multiplied by
+s and their ratio is kept; γ, W and the bound penalty are not touched. s = 1 is the configured
+problem. ``attention_weight`` is a leaf of the problem pytree, so every s reuses the programs
+compiled for the first (:func:`scaled_attention_problem`).
+
+**Attention achieved** A(K, v) = state(K, v) + time(K, v) of the configured problem (s = 1):
+the solved attention terms divided by s, so that laws solved at different s are compared in one
+unit. The study's front is the terminal error against A.
+
+**Order and warm starts.** The configured problem (s = 1) is solved first, from the TV-LQR law,
+exactly as ``minattention solve CONFIG`` does (it is a row of the table, marked ``configured``,
+whether or not 1 is among the requested weights). The weights above 1 are then solved in
+increasing order and the weights below 1 in decreasing order, each starting from the converged
+law of its neighbour towards s = 1 (``warm_start="law"``). Why outward from s = 1 rather than
+from one end: the anchor is the plain solve of the configuration (so that row is the one the user
+already knows, and checks the study), each step changes s by one grid ratio only, and neither
+end of the range is a good place to start cold. Measured on Experiment 1 with 16 particles and
+s = 10^(−3 … 1) in 6 steps: the cold starts from TV-LQR needed 268 iterations in all and one
+(s = 0.0063) stopped after 10 iterations at the TV-LQR law's attention (5·10⁴, a hundred times
+the neighbours'): at small s, η is nearly flat in the attention directions; the outward chain
+needed 90 iterations and gave a monotone front.
+
+``warm_start="model"`` also hands the neighbour's Gauss–Newton model to
+:func:`~minattention.solve` (``warm_start=`` of the solve): its JᵀJ belongs to the neighbour's
+weight, so it is only an approximation here; on the same study it took 97 iterations instead of
+90 and compiled the reverse-mode gradient once more (~17 s on 2 CPU cores), hence not the default.
+``warm_start="none"`` starts every weight from TV-LQR (the comparison).
+
+**Stopping.** Each solve uses the configuration's solver and stopping rule |Δη|/η ≤ ε_tol. The
+rule is relative, so at large s (large η) a solve stops at a larger absolute gap to the minimum
+than at small s. For exact minimisers A never increases and the terminal term never decreases as
+s grows ((s₂ − s₁)(A₂ − A₁) ≤ 0 from the two optimality inequalities); the summary's
+``monotone`` checks it on the converged points and lists every pair that breaks it, as a sign of
+an early stop or another local minimum.
+
+Files (``out_dir``): ``attention_sweep.json`` (summary, the TV-LQR reference, every point;
+rewritten after each solve), ``attention_sweep.csv`` and ``attention_sweep.md`` (the table),
+``attention_sweep.png``/``.pdf`` (the front) and ``attention_sweep_laws.npz`` (every law).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ._progress import eta_text
+from .errors import InputValueError
+from .results import versions, write_json, write_npz
+
+__all__ = [
+    "AttentionPoint", "AttentionSweep", "ATTENTION_WEIGHTS_FORM", "WARM_STARTS", "ATTENTION_SWEEP_FILE",
+    "ATTENTION_SWEEP_CSV", "ATTENTION_SWEEP_TABLE", "ATTENTION_SWEEP_LAWS", "ATTENTION_SWEEP_FIGURE",
+    "parse_attention_weights", "scaled_attention_problem", "run_attention_sweep",
+]
+
+ATTENTION_SWEEP_FILE = "attention_sweep.json"
+ATTENTION_SWEEP_CSV = "attention_sweep.csv"
+ATTENTION_SWEEP_TABLE = "attention_sweep.md"
+ATTENTION_SWEEP_LAWS = "attention_sweep_laws.npz"
+ATTENTION_SWEEP_FIGURE = "attention_sweep"  # .png and .pdf
+#: Every file the study writes (the CLI's folder policy removes them on --overwrite).
+ATTENTION_SWEEP_FILES = (ATTENTION_SWEEP_FILE, ATTENTION_SWEEP_CSV, ATTENTION_SWEEP_TABLE, ATTENTION_SWEEP_LAWS,
+                         ATTENTION_SWEEP_FIGURE + ".png", ATTENTION_SWEEP_FIGURE + ".pdf")
+#: How each weight's solve starts (module docstring).
+WARM_STARTS = ("law", "model", "none")
+#: The accepted forms of the weights, as every error message states them.
+ATTENTION_WEIGHTS_FORM = ("LO:HI:COUNT (COUNT log-spaced weights from LO to HI, both included; 0 < LO < HI, "
+                          "COUNT an integer >= 2; e.g. 1e-3:1e1:12) or a comma list of weights > 0 (e.g. 0.1,1,10)")
+
+
+# ------------------------------------------------------------------------------------ the weights
+def parse_attention_weights(spec: str | Sequence[float], name: str = "attention_weights") -> tuple[float, ...]:
+    """The attention weights s of ``spec``, ascending (floats > 0).
+
+    ``spec``: ``"LO:HI:COUNT"`` gives ``s_k = LO · (HI/LO)^(k/(COUNT−1))``, k = 0 … COUNT−1, with
+    ``s_0 = LO`` and ``s_{COUNT−1} = HI`` exactly; ``"a,b,c"`` (or a sequence of numbers) gives
+    those weights, sorted. ``name`` is how the errors call the value (``--attention-weights`` on
+    the command line).
+
+    Raises:
+        InputValueError: one line naming the bad value and the accepted forms
+            (:data:`ATTENTION_WEIGHTS_FORM`).
+    """
+    shown = spec if isinstance(spec, str) else list(spec) if isinstance(spec, (list, tuple, np.ndarray)) else spec
+
+    def bad(why: str):
+        return InputValueError(f"{name} = {shown!r}: {why}; accepted: {ATTENTION_WEIGHTS_FORM}")
+
+    def weight(text: Any, what: str) -> float:
+        try:
+            value = float(text.strip() if isinstance(text, str) else text)
+        except (TypeError, ValueError):
+            raise bad(f"{what} = {text!r} is not a number") from None
+        if isinstance(text, bool) or not math.isfinite(value) or value <= 0:
+            raise bad(f"{what} = {text!r} is not a finite number > 0")
+        return value
+
+    if isinstance(spec, str):
+        text = spec.strip()
+        if not text:
+            raise bad("no weights given")
+        if ":" in text:
+            parts = text.split(":")
+            if len(parts) != 3:
+                raise bad(f"a range has three fields LO:HI:COUNT, got {len(parts)}")
+            lo, hi = weight(parts[0], "LO"), weight(parts[1], "HI")
+            try:
+                count = int(parts[2].strip())
+            except ValueError:
+                raise bad(f"COUNT = {parts[2].strip()!r} is not an integer") from None
+            if count < 2:
+                raise bad(f"COUNT = {count} must be >= 2 (the range includes LO and HI)")
+            if not lo < hi:
+                raise bad(f"LO = {lo:g} must be < HI = {hi:g}")
+            values = [lo * (hi / lo) ** (k / (count - 1)) for k in range(count)]
+            values[0], values[-1] = lo, hi
+            return tuple(float(v) for v in values)
+        items: list[Any] = text.split(",")
+    else:
+        try:
+            items = list(spec)
+        except TypeError:
+            raise bad("expected a string or a sequence of numbers") from None
+        if not items:
+            raise bad("no weights given")
+    values = [weight(item, f"weight {i + 1}") for i, item in enumerate(items)]
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise bad(f"weight {repeated[0]:g} is given more than once")
+    return tuple(sorted(values))
+
+
+def scaled_attention_problem(problem, scale: float):
+    """``problem`` at attention weight s = ``scale``: ``attention_weight`` → s · ``attention_weight``
+    (both attention terms × s, the terminal term and the bound penalty unchanged; module
+    docstring). The particles are kept and the compiled programs shared (the weight is a leaf)."""
+    return problem.replace(attention_weight=float(scale) * float(problem.attention_weight))
+
+
+# ------------------------------------------------------------------------------------------ rows
+@dataclass(frozen=True)
+class AttentionPoint:
+    """One weight of the study (a row of the table). Terms in units of η; errors in
+    ``AttentionSweep.summary["error_unit"]`` (mm of hand position for the arm, else the output's
+    units, ‖φ(x_T) − φ_f‖); NaN where the solve raised (``error``).
+
+    Attributes:
+        weight: s. configured: s == 1 (the configured problem). order: position in the solve
+            order (0: s = 1). start: where the solve started (``"tv-lqr"`` or ``"s=<weight>"``).
+        result, status, converged, iterations: of the :class:`~minattention.Solution`.
+        eta, terminal, state_attention, time_attention, bounds: η_s and its terms at the final law
+            (the attention terms as solved, i.e. × s).
+        attention, state_attention_achieved, time_attention_achieved: A and its parts at s = 1
+            (the solved terms / s).
+        error_nominal: terminal error of the nominal path from x_init; error_cloud_mean,
+            error_cloud_p95: mean and 95th percentile over the problem's particles.
+        solve_s: seconds of the solve (compilation included); rollouts_s: of the two rollouts.
+        warnings: messages of the warnings the solve raised. error: the exception, if it raised.
+    """
+
+    weight: float
+    configured: bool
+    order: int
+    start: str
+    result: str = "error"
+    status: str = ""
+    converged: bool = False
+    iterations: int = 0
+    eta: float = math.nan
+    terminal: float = math.nan
+    state_attention: float = math.nan
+    time_attention: float = math.nan
+    bounds: float = math.nan
+    attention: float = math.nan
+    state_attention_achieved: float = math.nan
+    time_attention_achieved: float = math.nan
+    error_nominal: float = math.nan
+    error_cloud_mean: float = math.nan
+    error_cloud_p95: float = math.nan
+    solve_s: float = math.nan
+    rollouts_s: float = math.nan
+    warnings: tuple[str, ...] = ()
+    error: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "warnings": list(self.warnings)}
+
+
+@dataclass(frozen=True)
+class AttentionSweep:
+    """What :func:`run_attention_sweep` returns.
+
+    Attributes:
+        summary: counts, settings, times (``wall_time_s``: the whole study, ``initial_law_s``),
+            ``monotone`` (the trade-off check), ``error_unit``.
+        reference: the TV-LQR law (the start of the s = 1 solve) on the configured problem:
+            ``terminal``, ``state_attention``, ``time_attention``, ``attention`` and its errors.
+        points: one :class:`AttentionPoint` per weight, ascending in s.
+        solutions: the :class:`~minattention.Solution` of each point (None where it raised).
+        markdown: the table as markdown. files: the files written (empty without ``out_dir``).
+    """
+
+    summary: dict[str, Any]
+    reference: dict[str, float]
+    points: tuple[AttentionPoint, ...]
+    solutions: tuple[Any, ...]
+    markdown: str
+    files: tuple[Path, ...]
+
+    def point(self, weight: float) -> AttentionPoint:
+        """The point of weight s = ``weight`` (exact match)."""
+        for p in self.points:
+            if p.weight == weight:
+                return p
+        raise KeyError(f"no point with weight {weight!r}; weights: {[p.weight for p in self.points]}")
+
+
+def _errors(run) -> dict[str, float]:
+    """Nominal and cloud terminal errors of a RunResult's final law (mm for the arm)."""
+    err = run.terminal_errors("final" if run.final is not None else "start")
+    if run.is_arm:
+        nominal, cloud = 1e3 * err["position"], 1e3 * np.asarray(err["cloud_position"])
+    else:
+        nominal, cloud = err["output"], np.asarray(err["cloud_output"])
+    return {"error_nominal": float(nominal), "error_cloud_mean": float(cloud.mean()),
+            "error_cloud_p95": float(np.percentile(cloud, 95))}
+
+
+def _point(weight: float, order: int, start: str, sol, run, rollouts_s: float, solve_s: float,
+           caught: list[str]) -> AttentionPoint:
+    t = sol.final_terms
+    state, time_ = float(t["state_attention"]), float(t["time_attention"])
+    return AttentionPoint(
+        weight=weight, configured=weight == 1.0, order=order, start=start, result=sol.result.name.lower(),
+        status=f"{sol.result.message} ({sol.detail})", converged=bool(sol.converged), iterations=int(sol.iterations),
+        eta=float(t["total"]), terminal=float(t["terminal"]), state_attention=state, time_attention=time_,
+        bounds=float(t.get("bounds", 0.0)), attention=(state + time_) / weight,
+        state_attention_achieved=state / weight, time_attention_achieved=time_ / weight,
+        **_errors(run), solve_s=solve_s, rollouts_s=rollouts_s, warnings=tuple(caught),
+    )
+
+
+def _monotone(points: Sequence[AttentionPoint]) -> dict[str, Any]:
+    """The trade-off of exact minimisers on the converged points, neighbour by neighbour in s:
+    A does not increase and the terminal term does not decrease as s grows."""
+    conv = [p for p in points if p.converged]
+    violations = []
+    for a, b in zip(conv, conv[1:]):
+        if b.attention > a.attention:
+            violations.append({"from": a.weight, "to": b.weight, "quantity": "attention",
+                               "increase": b.attention - a.attention})
+        if b.terminal < a.terminal:
+            violations.append({"from": a.weight, "to": b.weight, "quantity": "terminal",
+                               "decrease": a.terminal - b.terminal})
+    return {"holds": not violations, "points_checked": len(conv), "violations": violations}
+
+
+# ----------------------------------------------------------------------------------------- study
+def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | Path | None = None, *,
+                        particles: int | None = None, max_iterations: int | None = None,
+                        method: str | None = None, warm_start: str = "law", backend: str = "auto",
+                        quiet: bool = False) -> AttentionSweep:
+    """Solve the configured problem at every attention weight s of ``weights`` (and at s = 1);
+    see the module docstring for s, the order and the warm starts.
+
+    Args:
+        config: an :class:`~minattention.experiments.ExperimentConfig` or the path of its TOML file.
+        weights: the weights s > 0 (:func:`parse_attention_weights`: ``"LO:HI:COUNT"``, ``"a,b"``,
+            or numbers).
+        out_dir: folder for the files (it must exist); None writes nothing.
+        particles, max_iterations, method: overrides of the configuration (None: its values).
+        warm_start: ``"law"`` (default: each weight starts from its neighbour's law), ``"model"``
+            (also the neighbour's Gauss–Newton model) or ``"none"`` (every weight from TV-LQR).
+        backend: ``"auto"`` or ``"sequential"``: the warm-start chain is one solve after the other
+            (the goal sweep's ``batch``/``ray`` backends solve independent cases).
+        quiet: no progress lines on stderr (otherwise one per solved weight).
+
+    Returns:
+        an :class:`AttentionSweep`.
+    """
+    from . import initial_law, solve
+    from ._checks import check_choice
+    from ._solve import GaussNewton
+    from .cost import attention_terms
+    from .experiments import build_experiment, load_config, with_overrides
+    from .run import RunResult, Trajectories
+
+    weights = parse_attention_weights(weights)
+    check_choice(warm_start, "warm_start", WARM_STARTS)
+    if backend not in ("auto", "sequential"):
+        raise InputValueError(
+            f"backend = {backend!r}: the attention sweep is a warm-start chain, one solve after the other; "
+            "accepted: 'auto' or 'sequential' (batch and ray apply to the goal sweep)"
+        )
+    cfg = config if not isinstance(config, (str, Path)) else load_config(config)
+    cfg = with_overrides(cfg, "attention sweep", particles=particles, max_iterations=max_iterations, method=method)
+    out = None if out_dir is None else Path(out_dir)
+    start_clock = time.perf_counter()
+    built = build_experiment(cfg)
+    problem = built.problem
+    if problem.state_attention_scale == 0 and problem.time_attention_scale == 0:
+        raise InputValueError(
+            f"{cfg.source}: the configured problem has no attention to scale (attention_weight * "
+            f"state_attention_weight = {problem.state_attention_scale:g} and attention_weight * "
+            f"time_attention_weight = {problem.time_attention_scale:g} in [cost]); the attention sweep needs one > 0"
+        )
+    kw = built.solve_kwargs
+    if warm_start == "model" and not isinstance(kw["solver"], GaussNewton):
+        raise InputValueError(f"warm_start = 'model' needs the Gauss-Newton solver; {cfg.source} solves with "
+                              f"{type(kw['solver']).__name__} (use warm_start = 'law')")
+    t0 = time.perf_counter()
+    init = initial_law(**built.initial_law_kwargs)
+    initial_law_s = time.perf_counter() - t0
+    x_init = np.asarray(cfg.task.x_init)
+    start = Trajectories.of(problem, init.law, x_init)
+    ref_terms = attention_terms(problem, init.law).as_dict()
+    ref_run = RunResult(cfg, built, init, None, None, start, {})
+    reference = {
+        "terminal": ref_terms["terminal"], "state_attention": ref_terms["state_attention"],
+        "time_attention": ref_terms["time_attention"],
+        "attention": ref_terms["state_attention"] + ref_terms["time_attention"], **_errors(ref_run),
+    }
+    unit = "mm" if cfg.system.is_arm else "output units"
+    all_weights = tuple(sorted(set(weights) | {1.0}))
+    up = [w for w in all_weights if w > 1.0]
+    down = [w for w in reversed(all_weights) if w < 1.0]
+    plan = [(1.0, None)] + [(w, prev) for w, prev in zip(up, [1.0] + up[:-1])] \
+        + [(w, prev) for w, prev in zip(down, [1.0] + down[:-1])]
+    settings = {
+        "config": cfg.name, "config_source": cfg.source, "system": cfg.system.label,
+        "weights_requested": list(weights), "warm_start": warm_start, "backend": "sequential",
+        "solver": kw["solver"].options(), "particles": int(problem.num_particles),
+        "max_iterations": int(kw["max_iterations"]), "tolerance": float(kw["tolerance"]),
+        "terminal_weight": float(problem.terminal_weight), "attention_weight": float(problem.attention_weight),
+        "state_attention_weight": float(problem.state_attention_weight),
+        "time_attention_weight": float(problem.time_attention_weight),
+        "error_unit": unit, "initial_law_s": initial_law_s,
+    }
+    points: dict[float, AttentionPoint] = {}
+    solutions: dict[float, Any] = {}
+
+    def summary(done: bool) -> dict[str, Any]:
+        pts = [points[w] for w in sorted(points)]
+        ok = [p for p in pts if p.error is None]
+        return {
+            "points": len(pts), "planned": len(plan), "converged": sum(p.converged for p in pts),
+            "not_converged": [{"weight": p.weight, "result": p.result, "status": p.status} for p in ok if not p.converged],
+            "failed_with_error": [{"weight": p.weight, "error": p.error} for p in pts if p.error is not None],
+            "total_iterations": int(sum(p.iterations for p in pts)),
+            "solve_s": float(sum(p.solve_s for p in ok)),
+            "monotone": _monotone(pts), **settings,
+            "wall_time_s": time.perf_counter() - start_clock, "complete": done,
+        }
+
+    def save(done: bool) -> dict[str, Any]:
+        s = summary(done)
+        if out is not None:
+            write_json(out / ATTENTION_SWEEP_FILE, {
+                "summary": s, "reference": reference, "points": [points[w].as_dict() for w in sorted(points)],
+                "versions": versions(), "complete": done})
+        return s
+
+    for order, (w, prev) in enumerate(plan):
+        prev_sol = None if prev is None or warm_start == "none" else solutions.get(prev)
+        origin = "tv-lqr" if prev_sol is None else f"s={prev:.4g}"
+        law0 = init.law if prev_sol is None else prev_sol.law
+        scaled = scaled_attention_problem(problem, w)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                t1 = time.perf_counter()
+                sol = solve(scaled, law0, warm_start=prev_sol if warm_start == "model" else None, **kw)
+                solve_s = time.perf_counter() - t1
+                t2 = time.perf_counter()
+                final = Trajectories.of(problem, sol.law, x_init)
+                run = RunResult(cfg, dataclasses.replace(built, problem=scaled), init, sol, final, start, {})
+                point = _point(w, order, origin, sol, run, time.perf_counter() - t2, solve_s,
+                               [str(m.message) for m in caught])
+                solutions[w] = sol
+            except KeyboardInterrupt:
+                raise
+            except Exception as exc:  # one failed weight must not end the study: record it, go on
+                point = AttentionPoint(weight=w, configured=w == 1.0, order=order, start=origin,
+                                       status=f"{type(exc).__name__}: {exc}", error=f"{type(exc).__name__}: {exc}")
+                solutions[w] = solutions.get(prev) if prev is not None else None  # the chain goes on from the last law
+        points[w] = point
+        save(False)
+        if not quiet:
+            elapsed = time.perf_counter() - start_clock
+            print(f"[{order + 1}/{len(plan)}, {eta_text(order + 1, len(plan), elapsed)}] {_line(point, unit)}",
+                  file=sys.stderr, flush=True)
+    ordered = tuple(points[w] for w in sorted(points))
+    sols = tuple(solutions[w] if points[w].error is None else None for w in sorted(points))
+    final_summary = summary(True)
+    markdown = _markdown(ordered, reference, final_summary)
+    files: list[Path] = []
+    if out is not None:
+        files = [out / ATTENTION_SWEEP_FILE, out / ATTENTION_SWEEP_CSV, out / ATTENTION_SWEEP_TABLE,
+                 out / ATTENTION_SWEEP_LAWS]
+        (out / ATTENTION_SWEEP_CSV).write_text(_csv(ordered))
+        (out / ATTENTION_SWEEP_TABLE).write_text(markdown)
+        write_npz(out / ATTENTION_SWEEP_LAWS, _law_arrays(ordered, sols, init.law))
+        files += _figure(ordered, reference, final_summary, out)
+        final_summary = summary(True)  # the figure's time is part of the study
+        write_json(out / ATTENTION_SWEEP_FILE, {
+            "summary": final_summary, "reference": reference, "points": [p.as_dict() for p in ordered],
+            "versions": versions(), "complete": True})
+    return AttentionSweep(final_summary, reference, ordered, sols, markdown, tuple(files))
+
+
+def _line(p: AttentionPoint, unit: str) -> str:
+    if p.error is not None:
+        return f"s = {p.weight:.4g} (from {p.start}): ERROR {p.error}"
+    return (f"s = {p.weight:.4g} (from {p.start}): {'converged' if p.converged else 'NOT converged (' + p.result + ')'} "
+            f"in {p.iterations} it, eta {p.eta:.5g}, attention {p.attention:.5g}, terminal {p.terminal:.4g}, "
+            f"error nominal {p.error_nominal:.4g} {unit}, cloud p95 {p.error_cloud_p95:.4g} {unit}, {p.solve_s:.1f} s")
+
+
+# ----------------------------------------------------------------------------------------- files
+def _csv(points: Sequence[AttentionPoint]) -> str:
+    buf = io.StringIO()
+    names = [f.name for f in dataclasses.fields(AttentionPoint)]
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(names)
+    for p in points:
+        row = p.as_dict()
+        writer.writerow(["; ".join(row[k]) if k == "warnings" else ("" if row[k] is None else row[k]) for k in names])
+    return buf.getvalue()
+
+
+def _law_arrays(points, solutions, law0) -> dict[str, np.ndarray]:
+    base = law0.to_numpy()
+    K = np.full((len(points),) + base["K"].shape, np.nan)
+    v = np.full((len(points),) + base["v"].shape, np.nan)
+    for i, sol in enumerate(solutions):
+        if sol is not None:
+            law = sol.law.to_numpy()
+            K[i], v[i] = law["K"], law["v"]
+    return {"t": base["t"], "weights": np.array([p.weight for p in points]), "K": K, "v": v,
+            "K0": base["K"], "v0": base["v"]}
+
+
+def _g(x: float, fmt: str = ".4g") -> str:
+    return "n/a" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
+def _markdown(points: Sequence[AttentionPoint], ref: dict, s: dict) -> str:
+    u = s["error_unit"]
+    mono = s["monotone"]
+    not_converged = ", ".join(f"{d['weight']:g} ({d['result']})" for d in s["not_converged"])
+    lines = [
+        f"# Attention sweep: {s['config']} ({s['system']}), {len(s['weights_requested'])} weights "
+        f"{_g(min(s['weights_requested']))}…{_g(max(s['weights_requested']))} and s = 1, {s['particles']} particles, "
+        f"warm start {s['warm_start']}",
+        "",
+        f"s multiplies both attention terms (s = 1: the configured problem); attention achieved = state + time "
+        f"attention at s = 1. Converged: **{s['converged']} / {s['points']}**; not converged: "
+        f"{not_converged or 'none'}; errors raised: "
+        f"{len(s['failed_with_error'])}; iterations in all: {s['total_iterations']}; trade-off monotone over the "
+        f"converged points: {'yes' if mono['holds'] else 'NO (' + str(len(mono['violations'])) + ' violations)'}; "
+        f"initial law {s['initial_law_s']:.1f} s, solves {s['solve_s']:.1f} s, total wall time {s['wall_time_s']:.1f} s.",
+        "",
+        f"| s | start | status | iterations | η_s | terminal | state attention | time attention | attention achieved | "
+        f"nominal error {u} | cloud mean {u} | cloud p95 {u} | solve s |",
+        "|---:|:---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for p in points:
+        name = f"**{p.weight:.4g}** (configured)" if p.configured else f"{p.weight:.4g}"
+        if p.error is not None:
+            lines.append(f"| {name} | {p.start} | error: {p.error} | | | | | | | | | | |")
+            continue
+        lines.append(
+            f"| {name} | {p.start} | {'converged' if p.converged else p.result} | {p.iterations} | {p.eta:.5g} | "
+            f"{p.terminal:.4g} | {p.state_attention_achieved:.4g} | {p.time_attention_achieved:.4g} | {p.attention:.5g} | "
+            f"{p.error_nominal:.4g} | {p.error_cloud_mean:.4g} | {p.error_cloud_p95:.4g} | {p.solve_s:.1f} |")
+    lines.append(
+        f"| TV-LQR (start) | | | | | {ref['terminal']:.4g} | {ref['state_attention']:.4g} | {ref['time_attention']:.4g} | "
+        f"{ref['attention']:.5g} | {ref['error_nominal']:.4g} | {ref['error_cloud_mean']:.4g} | {ref['error_cloud_p95']:.4g} | |")
+    return "\n".join(lines) + "\n"
+
+
+def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> list[Path]:
+    """Three panels: (a) the front with the TV-LQR start (log–log; the start's attention is
+    usually far from the front's), (b) the front alone, each point labelled with s, (c) the
+    attention achieved and the terminal term against s. Colour: s; hollow: not converged."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    u = s["error_unit"]
+    ok = [p for p in points if p.error is None]
+    fig = Figure(figsize=(16.0, 5.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, zx, bx = fig.subplots(1, 3, width_ratios=(1.0, 1.25, 1.0))
+    weights = np.array([p.weight for p in ok]) if ok else np.array([1.0])
+    norm = LogNorm(vmin=weights.min(), vmax=max(weights.max(), weights.min() * 10))
+    colours = ScalarMappable(norm=norm, cmap="viridis")
+    pos = lambda x: max(x, 1e-12)  # a log axis: an exactly zero error is drawn at the floor
+    ylabel = f"terminal error at T ({'hand position, ' if u == 'mm' else ''}{u})"
+
+    def front(axis, size: float) -> None:
+        for key, marker, ls in (("error_nominal", "o", "-"), ("error_cloud_p95", "s", "--")):
+            xs, ys = [p.attention for p in ok], [pos(getattr(p, key)) for p in ok]
+            axis.plot(xs, ys, ls, color="0.6", lw=0.8, zorder=1)
+            for p, x, y in zip(ok, xs, ys):
+                c = colours.to_rgba(p.weight)
+                axis.plot(x, y, marker, ms=size * (1.25 if p.configured else 1.0), zorder=3,
+                          mfc=c if p.converged else "none", mec="k" if p.converged else c,
+                          mew=0.6 if p.converged else 1.8)
+        axis.set_yscale("log")
+        axis.set_ylabel(ylabel)
+        axis.grid(alpha=0.3, which="both")
+
+    front(ax, 5.5)
+    for key, marker in (("error_nominal", "*"), ("error_cloud_p95", "P")):
+        ax.plot(ref["attention"], pos(ref[key]), marker, ms=13, color="#d62728", mec="k", mew=0.6, zorder=4)
+    ax.annotate("TV-LQR start", (ref["attention"], pos(ref["error_nominal"])), textcoords="offset points",
+                xytext=(-8, 8), ha="right", fontsize=8, color="#d62728")
+    ax.set_xscale("log")
+    ax.set_xlabel("attention achieved (state + time attention at s = 1)")
+    ax.set_title("(a) the sweep's laws and the TV-LQR start", fontsize=9)
+    ax.legend(handles=[
+        Line2D([], [], ls="-", marker="o", color="0.4", mfc="0.6", label="nominal path"),
+        Line2D([], [], ls="--", marker="s", color="0.4", mfc="0.6", label="cloud p95"),
+        Line2D([], [], ls="", marker="o", color="0.4", mfc="none", mew=1.8, label="not converged (hollow)"),
+        Line2D([], [], ls="", marker="*", ms=11, color="#d62728", mec="k", label="TV-LQR, nominal"),
+        Line2D([], [], ls="", marker="P", ms=10, color="#d62728", mec="k", label="TV-LQR, cloud p95"),
+    ], fontsize=7.5, loc="best")
+
+    front(zx, 7.0)
+    for i, p in enumerate(ok):  # alternate below-right and above-left: neighbours in s can sit close
+        zx.annotate(f"s={p.weight:.2g}" + (" (configured)" if p.configured else ""), (p.attention, pos(p.error_nominal)),
+                    textcoords="offset points", xytext=(6, -11) if i % 2 == 0 else (-6, 6),
+                    ha="left" if i % 2 == 0 else "right", fontsize=7, color="0.2")
+    xs = [p.attention for p in ok]
+    if xs and max(xs) > 3 * min(xs):
+        zx.set_xscale("log")
+    zx.axhline(pos(ref["error_nominal"]), color="#d62728", ls=":", lw=1)
+    zx.axhline(pos(ref["error_cloud_p95"]), color="#d62728", ls="-.", lw=1)
+    zx.legend(handles=[
+        Line2D([], [], ls="-", marker="o", color="0.4", mfc="0.6", label="nominal path"),
+        Line2D([], [], ls="--", marker="s", color="0.4", mfc="0.6", label="cloud p95"),
+        Line2D([], [], ls=":", color="#d62728", label=f"TV-LQR nominal error (attention {ref['attention']:.3g}, panel a)"),
+        Line2D([], [], ls="-.", color="#d62728", label="TV-LQR cloud p95"),
+    ], fontsize=7.5, loc="best")
+    zx.set_xlabel("attention achieved (state + time attention at s = 1, units of η)")
+    zx.set_title("(b) the front: accuracy against attention, one point per weight s", fontsize=9)
+    fig.colorbar(colours, ax=zx, label="attention weight s", pad=0.01)
+
+    if ok:
+        w = [p.weight for p in ok]
+        bx.plot(w, [p.attention for p in ok], "-", color="#1f77b4", lw=1, label="attention achieved (at s = 1)")
+        bx.plot(w, [pos(p.terminal) for p in ok], "-", color="#ff7f0e", lw=1, label="terminal term of η")
+        for p in ok:
+            for y, c, m in ((p.attention, "#1f77b4", "o"), (pos(p.terminal), "#ff7f0e", "s")):
+                bx.plot(p.weight, y, m, color=c, mfc=c if p.converged else "none", mew=1.5, ms=5.5)
+    bx.axhline(ref["attention"], color="#1f77b4", ls=":", lw=1, label="TV-LQR attention")
+    bx.axhline(pos(ref["terminal"]), color="#ff7f0e", ls=":", lw=1, label="TV-LQR terminal term")
+    bx.axvline(1.0, color="0.5", lw=0.8)
+    bx.set_xscale("log")
+    bx.set_yscale("log")
+    bx.set_xlabel("attention weight s (1: the configured problem)")
+    bx.set_ylabel("units of η")
+    mono = s["monotone"]
+    bx.set_title(f"(c) the two terms against s (monotone: {'yes' if mono['holds'] else 'NO'}; "
+                 f"{s['converged']}/{s['points']} converged)", fontsize=9)
+    bx.grid(alpha=0.3, which="both")
+    bx.legend(fontsize=7.5, loc="best")
+    fig.suptitle(f"Attention sweep of {s['config']} ({s['system']}, {s['particles']} particles, warm start "
+                 f"{s['warm_start']}, {s['wall_time_s']:.0f} s)", fontsize=10)
+    paths = []
+    for ext in ("png", "pdf"):
+        p = out / f"{ATTENTION_SWEEP_FIGURE}.{ext}"
+        fig.savefig(p, dpi=130)
+        paths.append(p)
+    return paths
