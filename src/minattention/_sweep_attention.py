@@ -94,9 +94,10 @@ ATTENTION_WEIGHTS_FORM = ("LO:HI:COUNT (COUNT log-spaced weights from LO to HI, 
 def parse_attention_weights(spec: str | Sequence[float], name: str = "attention_weights") -> tuple[float, ...]:
     """The attention weights s of ``spec``, ascending (floats > 0).
 
-    ``spec``: ``"LO:HI:COUNT"`` gives ``s_k = LO · (HI/LO)^(k/(COUNT−1))``, k = 0 … COUNT−1, with
-    ``s_0 = LO`` and ``s_{COUNT−1} = HI`` exactly; ``"a,b,c"`` (or a sequence of numbers) gives
-    those weights, sorted. ``name`` is how the errors call the value (``--attention-weights`` on
+    ``spec``: ``"LO:HI:COUNT"`` gives ``s_k = 10^(log10 LO + k (log10 HI − log10 LO)/(COUNT−1))`` =
+    ``LO · (HI/LO)^(k/(COUNT−1))``, k = 0 … COUNT−1, with ``s_0 = LO`` and ``s_{COUNT−1} = HI``
+    exactly (and whole decades exact); ``"a,b,c"`` (or a sequence of numbers) gives those
+    weights, sorted. A weight within 1e-12 of 1 is taken as exactly 1 (the configured problem). ``name`` is how the errors call the value (``--attention-weights`` on
     the command line).
 
     Raises:
@@ -134,9 +135,9 @@ def parse_attention_weights(spec: str | Sequence[float], name: str = "attention_
                 raise bad(f"COUNT = {count} must be >= 2 (the range includes LO and HI)")
             if not lo < hi:
                 raise bad(f"LO = {lo:g} must be < HI = {hi:g}")
-            values = [lo * (hi / lo) ** (k / (count - 1)) for k in range(count)]
+            values = 10.0 ** np.linspace(math.log10(lo), math.log10(hi), count)  # exact at whole decades
             values[0], values[-1] = lo, hi
-            return tuple(float(v) for v in values)
+            return tuple(_snap(float(v)) for v in values)
         items: list[Any] = text.split(",")
     else:
         try:
@@ -149,7 +150,12 @@ def parse_attention_weights(spec: str | Sequence[float], name: str = "attention_
     repeated = sorted({v for v in values if values.count(v) > 1})
     if repeated:
         raise bad(f"weight {repeated[0]:g} is given more than once")
-    return tuple(sorted(values))
+    return tuple(sorted(_snap(v) for v in values))
+
+
+def _snap(weight: float) -> float:
+    """1.0 for a weight within 1e-12 of 1 (a log-spaced grid's rounding): the configured problem."""
+    return 1.0 if abs(weight - 1.0) <= 1e-12 else weight
 
 
 def scaled_attention_problem(problem, scale: float):
@@ -537,7 +543,8 @@ def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> 
 
     front(ax, 5.5)
     for key, marker in (("error_nominal", "*"), ("error_cloud_p95", "P")):
-        ax.plot(ref["attention"], pos(ref[key]), marker, ms=13, color="#d62728", mec="k", mew=0.6, zorder=4)
+        ax.plot(ref["attention"], pos(ref[key]), marker, ms=13 if marker == "*" else 10, color="#d62728", mec="k",
+                mew=0.6, zorder=5 if marker == "*" else 4)
     ax.annotate("TV-LQR start", (ref["attention"], pos(ref["error_nominal"])), textcoords="offset points",
                 xytext=(-8, 8), ha="right", fontsize=8, color="#d62728")
     ax.set_xscale("log")

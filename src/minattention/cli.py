@@ -7,6 +7,8 @@
     minattention plot DIR
     minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
                        [--backend auto|batch|sequential|ray] [--address HOST:PORT] [--workers W]
+    minattention sweep CONFIG.toml --attention-weights LO:HI:COUNT --out DIR [--particles N]
+                       [--max-iterations M] [--method gradient|paper] [--warm-start law|model|none]
     minattention config --template [--experiment N]
 
 Run options: ``--method gradient|paper``, ``--optimizer gauss_newton|lbfgs|descent``,
@@ -27,7 +29,9 @@ solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` and
 ``fig5_feedforward_feedback`` as PNG and PDF (Experiment 2: the paper's ``fig4`` in place of
 ``fig1``), and ``arm.gif`` (see :mod:`minattention.results`
 and :mod:`minattention.plots`). ``reproduce --experiment all`` uses DIR/experiment1 and
-DIR/experiment2.
+DIR/experiment2. ``sweep --goals`` writes ``sweep.json``, ``sweep.md`` and ``sweep.png``/``.pdf``;
+``sweep CONFIG --attention-weights`` writes ``attention_sweep.json``, ``.csv``, ``.md``,
+``attention_sweep_laws.npz`` and ``attention_sweep.png``/``.pdf`` (:mod:`minattention.sweep`).
 
 Exit status: 0 success; 1 the solve did not converge (or failed); 2 bad input (configuration,
 option, output folder, missing checkpoint); 130/143 interrupted by SIGINT/SIGTERM (the checkpoint
@@ -103,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="minattention",
         description="Minimum attention optimal control laws u = K(t)x + v(t) (Lee & Park): "
-                    "reproduce the paper's experiments, solve your own, redraw figures, sweep goals.",
+                    "reproduce the paper's experiments, solve your own, redraw figures, sweep goals or attention weights.",
         epilog="Exit status: 0 ok, 1 solve did not converge, 2 bad input, 130/143 interrupted.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -132,20 +136,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("sweep", help="solve many random reachable goals; count convergence",
-                       description="Seeded random goals in the reachable annulus and random initial "
-                                   "states, alternating elbows; writes sweep.json, sweep.md and sweep.png/pdf.")
-    p.add_argument("--goals", type=int, required=True, metavar="N", help="number of cases (>= 1)")
+    p = sub.add_parser("sweep", help="solve many random reachable goals, or one configuration at many attention weights",
+                       description="--goals N: seeded random goals in the reachable annulus and random initial "
+                                   "states of Experiment 1's arm, alternating elbows; writes sweep.json, sweep.md and "
+                                   "sweep.png/pdf. CONFIG.toml --attention-weights LO:HI:COUNT: the attention-accuracy "
+                                   "trade-off of CONFIG, both attention terms scaled by each weight s (s = 1: CONFIG "
+                                   "itself, always solved first), each solve warm-started from its neighbour towards "
+                                   "s = 1; writes attention_sweep.json/.csv/.md, attention_sweep_laws.npz and "
+                                   "attention_sweep.png/pdf. The two studies are separate: give --goals or "
+                                   "--attention-weights, not both.")
+    p.add_argument("config", nargs="?", default=None, metavar="CONFIG.toml",
+                   help="--attention-weights: the configuration to sweep (required); --goals takes none (Experiment 1)")
+    study = p.add_mutually_exclusive_group(required=True)
+    study.add_argument("--goals", type=int, metavar="N", help="the goal sweep: number of cases (>= 1)")
+    study.add_argument("--attention-weights", metavar="SPEC",
+                       help="the attention sweep: LO:HI:COUNT (COUNT log-spaced weights from LO to HI, both "
+                            "included; 0 < LO < HI, COUNT >= 2) or a comma list of weights > 0, e.g. 1e-3:1e1:12")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the random cases (default 0)")
-    p.add_argument("--particles", type=int, default=64, metavar="N", help="particles per case (default 64)")
-    p.add_argument("--max-iterations", type=int, default=150, metavar="M",
-                   help="iteration cap per case (default 150)")
-    p.add_argument("--method", choices=("gradient", "paper"), default="gradient", help="solver (default gradient)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="--goals: seed of the random cases (default 0)")
+    p.add_argument("--particles", type=int, default=None, metavar="N",
+                   help="particles per solve (default: 64 for --goals, the configuration's for --attention-weights)")
+    p.add_argument("--max-iterations", type=int, default=None, metavar="M",
+                   help="iteration cap per solve (default: 150 for --goals, the configuration's for --attention-weights)")
+    p.add_argument("--method", choices=("gradient", "paper"), default=None,
+                   help="solver (default: gradient for --goals, the configuration's for --attention-weights)")
+    p.add_argument("--warm-start", choices=("law", "model", "none"), default=None,
+                   help="--attention-weights: start each weight from its neighbour's law (law, the default), also "
+                        "from its Gauss-Newton model (model), or every weight from TV-LQR (none)")
     p.add_argument("--backend", choices=("auto", "batch", "sequential", "ray"), default="auto",
                    help="auto (default): batch on a GPU, sequential on a CPU; batch: all cases in one batched "
                         "solver program; sequential: one after another; ray: cases on long-lived Ray actors "
-                        "(pip install \"minattention[ray]\")")
+                        "(pip install \"minattention[ray]\"). --attention-weights: auto or sequential (a warm-start "
+                        "chain)")
     p.add_argument("--address", metavar="HOST:PORT", default=None,
                    help="--backend ray: the Ray cluster to join (default: start a local Ray)")
     p.add_argument("--workers", type=int, default=None, metavar="W",
@@ -395,14 +418,72 @@ def _cmd_plot(args) -> int:
     return EXIT_OK
 
 
-def _cmd_sweep(args) -> int:
+def _sweep_folder(args, study) -> Any:
+    """Claim ``--out`` for a sweep (refused if it holds one, unless ``--overwrite``), hold its lock
+    while ``study(out)`` runs; return what it returned."""
     from . import _signals
-    from ._checks import check_seed
-    from ._resources import check_run_memory
-    from ._run_folder import FolderLock, check_out_argument, claim_folder
-    from .sweep import run_sweep
+    from ._run_folder import FolderLock, claim_folder
+
+    out = Path(args.out)
+    if out.is_dir() and not args.overwrite:
+        claim_folder(out, kind="sweep")
+    out = prepare_out_dir(out)
+    with FolderLock(out, command="sweep") as lock, _signals.emergency(lock.release):
+        claim_folder(out, overwrite=args.overwrite, kind="sweep")
+        result = study(out)
+        _signals.raise_if_pending()
+    return result
+
+
+def _cmd_attention_sweep(args) -> int:
+    """``sweep CONFIG --attention-weights SPEC``: every check before anything is created."""
+    from ._run_folder import check_out_argument
+    from .experiments import load_config, with_overrides
+    from .sweep import parse_attention_weights, run_attention_sweep
 
     check_out_argument(args.out)
+    weights = parse_attention_weights(args.attention_weights, "--attention-weights")
+    if args.config is None:
+        raise UsageError("--attention-weights needs the configuration to sweep: minattention sweep CONFIG.toml "
+                         "--attention-weights LO:HI:COUNT --out DIR")
+    for flag, value in (("--seed", args.seed), ("--address", args.address), ("--workers", args.workers),
+                        ("--batch-size", args.batch_size)):
+        if value is not None:
+            raise UsageError(f"{flag} applies to --goals only (the attention sweep solves CONFIG with its own "
+                             "particles and seed, one warm-started solve after the other)")
+    if args.backend not in ("auto", "sequential"):
+        raise UsageError(f"--backend {args.backend} applies to --goals only; --attention-weights is a warm-start "
+                         "chain, one solve after the other: --backend auto or sequential")
+    for flag, value in (("--particles", args.particles), ("--max-iterations", args.max_iterations)):
+        if value is not None and value < 1:
+            raise UsageError(f"{flag} must be >= 1, got {value}")
+    cfg = with_overrides(load_config(args.config), particles=args.particles, max_iterations=args.max_iterations,
+                         method=args.method)
+    _check_memory(cfg, args)
+    result = _sweep_folder(args, lambda out: run_attention_sweep(
+        cfg, weights, out, warm_start=args.warm_start or "law", quiet=args.quiet))
+    print(result.markdown, flush=True)
+    return EXIT_OK
+
+
+def _cmd_sweep(args) -> int:
+    from ._checks import check_seed
+    from ._resources import check_run_memory
+    from ._run_folder import check_out_argument
+    from .sweep import run_sweep
+
+    if args.attention_weights is not None:
+        return _cmd_attention_sweep(args)
+    check_out_argument(args.out)
+    if args.config is not None:
+        raise UsageError(f"CONFIG {args.config!r} applies to --attention-weights; --goals sweeps random goals of "
+                         "Experiment 1's arm and takes no CONFIG")
+    if args.warm_start is not None:
+        raise UsageError("--warm-start applies to --attention-weights only")
+    args.seed = 0 if args.seed is None else args.seed
+    args.particles = 64 if args.particles is None else args.particles
+    args.max_iterations = 150 if args.max_iterations is None else args.max_iterations
+    args.method = args.method or "gradient"
     check_seed(args.seed, "--seed")
     if args.goals < 1:
         raise UsageError(f"--goals must be >= 1, got {args.goals}")
@@ -416,17 +497,10 @@ def _cmd_sweep(args) -> int:
     if args.address is not None and args.backend != "ray":
         raise UsageError(f"--address applies to --backend ray only, got --backend {args.backend}")
     check_run_memory(args.particles, 40, keys=("--particles", "intervals"), reverse_mode=args.method == "paper")
-    out = Path(args.out)
-    if out.is_dir() and not args.overwrite:
-        claim_folder(out, kind="sweep")
-    out = prepare_out_dir(out)
-    with FolderLock(out, command="sweep") as lock, _signals.emergency(lock.release):
-        claim_folder(out, overwrite=args.overwrite, kind="sweep")
-        summary = run_sweep(args.goals, out, seed=args.seed, particles=args.particles,
-                            max_iterations=args.max_iterations, method=args.method, quiet=args.quiet,
-                            backend=args.backend, address=args.address, workers=args.workers,
-                            batch_size=args.batch_size)
-        _signals.raise_if_pending()
+    summary = _sweep_folder(args, lambda out: run_sweep(
+        args.goals, out, seed=args.seed, particles=args.particles, max_iterations=args.max_iterations,
+        method=args.method, quiet=args.quiet, backend=args.backend, address=args.address, workers=args.workers,
+        batch_size=args.batch_size))
     print(summary["markdown"], flush=True)
     return EXIT_OK
 

@@ -1,0 +1,256 @@
+"""The attention–accuracy study (``sweep CONFIG --attention-weights``, :mod:`minattention._sweep_attention`):
+parsing, the scale s, the s = 1 anchor, the trade-off, warm starts, compilation, files and the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import minattention as ma
+from minattention.cli import main
+from minattention.errors import InputValueError
+from minattention.experiments import build_experiment, experiment_config, load_config, with_overrides
+from minattention.sweep import (
+    ATTENTION_SWEEP_CSV,
+    ATTENTION_SWEEP_FILE,
+    ATTENTION_SWEEP_LAWS,
+    ATTENTION_SWEEP_TABLE,
+    parse_attention_weights,
+    run_attention_sweep,
+    scaled_attention_problem,
+)
+
+from conftest import count_compilations
+
+ROOT = Path(__file__).resolve().parents[1]
+DOUBLE_INTEGRATOR = ROOT / "examples" / "systems" / "double_integrator.toml"
+EXPERIMENT1 = ROOT / "src" / "minattention" / "experiments" / "experiment1.toml"
+ARM_WEIGHTS = "0.01,0.1,10"
+
+
+def one_line(err: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def arm_cfg():
+    """Experiment 1 with 8 particles (every other setting as shipped)."""
+    return with_overrides(experiment_config(1), particles=8)
+
+
+@pytest.fixture(scope="module")
+def arm_warm(arm_cfg):
+    return run_attention_sweep(arm_cfg, ARM_WEIGHTS, quiet=True)
+
+
+@pytest.fixture(scope="module")
+def arm_cold(arm_cfg, arm_warm):
+    return run_attention_sweep(arm_cfg, ARM_WEIGHTS, warm_start="none", quiet=True)
+
+
+# ------------------------------------------------------------------------------------- parsing
+def test_a_range_is_log_spaced_with_both_ends_exact():
+    w = np.array(parse_attention_weights("1e-3:1e1:12"))
+    assert w.shape == (12,) and w[0] == 1e-3 and w[-1] == 10.0
+    np.testing.assert_allclose(np.diff(np.log(w)), np.log(1e4) / 11, rtol=1e-12)
+    np.testing.assert_allclose(w, 1e-3 * 1e4 ** (np.arange(12) / 11), rtol=1e-14)
+    assert parse_attention_weights("1e-3:1e1:5") == (1e-3, 1e-2, 0.1, 1.0, 10.0)  # whole decades exact
+    assert parse_attention_weights("0.5:2:2") == (0.5, 2.0)
+
+
+def test_a_list_is_sorted_and_a_sequence_is_accepted():
+    assert parse_attention_weights("10, 0.1,1") == (0.1, 1.0, 10.0)
+    assert parse_attention_weights([3, 0.2]) == (0.2, 3.0)
+    assert parse_attention_weights("1.0000000000000002") == (1.0,)  # the configured problem, not a neighbour
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("1e1:1e-3:12", r"'1e1:1e-3:12': LO = 10 must be < HI = 0\.001"),
+    ("1:1:3", r"LO = 1 must be < HI = 1"),
+    ("0:1:3", r"LO = '0' is not a finite number > 0"),
+    ("-1:1:3", r"LO = '-1' is not a finite number > 0"),
+    ("1e-3:-2:3", r"HI = '-2' is not a finite number > 0"),
+    ("nan:1:3", r"LO = 'nan' is not a finite number > 0"),
+    ("1e-3:inf:3", r"HI = 'inf' is not a finite number > 0"),
+    ("1e-3:1e1:1", r"COUNT = 1 must be >= 2"),
+    ("1e-3:1e1:2.5", r"COUNT = '2.5' is not an integer"),
+    ("1e-3:1e1", r"a range has three fields LO:HI:COUNT, got 2"),
+    ("a:1:3", r"LO = 'a' is not a number"),
+    ("0.1,x", r"weight 2 = 'x' is not a number"),
+    ("0.1,0,1", r"weight 2 = '0' is not a finite number > 0"),
+    ("0.1,0.1", r"weight 0\.1 is given more than once"),
+    ("", r"no weights given"),
+])
+def test_bad_weights_name_the_value_and_the_accepted_form(spec, message):
+    with pytest.raises(InputValueError, match=message) as info:
+        parse_attention_weights(spec, "--attention-weights")
+    assert str(info.value).startswith(f"--attention-weights = {spec!r}: ")
+    assert "accepted: LO:HI:COUNT" in str(info.value) and "comma list" in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+# ---------------------------------------------------------------------------------- the scale s
+def test_the_scale_multiplies_both_attention_terms_only(arm_cfg):
+    built = build_experiment(arm_cfg)
+    init = ma.initial_law(**built.initial_law_kwargs)
+    base = ma.attention_terms(built.problem, init.law)
+    scaled = ma.attention_terms(scaled_attention_problem(built.problem, 0.25), init.law)
+    assert float(scaled.terminal) == float(base.terminal)
+    np.testing.assert_allclose(float(scaled.state_attention), 0.25 * float(base.state_attention), rtol=1e-13)
+    np.testing.assert_allclose(float(scaled.time_attention), 0.25 * float(base.time_attention), rtol=1e-13)
+    assert np.array_equal(np.asarray(scaled_attention_problem(built.problem, 0.25).particles),
+                          np.asarray(built.problem.particles))
+
+
+# ------------------------------------------------------------------------------------ the study
+def test_s_1_is_the_plain_solve_of_the_configuration(arm_cfg, arm_warm):
+    built = build_experiment(arm_cfg)
+    init = ma.initial_law(**built.initial_law_kwargs)
+    plain = ma.solve(built.problem, init.law, **built.solve_kwargs)
+    point = arm_warm.point(1.0)
+    sol = arm_warm.solutions[arm_warm.points.index(point)]
+    assert point.configured and point.start == "tv-lqr" and point.order == 0
+    assert point.iterations == plain.iterations and point.result == plain.result.name.lower()
+    assert point.eta == pytest.approx(plain.eta, rel=1e-12)
+    np.testing.assert_allclose(np.asarray(sol.law.K), np.asarray(plain.law.K), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(sol.law.v), np.asarray(plain.law.v), rtol=1e-10, atol=1e-10)
+    # the configured row is the same whether the others are warm- or cold-started
+    assert [p.weight for p in arm_warm.points] == [0.01, 0.1, 1.0, 10.0]
+
+
+def test_the_trade_off_is_monotone_on_the_converged_arm_solves(arm_warm):
+    """For exact minimisers of η_s = terminal + s·A, (s₂ − s₁)(A₂ − A₁) ≤ 0 and the terminal term
+    grows with s; it holds for these converged solves (deterministic: fixed particles)."""
+    pts = arm_warm.points
+    assert all(p.converged for p in pts), [p.status for p in pts]
+    att = np.array([p.attention for p in pts])
+    term = np.array([p.terminal for p in pts])
+    assert np.all(np.diff(att) <= 0) and np.all(np.diff(term) >= 0)
+    assert arm_warm.summary["monotone"] == {"holds": True, "points_checked": 4, "violations": []}
+    # the study spans a real trade-off: more than an order of magnitude of terminal cost
+    assert term[-1] > 10 * term[0]
+    for p in pts:  # attention achieved is the solved attention divided by s
+        assert p.attention == pytest.approx((p.state_attention + p.time_attention) / p.weight, rel=1e-12)
+        assert p.error_cloud_p95 >= 0 and p.error_nominal >= 0
+
+
+def test_warm_starts_need_fewer_iterations_than_cold_starts(arm_warm, arm_cold):
+    assert [p.weight for p in arm_cold.points] == [p.weight for p in arm_warm.points]
+    assert all(p.start == "tv-lqr" for p in arm_cold.points)
+    assert [p.start for p in arm_warm.points] == ["s=0.1", "s=1", "tv-lqr", "s=1"]
+    warm = arm_warm.summary["total_iterations"]
+    cold = arm_cold.summary["total_iterations"]
+    assert warm < cold, (warm, cold)
+    assert arm_cold.point(1.0).iterations == arm_warm.point(1.0).iterations  # same anchor either way
+
+
+def test_new_weights_compile_nothing(arm_cfg, arm_warm):
+    with count_compilations() as counter:
+        again = run_attention_sweep(arm_cfg, "0.03,3", quiet=True)
+    assert len(again.points) == 3
+    assert len(counter) == 0, f"{len(counter)} compilations for new weights"
+
+
+def test_another_system_writes_every_file_and_shows_unconverged_points(tmp_path):
+    """The double integrator with a cap of 2 iterations: no point converges, every one is a row,
+    in the summary and in the table (never dropped)."""
+    cfg = with_overrides(load_config(DOUBLE_INTEGRATOR), particles=16)
+    capped = run_attention_sweep(cfg, "0.1:10:3", max_iterations=2, quiet=True)
+    assert [p.weight for p in capped.points] == [0.1, 1.0, 10.0]
+    assert capped.summary["converged"] == 0
+    assert [d["weight"] for d in capped.summary["not_converged"]] == [0.1, 1.0, 10.0]
+    assert all(d["result"] == "max_iterations" for d in capped.summary["not_converged"])
+    assert capped.markdown.count("| max_iterations |") == 3
+    full = run_attention_sweep(cfg, "0.1:10:3", tmp_path, quiet=True)
+    assert full.summary["error_unit"] == "output units" and full.summary["system"] == "double_integrator"
+    assert all(p.converged for p in full.points)
+    data = json.loads((tmp_path / ATTENTION_SWEEP_FILE).read_text())
+    assert data["complete"] is True and len(data["points"]) == 3
+    assert data["summary"]["wall_time_s"] > 0 and data["reference"]["attention"] > 0
+    rows = list(csv.DictReader((tmp_path / ATTENTION_SWEEP_CSV).open()))
+    assert [float(r["weight"]) for r in rows] == [0.1, 1.0, 10.0]
+    assert float(rows[1]["eta"]) == pytest.approx(full.point(1.0).eta, rel=1e-12)
+    assert "TV-LQR (start)" in (tmp_path / ATTENTION_SWEEP_TABLE).read_text()
+    laws = np.load(tmp_path / ATTENTION_SWEEP_LAWS)
+    assert laws["K"].shape[0] == 3 and np.array_equal(laws["weights"], [0.1, 1.0, 10.0])
+    np.testing.assert_array_equal(laws["K"][1], np.asarray(full.solutions[1].law.K))
+    assert (tmp_path / "attention_sweep.png").stat().st_size > 10_000 and (tmp_path / "attention_sweep.pdf").exists()
+    for p in full.points:  # the output distance ‖φ(x_T) − φ_f‖ of the full state
+        assert p.error_nominal >= 0 and p.error_cloud_p95 >= p.error_cloud_mean * 0.5
+
+
+def test_a_configuration_without_attention_is_refused():
+    cfg = with_overrides(load_config(DOUBLE_INTEGRATOR), particles=4)
+    import dataclasses
+
+    cfg = dataclasses.replace(cfg, cost=dataclasses.replace(cfg.cost, attention_weight=0.0))
+    with pytest.raises(InputValueError, match="has no attention to scale"):
+        run_attention_sweep(cfg, "0.1,10", quiet=True)
+    with pytest.raises(InputValueError, match="backend = 'batch': the attention sweep is a warm-start chain"):
+        run_attention_sweep(cfg, "0.1,10", backend="batch")
+
+
+# ------------------------------------------------------------------------------------------ CLI
+@pytest.mark.parametrize("spec, message", [
+    ("1e1:1e-3:12", "LO = 10 must be < HI = 0.001"),
+    ("0:1:3", "LO = '0' is not a finite number > 0"),
+    ("1e-3:1e1:1", "COUNT = 1 must be >= 2"),
+    ("nan:1:3", "LO = 'nan' is not a finite number > 0"),
+    ("one:ten:5", "LO = 'one' is not a number"),
+])
+def test_cli_bad_weights_exit_2_with_one_line(tmp_path, capsys, spec, message):
+    out = tmp_path / "s"
+    code = main(["sweep", str(DOUBLE_INTEGRATOR), f"--attention-weights={spec}", "--out", str(out)])
+    line = one_line(capsys.readouterr().err)
+    assert code == 2 and line.startswith("minattention: error: input: --attention-weights = ")
+    assert message in line and "accepted: LO:HI:COUNT" in line
+    assert not out.exists()  # checked before anything is created
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--goals", "2", "--attention-weights", "0.1:1:3"], "argument --attention-weights: not allowed with argument --goals"),
+    ([], "one of the arguments --goals --attention-weights is required"),
+])
+def test_cli_goals_and_attention_weights_are_one_or_the_other(tmp_path, capsys, args, message):
+    with pytest.raises(SystemExit) as info:
+        main(["sweep", *args, "--out", str(tmp_path / "s")])
+    assert info.value.code == 2
+    assert message in one_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--attention-weights", "0.1:1:3"], "--attention-weights needs the configuration to sweep"),
+    ([str(DOUBLE_INTEGRATOR), "--goals", "2"], "applies to --attention-weights; --goals sweeps random goals"),
+    (["--goals", "2", "--warm-start", "none"], "--warm-start applies to --attention-weights only"),
+    ([str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1:1:3", "--backend", "batch"], "--backend batch applies to --goals only"),
+    ([str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1:1:3", "--seed", "3"], "--seed applies to --goals only"),
+    ([str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1:1:3", "--particles", "0"], "--particles must be >= 1"),
+])
+def test_cli_options_of_the_other_study_exit_2(tmp_path, capsys, args, message):
+    code = main(["sweep", *args, "--out", str(tmp_path / "s")])
+    line = one_line(capsys.readouterr().err)
+    assert code == 2 and message in line
+    assert not (tmp_path / "s").exists()
+
+
+def test_cli_runs_the_study_and_refuses_its_folder_without_overwrite(tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = ["sweep", str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1,10", "--particles", "8", "--out", str(out)]
+    assert main(argv + ["--quiet"]) == 0
+    captured = capsys.readouterr()
+    assert "# Attention sweep: double_integrator" in captured.out and "| **1** (configured) |" in captured.out
+    assert captured.err == ""  # --quiet
+    assert json.loads((out / ATTENTION_SWEEP_FILE).read_text())["complete"] is True
+    assert main(argv) == 2
+    assert "holds a previous sweep (attention_sweep.csv" in one_line(capsys.readouterr().err)
+    assert main(argv + ["--overwrite"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("s = ") == 3 and "[3/3" in err  # one progress line per weight (s = 1 included)
