@@ -419,20 +419,20 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
                   file=sys.stderr, flush=True)
     ordered = tuple(points[w] for w in sorted(points))
     sols = tuple(solutions[w] if points[w].error is None else None for w in sorted(points))
+    files: list[Path] = []
+    if out is not None:  # the figure first: its time is part of the study's wall time
+        files = _figure(ordered, reference, summary(True), out)
+        write_npz(out / ATTENTION_SWEEP_LAWS, _law_arrays(ordered, sols, init.law))
     final_summary = summary(True)
     markdown = _markdown(ordered, reference, final_summary)
-    files: list[Path] = []
     if out is not None:
-        files = [out / ATTENTION_SWEEP_FILE, out / ATTENTION_SWEEP_CSV, out / ATTENTION_SWEEP_TABLE,
-                 out / ATTENTION_SWEEP_LAWS]
         (out / ATTENTION_SWEEP_CSV).write_text(_csv(ordered))
         (out / ATTENTION_SWEEP_TABLE).write_text(markdown)
-        write_npz(out / ATTENTION_SWEEP_LAWS, _law_arrays(ordered, sols, init.law))
-        files += _figure(ordered, reference, final_summary, out)
-        final_summary = summary(True)  # the figure's time is part of the study
         write_json(out / ATTENTION_SWEEP_FILE, {
             "summary": final_summary, "reference": reference, "points": [p.as_dict() for p in ordered],
             "versions": versions(), "complete": True})
+        files = [out / ATTENTION_SWEEP_FILE, out / ATTENTION_SWEEP_CSV, out / ATTENTION_SWEEP_TABLE,
+                 out / ATTENTION_SWEEP_LAWS, *files]
     return AttentionSweep(final_summary, reference, ordered, sols, markdown, tuple(files))
 
 
@@ -559,13 +559,16 @@ def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> 
     ], fontsize=7.5, loc="best")
 
     front(zx, 7.0)
-    for i, p in enumerate(ok):  # alternate below-right and above-left: neighbours in s can sit close
-        zx.annotate(f"s={p.weight:.2g}" + (" (configured)" if p.configured else ""), (p.attention, pos(p.error_nominal)),
-                    textcoords="offset points", xytext=(6, -11) if i % 2 == 0 else (-6, 6),
-                    ha="left" if i % 2 == 0 else "right", fontsize=7, color="0.2")
+    for p in ok:  # labels above the cloud p95 points: that series is ordered in s along the front
+        zx.annotate(f"s={p.weight:.2g}" + (" (configured)" if p.configured else ""), (p.attention, pos(p.error_cloud_p95)),
+                    textcoords="offset points", xytext=(2, 7), rotation=45, rotation_mode="anchor",
+                    fontsize=7, color="0.1", fontweight="bold" if p.configured else "normal")
     xs = [p.attention for p in ok]
     if xs and max(xs) > 3 * min(xs):
         zx.set_xscale("log")
+    shown = [pos(getattr(p, k)) for p in ok for k in ("error_nominal", "error_cloud_p95")]
+    shown += [pos(ref["error_nominal"]), pos(ref["error_cloud_p95"])]  # the TV-LQR levels stay on the axis
+    zx.set_ylim(min(shown) / 2, max(shown) * 5)  # room for the labels above the highest points
     zx.axhline(pos(ref["error_nominal"]), color="#d62728", ls=":", lw=1)
     zx.axhline(pos(ref["error_cloud_p95"]), color="#d62728", ls="-.", lw=1)
     zx.legend(handles=[
@@ -598,7 +601,7 @@ def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> 
     bx.grid(alpha=0.3, which="both")
     bx.legend(fontsize=7.5, loc="best")
     fig.suptitle(f"Attention sweep of {s['config']} ({s['system']}, {s['particles']} particles, warm start "
-                 f"{s['warm_start']}, {s['wall_time_s']:.0f} s)", fontsize=10)
+                 f"{s['warm_start']}): s multiplies both attention terms, s = 1 is the configuration", fontsize=10)
     paths = []
     for ext in ("png", "pdf"):
         p = out / f"{ATTENTION_SWEEP_FIGURE}.{ext}"
