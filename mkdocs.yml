@@ -36,7 +36,7 @@ nav:
       - API reference: api.md
   - Troubleshooting: troubleshooting.md
   - GPU: gpu.md
-  - Sweep over goals: sweep.md
+  - "Sweeps: goals, attention weights": sweep.md
   - Sweeps on Ray: ray.md
 
 plugins:

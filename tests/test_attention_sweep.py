@@ -110,6 +110,20 @@ def test_the_scale_multiplies_both_attention_terms_only(arm_cfg):
                           np.asarray(built.problem.particles))
 
 
+def test_a_weight_s_is_the_terminal_weight_gamma_over_s(arm_cfg, arm_warm):
+    """η_s / s has γ/s as its terminal weight and attention weight 1: the same minimisers, and the
+    same Gauss–Newton iterates (Marquardt's step and |Δη|/η are invariant to a scale of η)."""
+    built = build_experiment(arm_cfg)
+    init = ma.initial_law(**built.initial_law_kwargs)
+    at_s = ma.solve(scaled_attention_problem(built.problem, 0.1), init.law, **built.solve_kwargs)
+    at_gamma = ma.solve(built.problem.replace(terminal_weight=built.problem.terminal_weight / 0.1), init.law,
+                        **built.solve_kwargs)
+    assert at_s.iterations == at_gamma.iterations
+    assert at_s.eta / 0.1 == pytest.approx(at_gamma.eta, rel=1e-8)
+    K_s, K_gamma = np.asarray(at_s.law.K), np.asarray(at_gamma.law.K)
+    assert np.max(np.abs(K_s - K_gamma)) <= 1e-6 * np.max(np.abs(K_gamma))
+
+
 # ------------------------------------------------------------------------------------ the study
 def test_s_1_is_the_plain_solve_of_the_configuration(arm_cfg, arm_warm):
     built = build_experiment(arm_cfg)

@@ -15,6 +15,12 @@ s and their ratio is kept; γ, W and the bound penalty are not touched. s = 1 is
 problem. ``attention_weight`` is a leaf of the problem pytree, so every s reuses the programs
 compiled for the first (:func:`scaled_attention_problem`).
 
+**Equivalently, a sweep over γ.** η_s / s = terminal / s + A, so the problem at weight s has the
+minimisers of the configured problem with γ/s in place of γ; Levenberg–Marquardt's damped step and
+the relative stopping rule do not change when η is multiplied by a constant, so the solves agree
+too (measured on Experiment 1, 16 particles: the same iterations at s = 0.1 and 4, laws equal to
+7·10⁻⁹ relative). s ∈ [10⁻³, 10] is γ ∈ [10⁵, 10⁹] for the paper's γ = 10⁶.
+
 **Attention achieved** A(K, v) = state(K, v) + time(K, v) of the configured problem (s = 1):
 the solved attention terms divided by s, so that laws solved at different s are compared in one
 unit. The study's front is the terminal error against A.
