@@ -119,25 +119,27 @@ def test_a_weight_s_is_the_terminal_weight_gamma_over_s(arm_cfg, arm_warm):
     at_gamma = ma.solve(built.problem.replace(terminal_weight=built.problem.terminal_weight / 0.1), init.law,
                         **built.solve_kwargs)
     assert at_s.iterations == at_gamma.iterations
-    assert at_s.eta / 0.1 == pytest.approx(at_gamma.eta, rel=1e-8)
+    assert at_s.eta / 0.1 == pytest.approx(at_gamma.eta, rel=1e-6)  # rounding, through ill-conditioned steps
     K_s, K_gamma = np.asarray(at_s.law.K), np.asarray(at_gamma.law.K)
-    assert np.max(np.abs(K_s - K_gamma)) <= 1e-6 * np.max(np.abs(K_gamma))
+    assert np.max(np.abs(K_s - K_gamma)) <= 1e-5 * np.max(np.abs(K_gamma))
 
 
 # ------------------------------------------------------------------------------------ the study
-def test_s_1_is_the_plain_solve_of_the_configuration(arm_cfg, arm_warm):
+def test_s_1_is_the_plain_solve_of_the_configuration(arm_cfg, arm_warm, arm_cold):
     built = build_experiment(arm_cfg)
     init = ma.initial_law(**built.initial_law_kwargs)
     plain = ma.solve(built.problem, init.law, **built.solve_kwargs)
-    point = arm_warm.point(1.0)
-    sol = arm_warm.solutions[arm_warm.points.index(point)]
-    assert point.configured and point.start == "tv-lqr" and point.order == 0
-    assert point.iterations == plain.iterations and point.result == plain.result.name.lower()
-    assert point.eta == pytest.approx(plain.eta, rel=1e-12)
+    conf, sol = arm_warm.configured, arm_warm.configured_solution
+    assert conf.configured and conf.weight == 1.0 and conf.start == "tv-lqr" and conf.order == 0
+    assert conf.iterations == plain.iterations and conf.result == plain.result.name.lower()
+    assert conf.eta == pytest.approx(plain.eta, rel=1e-12)
     np.testing.assert_allclose(np.asarray(sol.law.K), np.asarray(plain.law.K), rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(np.asarray(sol.law.v), np.asarray(plain.law.v), rtol=1e-10, atol=1e-10)
-    # the configured row is the same whether the others are warm- or cold-started
+    assert arm_warm.summary["configured"]["eta"] == conf.eta
+    # the chain passes s = 1 too, from its neighbour above; cold, its s = 1 point is this solve
     assert [p.weight for p in arm_warm.points] == [0.01, 0.1, 1.0, 10.0]
+    assert arm_warm.point(1.0).start == "s=10" and arm_warm.point(1.0).configured
+    assert arm_cold.point(1.0).eta == conf.eta and arm_cold.point(1.0).iterations == conf.iterations
 
 
 def test_the_trade_off_is_monotone_on_the_converged_arm_solves(arm_warm):
@@ -159,17 +161,19 @@ def test_the_trade_off_is_monotone_on_the_converged_arm_solves(arm_warm):
 def test_warm_starts_need_fewer_iterations_than_cold_starts(arm_warm, arm_cold):
     assert [p.weight for p in arm_cold.points] == [p.weight for p in arm_warm.points]
     assert all(p.start == "tv-lqr" for p in arm_cold.points)
-    assert [p.start for p in arm_warm.points] == ["s=0.1", "s=1", "tv-lqr", "s=1"]
-    warm = arm_warm.summary["total_iterations"]
-    cold = arm_cold.summary["total_iterations"]
-    assert warm < cold, (warm, cold)
-    assert arm_cold.point(1.0).iterations == arm_warm.point(1.0).iterations  # same anchor either way
+    assert [p.start for p in arm_warm.points] == ["s=0.1", "s=1", "s=10", "tv-lqr"]  # from large to small
+    assert [p.order for p in arm_warm.points] == [4, 3, 2, 1]
+    chain = lambda sweep: sum(p.iterations for p in sweep.points)
+    assert chain(arm_warm) < chain(arm_cold), (chain(arm_warm), chain(arm_cold))
+    assert arm_warm.summary["total_iterations"] == chain(arm_warm) + arm_warm.configured.iterations
+    # the largest weight starts from TV-LQR in both: the same solve
+    assert arm_warm.point(10.0).iterations == arm_cold.point(10.0).iterations
 
 
 def test_new_weights_compile_nothing(arm_cfg, arm_warm):
     with count_compilations() as counter:
         again = run_attention_sweep(arm_cfg, "0.03,3", quiet=True)
-    assert len(again.points) == 3
+    assert len(again.points) == 3 and again.configured.converged
     assert len(counter) == 0, f"{len(counter)} compilations for new weights"
 
 
@@ -182,20 +186,24 @@ def test_another_system_writes_every_file_and_shows_unconverged_points(tmp_path)
     assert capped.summary["converged"] == 0
     assert [d["weight"] for d in capped.summary["not_converged"]] == [0.1, 1.0, 10.0]
     assert all(d["result"] == "max_iterations" for d in capped.summary["not_converged"])
-    assert capped.markdown.count("| max_iterations |") == 3
+    assert capped.markdown.count("| max_iterations |") == 4  # the three points and the configured solve
+    assert "configured problem from TV-LQR: NOT converged (max_iterations)" in capped.markdown
     full = run_attention_sweep(cfg, "0.1:10:3", tmp_path, quiet=True)
     assert full.summary["error_unit"] == "output units" and full.summary["system"] == "double_integrator"
     assert all(p.converged for p in full.points)
     data = json.loads((tmp_path / ATTENTION_SWEEP_FILE).read_text())
-    assert data["complete"] is True and len(data["points"]) == 3
+    assert data["complete"] is True and len(data["points"]) == 3 and data["configured"]["start"] == "tv-lqr"
     assert data["summary"]["wall_time_s"] > 0 and data["reference"]["attention"] > 0
     rows = list(csv.DictReader((tmp_path / ATTENTION_SWEEP_CSV).open()))
-    assert [float(r["weight"]) for r in rows] == [0.1, 1.0, 10.0]
+    assert [(r["row"], float(r["weight"])) for r in rows] == [("chain", 0.1), ("chain", 1.0), ("chain", 10.0),
+                                                              ("configured", 1.0)]
     assert float(rows[1]["eta"]) == pytest.approx(full.point(1.0).eta, rel=1e-12)
+    assert float(rows[3]["eta"]) == pytest.approx(full.configured.eta, rel=1e-12)
     assert "TV-LQR (start)" in (tmp_path / ATTENTION_SWEEP_TABLE).read_text()
     laws = np.load(tmp_path / ATTENTION_SWEEP_LAWS)
     assert laws["K"].shape[0] == 3 and np.array_equal(laws["weights"], [0.1, 1.0, 10.0])
     np.testing.assert_array_equal(laws["K"][1], np.asarray(full.solutions[1].law.K))
+    np.testing.assert_array_equal(laws["K_configured"], np.asarray(full.configured_solution.law.K))
     assert (tmp_path / "attention_sweep.png").stat().st_size > 10_000 and (tmp_path / "attention_sweep.pdf").exists()
     for p in full.points:  # the output distance ‖φ(x_T) − φ_f‖ of the full state
         assert p.error_nominal >= 0 and p.error_cloud_p95 >= p.error_cloud_mean * 0.5
@@ -260,11 +268,13 @@ def test_cli_runs_the_study_and_refuses_its_folder_without_overwrite(tmp_path, c
     argv = ["sweep", str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1,10", "--particles", "8", "--out", str(out)]
     assert main(argv + ["--quiet"]) == 0
     captured = capsys.readouterr()
-    assert "# Attention sweep: double_integrator" in captured.out and "| **1** (configured) |" in captured.out
+    assert "# Attention sweep: double_integrator" in captured.out and "| **1** | s=10 |" in captured.out
+    assert "| 1, configured problem from TV-LQR (= solve CONFIG) | tv-lqr |" in captured.out
     assert captured.err == ""  # --quiet
     assert json.loads((out / ATTENTION_SWEEP_FILE).read_text())["complete"] is True
     assert main(argv) == 2
     assert "holds a previous sweep (attention_sweep.csv" in one_line(capsys.readouterr().err)
     assert main(argv + ["--overwrite"]) == 0
     err = capsys.readouterr().err
-    assert err.count("s = ") == 3 and "[3/3" in err  # one progress line per weight (s = 1 included)
+    assert err.count("s = ") == 4 and "[4/4" in err  # a line per solve: the configured one and 3 weights
+    assert "configured problem: s = 1 (from tv-lqr)" in err

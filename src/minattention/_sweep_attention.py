@@ -18,31 +18,37 @@ compiled for the first (:func:`scaled_attention_problem`).
 **Equivalently, a sweep over γ.** η_s / s = terminal / s + A, so the problem at weight s has the
 minimisers of the configured problem with γ/s in place of γ; Levenberg–Marquardt's damped step and
 the relative stopping rule do not change when η is multiplied by a constant, so the solves agree
-too (measured on Experiment 1, 16 particles: the same iterations at s = 0.1 and 4, laws equal to
-7·10⁻⁹ relative). s ∈ [10⁻³, 10] is γ ∈ [10⁵, 10⁹] for the paper's γ = 10⁶.
+too, to rounding (measured on Experiment 1 with 8 and 16 particles: the same iterations at
+s = 0.1 and 4, η/s and η equal to 6·10⁻⁸ relative). s ∈ [10⁻³, 10] is γ ∈ [10⁵, 10⁹] for the paper's γ = 10⁶.
 
 **Attention achieved** A(K, v) = state(K, v) + time(K, v) of the configured problem (s = 1):
 the solved attention terms divided by s, so that laws solved at different s are compared in one
 unit. The study's front is the terminal error against A.
 
-**Order and warm starts.** The configured problem (s = 1) is solved first, from the TV-LQR law,
-exactly as ``minattention solve CONFIG`` does (it is a row of the table, marked ``configured``,
-whether or not 1 is among the requested weights). The weights above 1 are then solved in
-increasing order and the weights below 1 in decreasing order, each starting from the converged
-law of its neighbour towards s = 1 (``warm_start="law"``). Why outward from s = 1 rather than
-from one end: the anchor is the plain solve of the configuration (so that row is the one the user
-already knows, and checks the study), each step changes s by one grid ratio only, and neither
-end of the range is a good place to start cold. Measured on Experiment 1 with 16 particles and
-s = 10^(−3 … 1) in 6 steps: the cold starts from TV-LQR needed 268 iterations in all and one
-(s = 0.0063) stopped after 10 iterations at the TV-LQR law's attention (5·10⁴, a hundred times
-the neighbours'): at small s, η is nearly flat in the attention directions; the outward chain
-needed 90 iterations and gave a monotone front.
+**Order and warm starts.** First the configured problem (s = 1) is solved from the TV-LQR law,
+exactly as ``minattention solve CONFIG`` does (:attr:`AttentionSweep.configured`, a row of its
+own). Then the chain: the weights (the requested ones and s = 1) from the largest to the
+smallest, the largest from TV-LQR and each other from the converged law of its neighbour above it
+(``warm_start="law"``). Why from large to small: lowering s gives the terminal term more weight,
+and its directions are the well-conditioned ones that Gauss–Newton follows in a few steps;
+raising s asks for progress along the poorly conditioned attention directions, where the relative
+stopping rule fires before the minimum. Measured on Experiment 1 (256 particles,
+s = 10^(−3 … 1) in 12 steps, and s = 1; η at each s):
+
+* walking outward from the s = 1 solve (up, then down): each step up stopped after 6–7
+  iterations with η 1.8–2.2 % above a cold start from TV-LQR (s = 1.87, 4.33, 10), points
+  dominated by the cold ones;
+* cold starts from TV-LQR at every s: 669 iterations in all, and at s = 0.0053 a stop at
+  η = 3.65 where the chains reach 3.41, which breaks the monotone trade-off;
+* from large to small (this order): 132 iterations for the 13 weights, η at or below both of the
+  others at every s (to 10⁻⁴ relative), monotone. It also passes s = 1 at η = 583.39, below the
+  593.23 where the solve from TV-LQR stops: the chain's s = 1 row and the configured row differ.
 
 ``warm_start="model"`` also hands the neighbour's Gauss–Newton model to
 :func:`~minattention.solve` (``warm_start=`` of the solve): its JᵀJ belongs to the neighbour's
-weight, so it is only an approximation here; on the same study it took 97 iterations instead of
-90 and compiled the reverse-mode gradient once more (~17 s on 2 CPU cores), hence not the default.
-``warm_start="none"`` starts every weight from TV-LQR (the comparison).
+weight, so it is only an approximation here, and it compiles the reverse-mode gradient once more
+(~17 s on 2 CPU cores); not the default. ``warm_start="none"`` starts every weight from TV-LQR
+(the comparison; its s = 1 point is the configured solve itself).
 
 **Stopping.** Each solve uses the configuration's solver and stopping rule |Δη|/η ≤ ε_tol. The
 rule is relative, so at large s (large η) a solve stops at a larger absolute gap to the minimum
@@ -51,9 +57,10 @@ s grows ((s₂ − s₁)(A₂ − A₁) ≤ 0 from the two optimality inequaliti
 ``monotone`` checks it on the converged points and lists every pair that breaks it, as a sign of
 an early stop or another local minimum.
 
-Files (``out_dir``): ``attention_sweep.json`` (summary, the TV-LQR reference, every point;
-rewritten after each solve), ``attention_sweep.csv`` and ``attention_sweep.md`` (the table),
-``attention_sweep.png``/``.pdf`` (the front) and ``attention_sweep_laws.npz`` (every law).
+Files (``out_dir``): ``attention_sweep.json`` (summary, the TV-LQR reference, the configured
+solve, every point; rewritten after each solve), ``attention_sweep.csv`` and
+``attention_sweep.md`` (the table), ``attention_sweep.png``/``.pdf`` (the front) and
+``attention_sweep_laws.npz`` (every law).
 """
 
 from __future__ import annotations
@@ -180,7 +187,8 @@ class AttentionPoint:
 
     Attributes:
         weight: s. configured: s == 1 (the configured problem). order: position in the solve
-            order (0: s = 1). start: where the solve started (``"tv-lqr"`` or ``"s=<weight>"``).
+            order (0: the configured solve from TV-LQR; 1, 2, ...: the chain from the largest s).
+            start: where the solve started (``"tv-lqr"`` or ``"s=<weight>"``, its neighbour).
         result, status, converged, iterations: of the :class:`~minattention.Solution`.
         eta, terminal, state_attention, time_attention, bounds: η_s and its terms at the final law
             (the attention terms as solved, i.e. × s).
@@ -225,17 +233,23 @@ class AttentionSweep:
     """What :func:`run_attention_sweep` returns.
 
     Attributes:
-        summary: counts, settings, times (``wall_time_s``: the whole study, ``initial_law_s``),
-            ``monotone`` (the trade-off check), ``error_unit``.
-        reference: the TV-LQR law (the start of the s = 1 solve) on the configured problem:
-            ``terminal``, ``state_attention``, ``time_attention``, ``attention`` and its errors.
-        points: one :class:`AttentionPoint` per weight, ascending in s.
+        summary: counts and statuses of the chain's points, ``configured`` (η, iterations and
+            status of the configured solve), settings, times (``wall_time_s``: the whole study,
+            ``initial_law_s``), ``monotone`` (the trade-off check), ``error_unit``.
+        reference: the TV-LQR law on the configured problem: ``terminal``, ``state_attention``,
+            ``time_attention``, ``attention`` and its errors.
+        configured: the configured problem (s = 1) solved from TV-LQR, as ``minattention solve
+            CONFIG`` solves it; configured_solution: its :class:`~minattention.Solution`.
+        points: one :class:`AttentionPoint` per weight of the chain (the requested weights and
+            s = 1), ascending in s.
         solutions: the :class:`~minattention.Solution` of each point (None where it raised).
         markdown: the table as markdown. files: the files written (empty without ``out_dir``).
     """
 
     summary: dict[str, Any]
     reference: dict[str, float]
+    configured: AttentionPoint
+    configured_solution: Any
     points: tuple[AttentionPoint, ...]
     solutions: tuple[Any, ...]
     markdown: str
@@ -294,8 +308,9 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
                         particles: int | None = None, max_iterations: int | None = None,
                         method: str | None = None, warm_start: str = "law", backend: str = "auto",
                         quiet: bool = False) -> AttentionSweep:
-    """Solve the configured problem at every attention weight s of ``weights`` (and at s = 1);
-    see the module docstring for s, the order and the warm starts.
+    """Solve the configured problem from TV-LQR, then at every attention weight s of ``weights``
+    and s = 1, from the largest s down; see the module docstring for s, the order and the warm
+    starts.
 
     Args:
         config: an :class:`~minattention.experiments.ExperimentConfig` or the path of its TOML file.
@@ -303,8 +318,9 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
             or numbers).
         out_dir: folder for the files (it must exist); None writes nothing.
         particles, max_iterations, method: overrides of the configuration (None: its values).
-        warm_start: ``"law"`` (default: each weight starts from its neighbour's law), ``"model"``
-            (also the neighbour's Gauss–Newton model) or ``"none"`` (every weight from TV-LQR).
+        warm_start: ``"law"`` (default: each weight starts from the law of its neighbour above),
+            ``"model"`` (also the neighbour's Gauss–Newton model) or ``"none"`` (every weight
+            from TV-LQR).
         backend: ``"auto"`` or ``"sequential"``: the warm-start chain is one solve after the other
             (the goal sweep's ``batch``/``ray`` backends solve independent cases).
         quiet: no progress lines on stderr (otherwise one per solved weight).
@@ -355,14 +371,10 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
         "attention": ref_terms["state_attention"] + ref_terms["time_attention"], **_errors(ref_run),
     }
     unit = "mm" if cfg.system.is_arm else "output units"
-    all_weights = tuple(sorted(set(weights) | {1.0}))
-    up = [w for w in all_weights if w > 1.0]
-    down = [w for w in reversed(all_weights) if w < 1.0]
-    plan = [(1.0, None)] + [(w, prev) for w, prev in zip(up, [1.0] + up[:-1])] \
-        + [(w, prev) for w, prev in zip(down, [1.0] + down[:-1])]
+    chain = tuple(sorted(set(weights) | {1.0}, reverse=True))  # from large to small (module docstring)
     settings = {
         "config": cfg.name, "config_source": cfg.source, "system": cfg.system.label,
-        "weights_requested": list(weights), "warm_start": warm_start, "backend": "sequential",
+        "weights_requested": list(weights), "order": "descending", "warm_start": warm_start, "backend": "sequential",
         "solver": kw["solver"].options(), "particles": int(problem.num_particles),
         "max_iterations": int(kw["max_iterations"]), "tolerance": float(kw["tolerance"]),
         "terminal_weight": float(problem.terminal_weight), "attention_weight": float(problem.attention_weight),
@@ -372,31 +384,34 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
     }
     points: dict[float, AttentionPoint] = {}
     solutions: dict[float, Any] = {}
+    anchor: list = [None, None]  # the configured problem from TV-LQR: (AttentionPoint, Solution)
+    total = len(chain) + 1
 
     def summary(done: bool) -> dict[str, Any]:
         pts = [points[w] for w in sorted(points)]
         ok = [p for p in pts if p.error is None]
+        conf = anchor[0]
         return {
-            "points": len(pts), "planned": len(plan), "converged": sum(p.converged for p in pts),
+            "points": len(pts), "planned": len(chain), "converged": sum(p.converged for p in pts),
             "not_converged": [{"weight": p.weight, "result": p.result, "status": p.status} for p in ok if not p.converged],
             "failed_with_error": [{"weight": p.weight, "error": p.error} for p in pts if p.error is not None],
-            "total_iterations": int(sum(p.iterations for p in pts)),
-            "solve_s": float(sum(p.solve_s for p in ok)),
+            "configured": None if conf is None else {
+                "eta": conf.eta, "iterations": conf.iterations, "result": conf.result, "converged": conf.converged,
+                "error": conf.error},
+            "total_iterations": int(sum(p.iterations for p in pts) + (0 if conf is None else conf.iterations)),
+            "solve_s": float(sum(p.solve_s for p in ok) + (0.0 if conf is None or conf.error else conf.solve_s)),
             "monotone": _monotone(pts), **settings,
             "wall_time_s": time.perf_counter() - start_clock, "complete": done,
         }
 
-    def save(done: bool) -> dict[str, Any]:
-        s = summary(done)
+    def save(done: bool, summary_now: dict | None = None) -> None:
         if out is not None:
             write_json(out / ATTENTION_SWEEP_FILE, {
-                "summary": s, "reference": reference, "points": [points[w].as_dict() for w in sorted(points)],
-                "versions": versions(), "complete": done})
-        return s
+                "summary": summary(done) if summary_now is None else summary_now, "reference": reference,
+                "configured": None if anchor[0] is None else anchor[0].as_dict(),
+                "points": [points[w].as_dict() for w in sorted(points)], "versions": versions(), "complete": done})
 
-    for order, (w, prev) in enumerate(plan):
-        prev_sol = None if prev is None or warm_start == "none" else solutions.get(prev)
-        origin = "tv-lqr" if prev_sol is None else f"s={prev:.4g}"
+    def run_one(w: float, order: int, prev_sol, origin: str):
         law0 = init.law if prev_sol is None else prev_sol.law
         scaled = scaled_attention_problem(problem, w)
         with warnings.catch_warnings(record=True) as caught:
@@ -408,38 +423,50 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
                 t2 = time.perf_counter()
                 final = Trajectories.of(problem, sol.law, x_init)
                 run = RunResult(cfg, dataclasses.replace(built, problem=scaled), init, sol, final, start, {})
-                point = _point(w, order, origin, sol, run, time.perf_counter() - t2, solve_s,
-                               [str(m.message) for m in caught])
-                solutions[w] = sol
+                return _point(w, order, origin, sol, run, time.perf_counter() - t2, solve_s,
+                              [str(m.message) for m in caught]), sol
             except KeyboardInterrupt:
                 raise
             except Exception as exc:  # one failed weight must not end the study: record it, go on
-                point = AttentionPoint(weight=w, configured=w == 1.0, order=order, start=origin,
-                                       status=f"{type(exc).__name__}: {exc}", error=f"{type(exc).__name__}: {exc}")
-                solutions[w] = solutions.get(prev) if prev is not None else None  # the chain goes on from the last law
-        points[w] = point
+                text = f"{type(exc).__name__}: {exc}"
+                return AttentionPoint(weight=w, configured=w == 1.0, order=order, start=origin, status=text,
+                                      error=text), None
+
+    def progress(order: int, point: AttentionPoint, label: str = "") -> None:
         save(False)
         if not quiet:
             elapsed = time.perf_counter() - start_clock
-            print(f"[{order + 1}/{len(plan)}, {eta_text(order + 1, len(plan), elapsed)}] {_line(point, unit)}",
+            print(f"[{order + 1}/{total}, {eta_text(order + 1, total, elapsed)}] {label}{_line(point, unit)}",
                   file=sys.stderr, flush=True)
+
+    anchor[:] = run_one(1.0, 0, None, "tv-lqr")  # the configured problem, as `minattention solve CONFIG` solves it
+    progress(0, anchor[0], "configured problem: ")
+    last = None  # the chain's last law (a weight whose solve raised hands on its neighbour's)
+    for k, w in enumerate(chain):
+        prev_sol = None if warm_start == "none" else last
+        origin = "tv-lqr" if prev_sol is None else f"s={chain[k - 1]:.4g}"
+        if prev_sol is None and w == 1.0 and anchor[1] is not None:  # the same solve as the configured one
+            point, sol = dataclasses.replace(anchor[0], order=k + 1), anchor[1]
+        else:
+            point, sol = run_one(w, k + 1, prev_sol, origin)
+        points[w], solutions[w] = point, sol
+        last = sol if sol is not None else last
+        progress(k + 1, point)
     ordered = tuple(points[w] for w in sorted(points))
-    sols = tuple(solutions[w] if points[w].error is None else None for w in sorted(points))
+    sols = tuple(solutions[w] for w in sorted(points))
     files: list[Path] = []
     if out is not None:  # the figure first: its time is part of the study's wall time
-        files = _figure(ordered, reference, summary(True), out)
-        write_npz(out / ATTENTION_SWEEP_LAWS, _law_arrays(ordered, sols, init.law))
+        files = _figure(ordered, anchor[0], reference, summary(True), out)
+        write_npz(out / ATTENTION_SWEEP_LAWS, _law_arrays(ordered, sols, init.law, anchor[1]))
     final_summary = summary(True)
-    markdown = _markdown(ordered, reference, final_summary)
+    markdown = _markdown(ordered, anchor[0], reference, final_summary)
     if out is not None:
-        (out / ATTENTION_SWEEP_CSV).write_text(_csv(ordered))
+        (out / ATTENTION_SWEEP_CSV).write_text(_csv(ordered, anchor[0]))
         (out / ATTENTION_SWEEP_TABLE).write_text(markdown)
-        write_json(out / ATTENTION_SWEEP_FILE, {
-            "summary": final_summary, "reference": reference, "points": [p.as_dict() for p in ordered],
-            "versions": versions(), "complete": True})
+        save(True, final_summary)
         files = [out / ATTENTION_SWEEP_FILE, out / ATTENTION_SWEEP_CSV, out / ATTENTION_SWEEP_TABLE,
                  out / ATTENTION_SWEEP_LAWS, *files]
-    return AttentionSweep(final_summary, reference, ordered, sols, markdown, tuple(files))
+    return AttentionSweep(final_summary, reference, anchor[0], anchor[1], ordered, sols, markdown, tuple(files))
 
 
 def _line(p: AttentionPoint, unit: str) -> str:
@@ -451,18 +478,20 @@ def _line(p: AttentionPoint, unit: str) -> str:
 
 
 # ----------------------------------------------------------------------------------------- files
-def _csv(points: Sequence[AttentionPoint]) -> str:
+def _csv(points: Sequence[AttentionPoint], configured: AttentionPoint) -> str:
+    """One row per point of the chain (``row`` = ``chain``), then the configured solve (``configured``)."""
     buf = io.StringIO()
     names = [f.name for f in dataclasses.fields(AttentionPoint)]
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(names)
-    for p in points:
+    writer.writerow(["row", *names])
+    for kind, p in [("chain", p) for p in points] + [("configured", configured)]:
         row = p.as_dict()
-        writer.writerow(["; ".join(row[k]) if k == "warnings" else ("" if row[k] is None else row[k]) for k in names])
+        writer.writerow([kind] + ["; ".join(row[k]) if k == "warnings" else ("" if row[k] is None else row[k])
+                                  for k in names])
     return buf.getvalue()
 
 
-def _law_arrays(points, solutions, law0) -> dict[str, np.ndarray]:
+def _law_arrays(points, solutions, law0, configured_solution) -> dict[str, np.ndarray]:
     base = law0.to_numpy()
     K = np.full((len(points),) + base["K"].shape, np.nan)
     v = np.full((len(points),) + base["v"].shape, np.nan)
@@ -470,27 +499,33 @@ def _law_arrays(points, solutions, law0) -> dict[str, np.ndarray]:
         if sol is not None:
             law = sol.law.to_numpy()
             K[i], v[i] = law["K"], law["v"]
+    conf = None if configured_solution is None else configured_solution.law.to_numpy()
     return {"t": base["t"], "weights": np.array([p.weight for p in points]), "K": K, "v": v,
-            "K0": base["K"], "v0": base["v"]}
+            "K0": base["K"], "v0": base["v"],
+            "K_configured": np.full(base["K"].shape, np.nan) if conf is None else conf["K"],
+            "v_configured": np.full(base["v"].shape, np.nan) if conf is None else conf["v"]}
 
 
 def _g(x: float, fmt: str = ".4g") -> str:
     return "n/a" if x is None or not math.isfinite(x) else format(x, fmt)
 
 
-def _markdown(points: Sequence[AttentionPoint], ref: dict, s: dict) -> str:
+def _markdown(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s: dict) -> str:
     u = s["error_unit"]
     mono = s["monotone"]
     not_converged = ", ".join(f"{d['weight']:g} ({d['result']})" for d in s["not_converged"])
+    conf_status = "error" if conf.error else "converged" if conf.converged else f"NOT converged ({conf.result})"
     lines = [
         f"# Attention sweep: {s['config']} ({s['system']}), {len(s['weights_requested'])} weights "
         f"{_g(min(s['weights_requested']))}…{_g(max(s['weights_requested']))} and s = 1, {s['particles']} particles, "
         f"warm start {s['warm_start']}",
         "",
         f"s multiplies both attention terms (s = 1: the configured problem); attention achieved = state + time "
-        f"attention at s = 1. Converged: **{s['converged']} / {s['points']}**; not converged: "
+        f"attention at s = 1; the chain runs from the largest s down, each solve from its neighbour's law "
+        f"(start). Converged: **{s['converged']} / {s['points']}**; not converged: "
         f"{not_converged or 'none'}; errors raised: "
-        f"{len(s['failed_with_error'])}; iterations in all: {s['total_iterations']}; trade-off monotone over the "
+        f"{len(s['failed_with_error'])}; configured problem from TV-LQR: {conf_status}; iterations in all: "
+        f"{s['total_iterations']}; trade-off monotone over the "
         f"converged points: {'yes' if mono['holds'] else 'NO (' + str(len(mono['violations'])) + ' violations)'}; "
         f"initial law {s['initial_law_s']:.1f} s, solves {s['solve_s']:.1f} s, total wall time {s['wall_time_s']:.1f} s.",
         "",
@@ -498,25 +533,28 @@ def _markdown(points: Sequence[AttentionPoint], ref: dict, s: dict) -> str:
         f"nominal error {u} | cloud mean {u} | cloud p95 {u} | solve s |",
         "|---:|:---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for p in points:
-        name = f"**{p.weight:.4g}** (configured)" if p.configured else f"{p.weight:.4g}"
+
+    def row(name: str, p: AttentionPoint) -> str:
         if p.error is not None:
-            lines.append(f"| {name} | {p.start} | error: {p.error} | | | | | | | | | | |")
-            continue
-        lines.append(
-            f"| {name} | {p.start} | {'converged' if p.converged else p.result} | {p.iterations} | {p.eta:.5g} | "
-            f"{p.terminal:.4g} | {p.state_attention_achieved:.4g} | {p.time_attention_achieved:.4g} | {p.attention:.5g} | "
-            f"{p.error_nominal:.4g} | {p.error_cloud_mean:.4g} | {p.error_cloud_p95:.4g} | {p.solve_s:.1f} |")
+            return f"| {name} | {p.start} | error: {p.error} | | | | | | | | | | |"
+        return (f"| {name} | {p.start} | {'converged' if p.converged else p.result} | {p.iterations} | {p.eta:.5g} | "
+                f"{p.terminal:.4g} | {p.state_attention_achieved:.4g} | {p.time_attention_achieved:.4g} | "
+                f"{p.attention:.5g} | {p.error_nominal:.4g} | {p.error_cloud_mean:.4g} | {p.error_cloud_p95:.4g} | "
+                f"{p.solve_s:.1f} |")
+
+    lines += [row(f"**{p.weight:.4g}**" if p.configured else f"{p.weight:.4g}", p) for p in points]
+    lines.append(row("1, configured problem from TV-LQR (= solve CONFIG)", conf))
     lines.append(
         f"| TV-LQR (start) | | | | | {ref['terminal']:.4g} | {ref['state_attention']:.4g} | {ref['time_attention']:.4g} | "
         f"{ref['attention']:.5g} | {ref['error_nominal']:.4g} | {ref['error_cloud_mean']:.4g} | {ref['error_cloud_p95']:.4g} | |")
     return "\n".join(lines) + "\n"
 
 
-def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> list[Path]:
+def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s: dict, out: Path) -> list[Path]:
     """Three panels: (a) the front with the TV-LQR start (log–log; the start's attention is
-    usually far from the front's), (b) the front alone, each point labelled with s, (c) the
-    attention achieved and the terminal term against s. Colour: s; hollow: not converged."""
+    usually far from the front's), (b) the front alone, each point labelled with s, and the
+    configured problem solved from TV-LQR, (c) the attention achieved and the terminal term
+    against s. Colour: s; hollow: not converged."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import LogNorm
@@ -566,14 +604,21 @@ def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> 
 
     front(zx, 7.0)
     for p in ok:  # labels above the cloud p95 points: that series is ordered in s along the front
-        zx.annotate(f"s={p.weight:.2g}" + (" (configured)" if p.configured else ""), (p.attention, pos(p.error_cloud_p95)),
+        zx.annotate(f"s={p.weight:.2g}", (p.attention, pos(p.error_cloud_p95)),
                     textcoords="offset points", xytext=(2, 7), rotation=45, rotation_mode="anchor",
                     fontsize=7, color="0.1", fontweight="bold" if p.configured else "normal")
     xs = [p.attention for p in ok]
-    if xs and max(xs) > 3 * min(xs):
-        zx.set_xscale("log")
     shown = [pos(getattr(p, k)) for p in ok for k in ("error_nominal", "error_cloud_p95")]
     shown += [pos(ref["error_nominal"]), pos(ref["error_cloud_p95"])]  # the TV-LQR levels stay on the axis
+    has_conf = conf.error is None
+    if has_conf:  # the configured problem from TV-LQR: where `minattention solve CONFIG` ends
+        for key in ("error_nominal", "error_cloud_p95"):
+            zx.plot(conf.attention, pos(getattr(conf, key)), "D", ms=9, zorder=4, mec="#d62728",
+                    mfc="none", mew=1.6 if conf.converged else 0.8, ls="")
+        xs = xs + [conf.attention]
+        shown += [pos(conf.error_nominal), pos(conf.error_cloud_p95)]
+    if xs and max(xs) > 3 * min(xs):
+        zx.set_xscale("log")
     zx.set_ylim(min(shown) / 2, max(shown) * 5)  # room for the labels above the highest points
     zx.axhline(pos(ref["error_nominal"]), color="#d62728", ls=":", lw=1)
     zx.axhline(pos(ref["error_cloud_p95"]), color="#d62728", ls="-.", lw=1)
@@ -582,6 +627,8 @@ def _figure(points: Sequence[AttentionPoint], ref: dict, s: dict, out: Path) -> 
         Line2D([], [], ls="--", marker="s", color="0.4", mfc="0.6", label="cloud p95"),
         Line2D([], [], ls=":", color="#d62728", label=f"TV-LQR nominal error (attention {ref['attention']:.3g}, panel a)"),
         Line2D([], [], ls="-.", color="#d62728", label="TV-LQR cloud p95"),
+        *([Line2D([], [], ls="", marker="D", ms=8, mec="#d62728", mfc="none", mew=1.6,
+                  label="s = 1 solved from TV-LQR (solve CONFIG)")] if has_conf else []),
     ], fontsize=7.5, loc="best")
     zx.set_xlabel("attention achieved (state + time attention at s = 1, units of η)")
     zx.set_title("(b) the front: accuracy against attention, one point per weight s", fontsize=9)
