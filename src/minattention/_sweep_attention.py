@@ -46,8 +46,9 @@ s = 10^(−3 … 1) in 12 steps, and s = 1; η at each s):
 
 ``warm_start="model"`` also hands the neighbour's Gauss–Newton model to
 :func:`~minattention.solve` (``warm_start=`` of the solve): its JᵀJ belongs to the neighbour's
-weight, so it is only an approximation here, and it compiles the reverse-mode gradient once more
-(~17 s on 2 CPU cores); not the default. ``warm_start="none"`` starts every weight from TV-LQR
+weight, so it is only an approximation here, and it compiles the reverse-mode gradient once more;
+measured on the same study: 133 chain iterations against 132, η equal to 10⁻⁵ relative, 9.7 s
+more solve time (2 CPU cores). Not the default. ``warm_start="none"`` starts every weight from TV-LQR
 (the comparison; its s = 1 point is the configured solve itself).
 
 **Stopping.** Each solve uses the configuration's solver and stopping rule |Δη|/η ≤ ε_tol. The
