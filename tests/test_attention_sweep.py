@@ -278,3 +278,10 @@ def test_cli_runs_the_study_and_refuses_its_folder_without_overwrite(tmp_path, c
     err = capsys.readouterr().err
     assert err.count("s = ") == 4 and "[4/4" in err  # a line per solve: the configured one and 3 weights
     assert "configured problem: s = 1 (from tv-lqr)" in err
+
+
+def test_the_folder_policy_knows_every_file_of_the_study():
+    from minattention._run_folder import _SWEEP_FILES, SWEEP_MARKERS
+    from minattention._sweep_attention import ATTENTION_SWEEP_FILES
+
+    assert set(ATTENTION_SWEEP_FILES) <= set(_SWEEP_FILES) and ATTENTION_SWEEP_FILE in SWEEP_MARKERS

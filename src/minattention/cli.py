@@ -141,8 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "states of Experiment 1's arm, alternating elbows; writes sweep.json, sweep.md and "
                                    "sweep.png/pdf. CONFIG.toml --attention-weights LO:HI:COUNT: the attention-accuracy "
                                    "trade-off of CONFIG, both attention terms scaled by each weight s (s = 1: CONFIG "
-                                   "itself, always solved first), each solve warm-started from its neighbour towards "
-                                   "s = 1; writes attention_sweep.json/.csv/.md, attention_sweep_laws.npz and "
+                                   "itself, also solved from TV-LQR as 'solve' does), the weights from the largest "
+                                   "down, each solve warm-started from its neighbour above; writes "
+                                   "attention_sweep.json/.csv/.md, attention_sweep_laws.npz and "
                                    "attention_sweep.png/pdf. The two studies are separate: give --goals or "
                                    "--attention-weights, not both.")
     p.add_argument("config", nargs="?", default=None, metavar="CONFIG.toml",
@@ -162,8 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("gradient", "paper"), default=None,
                    help="solver (default: gradient for --goals, the configuration's for --attention-weights)")
     p.add_argument("--warm-start", choices=("law", "model", "none"), default=None,
-                   help="--attention-weights: start each weight from its neighbour's law (law, the default), also "
-                        "from its Gauss-Newton model (model), or every weight from TV-LQR (none)")
+                   help="--attention-weights: start each weight from the law of its neighbour above (law, the "
+                        "default), also from its Gauss-Newton model (model), or every weight from TV-LQR (none)")
     p.add_argument("--backend", choices=("auto", "batch", "sequential", "ray"), default="auto",
                    help="auto (default): batch on a GPU, sequential on a CPU; batch: all cases in one batched "
                         "solver program; sequential: one after another; ray: cases on long-lived Ray actors "
@@ -177,7 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--backend batch: problems solved at once (default: all, at most 64)")
     p.add_argument("--overwrite", action="store_true",
                    help="DIR holds a previous sweep: remove its files first (default: refuse)")
-    p.add_argument("--quiet", action="store_true", help="one line per case only")
+    p.add_argument("--quiet", action="store_true",
+                   help="--goals: one line per case only; --attention-weights: the table on stdout only")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_sweep)
 
