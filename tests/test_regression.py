@@ -2,8 +2,18 @@
 
 ``tests/fixtures/experiment{1,2}_law.npz`` hold the converged law (K, v), the TV-LQR law
 (K0, v0) and the η history of ``minattention reproduce`` at commit 134fa7b. The redesign changed
-the structure, not the numbers: every array must agree to 1e-10 (relative to its largest entry).
-The optimiser variants are the README's table (Experiment 1, N = 256, seed 0).
+the structure, not the numbers. On one machine a run is bitwise reproducible
+(tests/test_determinism.py); across machines it is not: XLA compiles for the host CPU (vector
+width, fused multiply-adds), so the last digits differ. Measured: Experiment 1 agrees with the
+fixture to 1e-10 on every host we ran (relative to each array's largest entry); Experiment 2,
+whose gravity makes the final grid points sensitive, to 2e-9 on an AMD EPYC host (1e-10 on the
+host that wrote it). The tolerances are 1e-10 and 1e-8.
+
+The optimiser variants are the README's table (Experiment 1, N = 256, seed 0). L-BFGS from the
+far TV-LQR start (η ≈ 6·10⁴) stops where rounding decides, so its counts are host-dependent
+(measured 49 / 229 iterations and η 57 089 / 50 515 on the table's host, 49 / 191 and
+57 088 / 51 449 on an AMD EPYC one): the test pins the stop, η to 5 % and the iteration count to
+±25 %, and that both stall two decades above Gauss–Newton's 593 (the table's point).
 """
 
 import numpy as np
@@ -28,6 +38,7 @@ def runs():
     [(1, 36, 593.23, (14.33, 28.06, 550.85)), (2, 20, 583.0, None)],
 )
 def test_experiment_reproduces_the_fixture(runs, experiment, iterations, eta, terms):
+    tolerance = {1: 1e-10, 2: 1e-8}[experiment]  # relative to each array's largest entry (module docstring)
     run = runs[experiment]
     fixture = np.load(FIXTURES / f"experiment{experiment}_law.npz")
     sol = run.solution
@@ -39,7 +50,7 @@ def test_experiment_reproduces_the_fixture(runs, experiment, iterations, eta, te
     for key, value in (("K", sol.law.K), ("v", sol.law.v), ("K0", run.initial.law.K), ("v0", run.initial.law.v),
                        ("eta", sol.eta_history)):
         want = fixture[key]
-        np.testing.assert_allclose(np.asarray(value), want, rtol=0, atol=1e-10 * np.max(np.abs(want)), err_msg=key)
+        np.testing.assert_allclose(np.asarray(value), want, rtol=0, atol=tolerance * np.max(np.abs(want)), err_msg=key)
 
 
 def test_run_result_carries_the_trajectories_the_summary_is_made_from(runs):
@@ -62,4 +73,6 @@ def test_optimiser_variants_reproduce_the_readme_table(arm_initial, arm_problem,
     _, init = arm_initial
     sol = ma.solve(arm_problem(256, 0), init.law, solver)
     assert sol.result is ma.Status.CONVERGED
-    assert sol.iterations == iterations and sol.eta == pytest.approx(eta, abs=0.05)
+    assert abs(sol.iterations - iterations) <= 0.25 * iterations, sol.iterations
+    assert sol.eta == pytest.approx(eta, rel=5e-2), sol.eta
+    assert sol.eta > 50 * 593.23
