@@ -27,6 +27,7 @@ nav:
   - Systems: systems.md
   - Density targets: density-targets.md
   - Studies at scale: studies.md
+  - "Limits: control and state bounds": limits.md
   - Robustness of a saved law: evaluate.md
   - Architecture: architecture.md
   - Compilation cache: compilation-cache.md

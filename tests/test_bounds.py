@@ -287,3 +287,91 @@ def test_bounded_initial_law_respects_the_box_on_its_nominal_path(arm_initial):
     # within the default 100 the hand is already at the goal
     assert init.ilqr.iterations == 100 and init.position_error < 1e-3
     assert init.ilqr.cost < 1e-3 * init.ilqr.cost_history[0]
+
+
+def test_bounds_that_cannot_be_met_end_in_their_own_status():
+    # the goal 0.5 needs |u| ~ 1 in 1 s; with |u| <= 0.05 and the goal weighted far above the
+    # penalty the law must break the bound to approach the goal: not a silent CONVERGED
+    free = _problem(terminal_weight=1e6)
+    law = ma.AffineLaw.constant(free.ts, jnp.array([[-1.0, -0.5]]), jnp.array([0.5]))
+    bounded = free.replace(control_lower=[-0.05], control_upper=[0.05], bound_weight=1e2)
+    sol = ma.solve(bounded, law, GaussNewton(), max_iterations=200, tolerance=1e-10)
+    assert sol.result is ma.Status.BOUNDS_NOT_MET and not sol.converged
+    assert "control 0 exceeds its bound by" in sol.detail and "x the tolerance" in sol.detail
+    assert bound_violations(bounded, sol.law)["control_max"][0] > 0.05 * 0.1
+    with pytest.raises(ma.SolveError, match="the law still breaks the bounds"):
+        ma.solve(bounded, law, GaussNewton(), max_iterations=200, tolerance=1e-10, throw=True)
+    # a tolerance wide enough accepts the same law as converged
+    loose = bounded.replace(bound_tolerance=1e6)
+    assert ma.solve(loose, law, GaussNewton(), max_iterations=200, tolerance=1e-10).result is ma.Status.CONVERGED
+
+
+def test_limits_table_builds_the_bounded_problem_and_its_start(tmp_path):
+    import math
+
+    from minattention.experiments import build_experiment, config_hash, config_to_toml, experiment_config, load_config
+    from minattention.experiments import LimitsConfig
+    import dataclasses
+
+    base = experiment_config(1)
+    cfg = dataclasses.replace(base, limits=LimitsConfig(control_lower=(-11.0, -math.inf), control_upper=(11.0, 6.0),
+                                                        method="saturation", tolerance=0.1))
+    path = tmp_path / "limits.toml"
+    path.write_text(config_to_toml(cfg))
+    assert "[limits]" in path.read_text() and "-inf" in path.read_text()
+    loaded = load_config(path)
+    assert loaded.limits == cfg.limits and config_hash(loaded) != config_hash(base)
+    built = build_experiment(loaded)
+    assert built.problem.saturates and built.problem.bound_tolerance == 0.1
+    np.testing.assert_array_equal(np.asarray(built.problem.control_upper), [11.0, 6.0])
+    np.testing.assert_array_equal(built.initial_law_kwargs["control_lower"], [-11.0, -np.inf])
+    assert "[limits]" not in config_to_toml(base)  # an unbounded config reads and hashes as before
+
+
+@pytest.mark.parametrize(
+    "limits, match",
+    [
+        ("control_lower = [1.0, 0.0]\ncontrol_upper = [0.5, 1.0]", r"\[limits\] control_lower\[0\] = 1 must be < control_upper\[0\] = 0.5"),
+        ("control_upper = [1.0]", r"\[limits\] control_upper = \[1.0\] \(list\): expected a list of 2 numbers \(inf or -inf where"),
+        ("control_upper = [nan, 1.0]", r"\[limits\] control_upper = \[nan, 1.0\] \(list\): expected a list of 2 numbers"),
+        ("state_lower = [0.0, 0.0, 0.0]", r"\[limits\] state_lower = \[0.0, 0.0, 0.0\] \(list\): expected a list of 4 numbers"),
+        ('method = "saturation"', r"\[limits\] method = 'saturation' needs finite control bounds"),
+        ('method = "clip"\ncontrol_upper = [1.0, 1.0]', r"\[limits\] method = 'clip' \(str\): expected one of 'penalty', 'saturation'"),
+        ("weight = 0.0\ncontrol_upper = [1.0, 1.0]", r"\[limits\] weight = 0.0 \(float\): expected a finite number > 0"),
+    ],
+)
+def test_bad_limits_tables_are_clear_config_errors(tmp_path, limits, match):
+    from minattention.experiments import config_to_toml, experiment_config, load_config
+
+    path = tmp_path / "bad.toml"
+    path.write_text(config_to_toml(experiment_config(1)) + "\n[limits]\n" + limits + "\n")
+    with pytest.raises(ma.ConfigError, match=match):
+        load_config(path)
+
+
+@pytest.mark.parametrize("presolve", ["penalty", "unbounded", "none"])
+def test_a_saturated_run_starts_from_its_first_stage(presolve):
+    import dataclasses
+
+    from minattention.experiments import LimitsConfig, experiment_config, with_overrides
+    from minattention.run import run_experiment
+
+    base = with_overrides(experiment_config(1), particles=16, max_iterations=60)
+    cfg = dataclasses.replace(base, limits=LimitsConfig(control_lower=(-8.0, -4.0), control_upper=(8.0, 4.0),
+                                                        method="saturation", presolve=presolve))
+    run = run_experiment(cfg)
+    problem = run.built.problem
+    assert problem.saturates
+    if presolve == "none":
+        assert run.presolve is None and run.solution.initial_law is run.initial.law
+    else:
+        assert run.presolve is not None and run.solution.initial_law is run.presolve.law
+        first = run.presolve.final_terms
+        assert (first["bounds"] > 0) == (presolve == "penalty")  # the penalty stage carries the bound term
+    # the applied controls of the converged law stay in the box, on the nominal path and the cloud
+    u = np.concatenate([run.final.nominal_controls[None], np.asarray(ma.rollout(
+        problem.system, run.solution.law, problem.particles, control_limits=problem.control_limits).controls)])
+    assert np.all(np.abs(u[..., 0]) <= 8.0) and np.all(np.abs(u[..., 1]) <= 4.0)
+    report = run.to_json()["bounds"]
+    assert report["method"] == "saturation" and report["violations"]["control_max"] == [0.0, 0.0]
+    assert (report["presolve"] is None) == (presolve == "none")

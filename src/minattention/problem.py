@@ -60,7 +60,7 @@ CONTROL_BOUND_METHODS = ("penalty", "saturation")
 # Fields that are leaves of the pytree (arrays; traced under jit), in flattening order.
 _LEAVES = ("ts", "goal", "terminal_weight", "terminal_matrix", "state_lower", "state_upper",
            "attention_weight", "state_attention_weight", "time_attention_weight",
-           "control_lower", "control_upper", "state_limit_lower", "state_limit_upper", "bound_weight",
+           "control_lower", "control_upper", "state_limit_lower", "state_limit_upper", "bound_weight", "bound_tolerance",
            "_terminal_matrix_sqrt", "_target_sq_integral", "_initial_log_density", "_particles")
 # The density target ψ: a leaf (subtree) when it is a pytree, else static (see tree_flatten).
 _TARGET = "target_density"
@@ -175,6 +175,11 @@ class AttentionProblem:
             density, uses the saturated Jacobian; the attention terms stay those of the law
             (K and the commanded u), and the control penalty is dropped. State limits are
             always penalised. ``"saturation"`` needs control bounds.
+        bound_tolerance: a converged solve whose law still breaks a bound on the problem's
+            particles by more than ``bound_tolerance`` times that bound's scale (the width
+            upper − lower, or |bound| (at least 1) for a one-sided bound) ends with
+            :attr:`~minattention.Status.BOUNDS_NOT_MET` instead of ``CONVERGED``: a penalty
+            leaves a small violation by design; a large one means the bounds cannot be met.
     """
 
     system: Any
@@ -202,6 +207,7 @@ class AttentionProblem:
     state_limit_upper: Any = None
     bound_weight: float = 1e6
     control_bound_method: str = "penalty"
+    bound_tolerance: float = 0.05
     _particles: Any = field(default=None, repr=False)
     _bounded: Any = field(default=(False, False), init=False, repr=False)
     target_density: Any = field(default=None, kw_only=True)
@@ -318,6 +324,7 @@ class AttentionProblem:
         set_("state_limit_lower", sl)
         set_("state_limit_upper", su)
         set_("bound_weight", check_positive(self.bound_weight, "bound_weight"))
+        set_("bound_tolerance", check_positive(self.bound_tolerance, "bound_tolerance"))
         bounded = lambda lo, hi: bool(np.any(np.isfinite(np.asarray(lo))) or np.any(np.isfinite(np.asarray(hi))))
         set_("_bounded", (bounded(cl, cu), bounded(sl, su)))
         check_choice(self.control_bound_method, "control_bound_method", CONTROL_BOUND_METHODS)

@@ -361,15 +361,19 @@ def run_experiment(
         f"{config.density.seed}" + (f", checkpoint every {checkpoint_every} -> {ckpt}" if ckpt_arg else "")
         + (" (resumed)" if resume else ""))
     start_law, presolve = init.law, None
-    if built.problem.saturates and not resume:
-        # Continuation: from the TV-LQR law the saturated cloud is clipped so hard that Gauss-Newton
-        # ends in a poor minimum (measured on Experiment 1 at 60 % of the peak torque: hand error
-        # 66 mm); from the unbounded optimum it converges to 1.5 mm. A resumed run continues the
-        # bounded stage from its checkpoint.
-        say(f"[{name}] saturated plant: solving without control bounds first (the bounded solve starts there)")
+    stage = config.limits.presolve
+    if built.problem.saturates and not resume and stage != "none":
+        # Continuation (docs/limits.md): from the TV-LQR law the saturated cloud is clipped so hard
+        # that Gauss-Newton can end in a poor minimum (Experiment 1 at 60 % of the peak torque:
+        # hand error 66 mm); from a first stage without saturation it converges (1.5-1.7 mm). A
+        # resumed run continues the bounded stage from its checkpoint.
+        say(f"[{name}] saturated plant: a first solve with the bounds as a {stage} (the saturated solve starts there)")
         t1 = time.perf_counter()
-        unbounded = built.problem.replace(control_lower=None, control_upper=None, control_bound_method="penalty")
-        presolve = solve(unbounded, init.law, progress=progress, **built.solve_kwargs)
+        if stage == "unbounded":
+            first = built.problem.replace(control_lower=None, control_upper=None, control_bound_method="penalty")
+        else:
+            first = built.problem.replace(control_bound_method="penalty", bound_tolerance=1e300)  # a stage: not judged
+        presolve = solve(first, init.law, progress=progress, **built.solve_kwargs)
         runtime["solve_unbounded"] = time.perf_counter() - t1
         start_law = presolve.law
         say(f"[{name}] unbounded solve: {presolve.iterations} iterations, eta {presolve.eta_history[-1]:.6g} "

@@ -357,11 +357,13 @@ def _solution(c: _Case, solver: GaussNewton, basis_np) -> Solution:
         matrix=c.gn if c.linearized_at_z else None,
         warm_up=lambda z=z: jax.block_until_ready(obj.value_and_grad(z)[2]),
     )
-    return Solution(
+    from ._driver import _judge_bounds
+
+    return _judge_bounds(c.problem, Solution(
         law=AffineLaw(c.problem.ts, K, v), initial_law=c.law, solver=solver, result=c.result, detail=c.detail,
         iterations=c.iteration, eta_history=np.array([t["total"] for t in c.terms_hist]),
         terms_history={k: np.array([t[k] for t in c.terms_hist]) for k in _TERM_KEYS},
         records=tuple(c.records), initial_terms=dict(c.terms_hist[0]), final_terms=dict(c.terms_hist[-1]),
         given_law_terms=dict(given), evaluations=c.evaluations, nonfinite_trials=c.nonfinite,
         wall_time=float(c.wall_time), num_particles=c.problem.num_particles, model=model,
-    )
+    ))

@@ -233,6 +233,40 @@ def solve(
         raise SolveInterrupted(pending[0], str(checkpoint) if written else None)
     given = state.initial_terms if basis is None else attention_terms(problem, law).as_dict()
     solution = state.solution(time.perf_counter() - start, law, given)
+    solution = _judge_bounds(problem, solution)
     if throw and not solution.converged:
         raise SolveError(f"solve did not converge: {solution.result.message} ({solution.detail})")
     return solution
+
+
+def bound_scale(lower, upper) -> np.ndarray:
+    """Per component: the width upper − lower of a two-sided bound, max(|bound|, 1) of a one-sided
+    one, 1 of none (the scale of ``bound_tolerance``)."""
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    both = np.isfinite(lower) & np.isfinite(upper)
+    one = np.where(np.isfinite(lower), np.abs(lower), np.where(np.isfinite(upper), np.abs(upper), 1.0))
+    return np.where(both, upper - lower, np.maximum(one, 1.0))
+
+
+def _judge_bounds(problem: AttentionProblem, solution):
+    """CONVERGED becomes BOUNDS_NOT_MET when the law breaks a bound on the problem's own
+    particles by more than ``bound_tolerance`` times its scale (:func:`bound_scale`)."""
+    import dataclasses
+
+    from ..cost import bound_violations
+
+    if not solution.result.converged or not (problem.has_control_penalty or problem.has_state_bounds):
+        return solution
+    report = bound_violations(problem, solution.law)
+    worst = []
+    for kind, lower, upper in (("control", problem.control_lower, problem.control_upper),
+                               ("state", problem.state_limit_lower, problem.state_limit_upper)):
+        excess = np.asarray(report[f"{kind}_max"]) / (float(problem.bound_tolerance) * bound_scale(lower, upper))
+        i = int(np.argmax(excess))
+        worst.append((float(excess[i]), kind, i, float(report[f"{kind}_max"][i]), report[f"{kind}_fraction"]))
+    ratio, kind, i, amount, fraction = max(worst)
+    if ratio <= 1.0:
+        return solution
+    detail = (f"{solution.detail}; but {kind} {i} exceeds its bound by {amount:.4g} on the particles "
+              f"({ratio:.3g} x the tolerance; {100 * fraction:.3g} % of particle-times violate)")
+    return dataclasses.replace(solution, result=Status.BOUNDS_NOT_MET, detail=detail)

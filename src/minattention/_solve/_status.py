@@ -29,6 +29,12 @@ class Status(enum.Enum):
         "every trial step gave a non-finite eta (particles blow up along the direction): lower "
         "the step_size, check the dynamics, or start from a law that keeps the cloud bounded"
     )
+    BOUNDS_NOT_MET = (
+        "the stopping rule held but the law still breaks the bounds on its own particles by more "
+        "than bound_tolerance: the bounds may not be reachable with this goal in this horizon; "
+        "widen the bounds, lengthen the horizon, move the goal, raise bound_weight, or use "
+        "control_bound_method='saturation'"
+    )
     INTERRUPTED = (
         "interrupted by SIGINT/SIGTERM; the checkpoint (if one was asked for) holds the last "
         "consistent state: solve again with resume= to continue"

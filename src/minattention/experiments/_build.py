@@ -115,6 +115,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
         control_lower=cfg.limits.control_lower, control_upper=cfg.limits.control_upper,
         state_limit_lower=cfg.limits.state_lower, state_limit_upper=cfg.limits.state_upper,
         bound_weight=cfg.limits.weight, control_bound_method=cfg.limits.method,
+        bound_tolerance=cfg.limits.tolerance,
     )
     il = cfg.initial_law
     P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)

@@ -34,7 +34,9 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
                    psi, gamma * integral (rho_T - psi)^2 dx (needs optimizer "lbfgs" or "descent")
     [limits]       control_lower [m], control_upper [m] (N·m for the arm), state_lower [n],
                    state_upper [n] (inf / -inf: no bound on a component), method ("penalty" |
-                   "saturation": the plant applies sat(K x + v)), weight (1e6): bounds over the
+                   "saturation": the plant applies sat(K x + v)), weight (1e6), tolerance
+                   (0.05 of a bound's width; beyond it: status bounds_not_met), presolve
+                   ("penalty" | "unbounded" | "none": a saturated run's first stage): bounds over the
                    whole cloud; the initial law's iLQR is then box-constrained
 
 Every problem is reported as a :class:`~minattention.errors.ConfigError` whose message names the

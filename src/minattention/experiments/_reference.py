@@ -85,6 +85,10 @@ KEY_DOCS: dict[str, dict[str, str]] = {
         "method": "how control bounds are honoured: \"penalty\" (a smooth penalty on the particles) or "
                   "\"saturation\" (the plant applies sat(K x + v))",
         "weight": "weight w of the bound penalty w Σ_k Δt_k mean_i ‖violation‖² in η",
+        "tolerance": "a converged solve still breaking a bound by more than this fraction of the bound's "
+                     "width on its particles ends with status bounds_not_met",
+        "presolve": "with method = \"saturation\": the first stage the bounded solve starts from: \"penalty\" "
+                    "(the same bounds as a penalty), \"unbounded\" (no control bounds) or \"none\" (the initial law)",
     },
     "solver": {
         "method": "'gradient': exact gradient of η (see optimizer); 'paper': Algorithm 1",

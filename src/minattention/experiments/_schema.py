@@ -344,6 +344,8 @@ class LimitsConfig:
     state_upper: tuple | None = None
     method: str = "penalty"
     weight: float = 1e6
+    tolerance: float = 0.05
+    presolve: str = "penalty"
 
     @property
     def active(self) -> bool:
@@ -425,6 +427,7 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "control_lower": _optional(_bound_vector(2, -math.inf)), "control_upper": _optional(_bound_vector(2, math.inf)),
         "state_lower": _optional(_bound_vector(4, -math.inf)), "state_upper": _optional(_bound_vector(4, math.inf)),
         "method": _choice("penalty", "saturation"), "weight": _float(0.0, open_lo=True),
+        "tolerance": _float(0.0, open_lo=True), "presolve": _choice("penalty", "unbounded", "none"),
     }),
 }
 _TOP_LEVEL = ("name", "description", "system", *_SCHEMA)
