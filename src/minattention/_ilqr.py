@@ -636,8 +636,9 @@ def ilqr(
         mu_factor: μ is multiplied by it after a failure and divided by it after a success.
         armijo: accepted trials reach this fraction of the predicted decrease.
         substeps: RK4 steps per interval (use the same value in ``rollout``).
-        control_lower, control_upper: optional box [m] on every control u_k (units of u; ±inf
-            where a component is unbounded; None: that side unbounded). With a box, iLQR is
+        control_lower: optional lower bounds [m] on every control u_k (units of u; −inf where a
+            component is unbounded; None: no lower bounds).
+        control_upper: optional upper bounds [m] (as ``control_lower``). With a box, iLQR is
             box-constrained (control-limited DDP): the backward pass solves a box QP for the
             feedforward by projected Newton and gives the clamped components no feedback, the
             forward pass clips, ``controls_init`` is clipped into the box, and the gradient

@@ -347,7 +347,8 @@ def arm_initial_law(
         reference_controls: iLQR's starting controls u [T, 2] (N·m); default (None) the
             inverse dynamics of the minimum-jerk joint path to the chosen elbow's goal. Zero torque,
             for one, can end a full forearm turn further (flagged by ``extra_turn``).
-        control_lower, control_upper: optional torque box [2] (N·m; ±inf: none). iLQR is then
+        control_lower: optional lower torque bounds [2] (N·m; −inf: none).
+        control_upper: optional upper torque bounds [2] (N·m; +inf: none). With either, iLQR is
             box-constrained (:func:`~minattention.ilqr`), so the reference torques, and hence the
             law's torques on its nominal path (``K x* + v = u*``), respect it.
         throw: raise :class:`~minattention.errors.SolveError` if iLQR does not converge.

@@ -318,7 +318,9 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
         weights: the weights s > 0 (:func:`parse_attention_weights`: ``"LO:HI:COUNT"``, ``"a,b"``,
             or numbers).
         out_dir: folder for the files (it must exist); None writes nothing.
-        particles, max_iterations, method: overrides of the configuration (None: its values).
+        particles: override of ``[density] particles`` (None: the configuration's).
+        max_iterations: override of ``[solver] max_iterations`` (None: the configuration's).
+        method: override of ``[solver] method`` (None: the configuration's).
         warm_start: ``"law"`` (default: each weight starts from the law of its neighbour above),
             ``"model"`` (also the neighbour's Gauss–Newton model) or ``"none"`` (every weight
             from TV-LQR).

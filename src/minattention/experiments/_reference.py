@@ -162,10 +162,12 @@ def config_template(cfg: ExperimentConfig | None = None) -> str:
             meaning = docs.get(key, "")
             accepted = getattr(check, "desc", "")
             comment = "; ".join(x for x in (meaning, f"accepted: {accepted}" if accepted else "") if x)
-            value = data[table].get(key)
+            # a table that config_to_dict leaves out when default ([limits] without bounds): its defaults
+            section = data[table] if table in data else {f.name: _plain(getattr(cls(), f.name)) for f in dataclasses.fields(cls)}
+            value = section.get(key)
             lines.append(f"# {comment}")
             if value is None:
-                lines.append(f"# {key} = ...   (left out: resolved on load)")
+                lines.append(f"# {key} = ...   (left out: {'no bound' if table == 'limits' else 'resolved on load'})")
             else:
                 lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines) + "\n"
