@@ -283,12 +283,32 @@ def _box_qp(H, g, lower, upper, iterations: int = 8):
     return d, free, ok
 
 
-def _box_backward_pass(lin: _Linearization, mu, U, lower, upper):
-    """:func:`_backward_pass` with the controls ū_k + δ_k kept in [lower, upper]: the feedforward
-    solves the box QP of :func:`_box_qp` and the feedback acts only on the free components
-    (K = −H_ff⁻¹ Q_ux on them, 0 on the clamped ones: a clamped control cannot respond)."""
+def _backward_pass(lin: _Linearization, mu, U=None, lower=None, upper=None):
+    """Feedforward k [T, m], feedback K [T, m, n], predicted decrease terms, success flag.
+
+    Levenberg–Marquardt: the gains use ``Q_uu + μ I``; the value function is updated with the
+    unregularised Q's (Tassa et al. 2012, eq. 11) so that it stays the cost-to-go of the policy.
+
+    With a box (``lower``/``upper`` [m], the nominal controls ``U`` [T, m]) the controls
+    ū_k + δ_k stay in it: the feedforward solves the box QP of :func:`_box_qp` and the feedback
+    acts only on the free components (K = −H_ff⁻¹ Q_ux on them, 0 on the clamped ones: a
+    clamped control cannot respond).
+    """
     m = lin.B.shape[-1]
     eye = jnp.eye(m, dtype=lin.B.dtype)
+    boxed = lower is not None
+
+    def gains(Qu, Quu, Qux, u):
+        H = Quu + mu * eye
+        chol = jnp.linalg.cholesky(H)  # NaN when not positive-definite
+        ok = jnp.all(jnp.isfinite(chol))
+        if not boxed:
+            return -cho_solve((chol, True), Qu), -cho_solve((chol, True), Qux), ok
+        k, free, qp_ok = _box_qp(H, Qu, lower - u, upper - u)
+        both = free[:, None] & free[None, :]
+        chol_free = jnp.linalg.cholesky(jnp.where(both, H, eye))
+        K = jnp.where(free[:, None], -cho_solve((chol_free, True), jnp.where(free[:, None], Qux, 0.0)), 0.0)
+        return k, K, ok & qp_ok
 
     def body(carry, inp):
         Vx, Vxx, ok = carry
@@ -299,14 +319,8 @@ def _box_backward_pass(lin: _Linearization, mu, U, lower, upper):
         Qux = lux + B.T @ Vxx @ A
         Quu = luu + B.T @ Vxx @ B
         Quu = 0.5 * (Quu + Quu.T)
-        H = Quu + mu * eye
-        chol_full = jnp.linalg.cholesky(H)  # NaN when not positive-definite
-        ok = ok & jnp.all(jnp.isfinite(chol_full))
-        k, free, qp_ok = _box_qp(H, Qu, lower - u, upper - u)
-        ok = ok & qp_ok
-        both = free[:, None] & free[None, :]
-        chol = jnp.linalg.cholesky(jnp.where(both, H, eye))
-        K = jnp.where(free[:, None], -cho_solve((chol, True), jnp.where(free[:, None], Qux, 0.0)), 0.0)
+        k, K, step_ok = gains(Qu, Quu, Qux, u)
+        ok = ok & step_ok
         Vx = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k
         Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
         Vxx = 0.5 * (Vxx + Vxx.T)
@@ -315,40 +329,6 @@ def _box_backward_pass(lin: _Linearization, mu, U, lower, upper):
     init = (lin.px, 0.5 * (lin.pxx + lin.pxx.T), jnp.array(True))
     (_, _, ok), (k, K, dv1, dv2) = jax.lax.scan(
         body, init, (lin.A, lin.B, lin.lx, lin.lu, lin.lxx, lin.lux, lin.luu, U), reverse=True
-    )
-    return k, K, jnp.sum(dv1), jnp.sum(dv2), ok
-
-
-def _backward_pass(lin: _Linearization, mu):
-    """Feedforward k [T, m], feedback K [T, m, n], predicted decrease terms, success flag.
-
-    Levenberg–Marquardt: the gains use ``Q_uu + μ I``; the value function is updated with the
-    unregularised Q's (Tassa et al. 2012, eq. 11) so that it stays the cost-to-go of the policy.
-    """
-    m = lin.B.shape[-1]
-    eye = jnp.eye(m, dtype=lin.B.dtype)
-
-    def body(carry, inp):
-        Vx, Vxx, ok = carry
-        A, B, lx, lu, lxx, lux, luu = inp
-        Qx = lx + A.T @ Vx
-        Qu = lu + B.T @ Vx
-        Qxx = lxx + A.T @ Vxx @ A
-        Qux = lux + B.T @ Vxx @ A
-        Quu = luu + B.T @ Vxx @ B
-        Quu = 0.5 * (Quu + Quu.T)
-        chol = jnp.linalg.cholesky(Quu + mu * eye)  # NaN when not positive-definite
-        ok = ok & jnp.all(jnp.isfinite(chol))
-        k = -cho_solve((chol, True), Qu)
-        K = -cho_solve((chol, True), Qux)
-        Vx = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k
-        Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
-        Vxx = 0.5 * (Vxx + Vxx.T)
-        return (Vx, Vxx, ok), (k, K, k @ Qu, 0.5 * k @ Quu @ k)
-
-    init = (lin.px, 0.5 * (lin.pxx + lin.pxx.T), jnp.array(True))
-    (_, _, ok), (k, K, dv1, dv2) = jax.lax.scan(
-        body, init, (lin.A, lin.B, lin.lx, lin.lu, lin.lxx, lin.lux, lin.luu), reverse=True
     )
     return k, K, jnp.sum(dv1), jnp.sum(dv2), ok
 
@@ -405,10 +385,7 @@ def _solve(problem: _Problem, U0, opts: _Options, substeps: int, max_iterations:
         grad_small = gnorm <= opts.grad_tolerance * jnp.maximum(1.0, jnp.abs(s.J))
 
         def iterate(_):
-            if problem.control_lower is None:
-                k, K, dv1, dv2, bp_ok = _backward_pass(lin, s.mu)
-            else:
-                k, K, dv1, dv2, bp_ok = _box_backward_pass(lin, s.mu, s.U, problem.control_lower, problem.control_upper)
+            k, K, dv1, dv2, bp_ok = _backward_pass(lin, s.mu, s.U, problem.control_lower, problem.control_upper)
             # Predicted decrease of the full step; with μ = 0 and convex Q_uu it is ½ Quᵀ Quu⁻¹ Qu.
             # Only an unregularised prediction counts: a large μ shrinks it artificially.
             predicted_small = bp_ok & (s.mu <= opts.mu_min) & (-(dv1 + dv2) <= opts.tolerance * scale)
