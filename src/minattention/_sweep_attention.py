@@ -658,9 +658,6 @@ def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s
     bx.legend(fontsize=7.5, loc="best")
     fig.suptitle(f"Attention sweep of {s['config']} ({s['system']}, {s['particles']} particles, warm start "
                  f"{s['warm_start']}): s multiplies both attention terms, s = 1 is the configuration", fontsize=10)
-    paths = []
-    for ext in ("png", "pdf"):
-        p = out / f"{ATTENTION_SWEEP_FIGURE}.{ext}"
-        fig.savefig(p, dpi=130)
-        paths.append(p)
-    return paths
+    from .plots import _save
+
+    return _save(fig, out, ATTENTION_SWEEP_FIGURE, dpi=130)  # atomic, like every figure

@@ -232,12 +232,9 @@ def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path
     bx.set_title("(b) terminal hand error per case", fontsize=9)
     bx.grid(alpha=0.3, which="both")
     bx.legend(fontsize=8)
-    paths = []
-    for ext in ("png", "pdf"):
-        p = out_dir / f"sweep.{ext}"
-        fig.savefig(p, dpi=130)
-        paths.append(p)
-    return paths
+    from .plots import _save
+
+    return _save(fig, out_dir, "sweep", dpi=130)  # atomic, like every figure
 
 
 def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: int = 64,
