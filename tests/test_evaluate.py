@@ -264,29 +264,47 @@ def test_initial_spread_widens_the_fresh_cloud(arm_run):
     np.testing.assert_array_less(np.abs(v2 / (scale**2 * exact) - 1.0), 6 * math.sqrt(2.0 / N))
 
 
-def test_bound_violations_are_reported_for_a_bounded_problem(arm_run, monkeypatch):
-    """A configuration cannot state bounds yet: give the rebuilt problem control bounds the law breaks."""
+@pytest.fixture(scope="module")
+def bounded_runs(tmp_path_factory, write_config_module):
+    """Small Experiment-1 run folders with [limits] |u| <= 1.5 N·m, one per method."""
     import dataclasses
 
-    import minattention.experiments as experiments
+    from minattention.experiments import LimitsConfig
 
-    build = experiments.build_experiment
+    runs = {}
+    for method in ("penalty", "saturation"):
+        out = tmp_path_factory.mktemp("ev") / method
+        out.mkdir()
+        base = write_config_module(particles=16, seed=3, tolerance=3e-3, max_iterations=30)
+        cfg = dataclasses.replace(base, limits=LimitsConfig(control_lower=(-1.5, -1.5), control_upper=(1.5, 1.5),
+                                                            method=method, presolve="none"))
+        run_experiment(cfg, out, figures=False, checkpoint_every=0)
+        runs[method] = out
+    return runs
 
-    def bounded(cfg):
-        built = build(cfg)
-        problem = built.problem.replace(control_lower=np.array([-1.0, -1.0]), control_upper=np.array([1.0, 1.0]))
-        return dataclasses.replace(built, problem=problem)
 
-    monkeypatch.setattr(experiments, "build_experiment", bounded)
-    ev = ma.evaluate_run(arm_run, particles=20)
-    for law in ev.laws:
-        assert law.bounds is not None and law.bounds["particles"] == 20
-        assert law.bounds["control_fraction"] > 0 and law.eta["bounds"] > 0
+@pytest.mark.parametrize("method", ["penalty", "saturation"])
+def test_bound_violations_are_reported_for_a_bounded_run(bounded_runs, method):
+    run = bounded_runs[method]
+    ev = ma.evaluate_run(run, particles=20)
+    problem = experiments_build(ev_config(run)).problem
+    assert problem.has_control_bounds and problem.control_bound_method == method
     fresh = ev.converged.cloud_states[:, 0]
-    problem = bounded(ev_config(arm_run)).problem
-    direct = ma.bound_violations(problem, saved_law(arm_run), fresh)
-    np.testing.assert_array_equal(ev.converged.bounds["control_max"], direct["control_max"])
+    for law, saved in ((ev.converged, saved_law(run)), (ev.initial, saved_law(run, "0"))):
+        assert law.bounds is not None and law.bounds["particles"] == 20
+        direct = ma.bound_violations(problem, saved, fresh)  # the report is bound_violations' own
+        np.testing.assert_array_equal(law.bounds["control_max"], direct["control_max"])
+        if method == "saturation":  # the plant clips: nothing applied leaves the box, on any particle
+            assert law.bounds["control_max"].tolist() == [0.0, 0.0] and law.bounds["saturated_fraction"] > 0
+    if method == "penalty":  # the TV-LQR start of Experiment 1 breaks |u| <= 1.5 N·m on fresh particles
+        assert ev.initial.bounds["control_fraction"] > 0 and ev.initial.eta["bounds"] > 0
     assert "control violation max" in ev.table()
+
+
+def experiments_build(cfg):
+    from minattention.experiments import build_experiment
+
+    return build_experiment(cfg)
 
 
 def ev_config(run):
