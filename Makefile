@@ -31,10 +31,10 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/minattention reproduce --experiment 1 --out out/experiment1 --overwrite
 
-# one worker per core, each test file on one worker (its module fixtures are built once):
-# 9 min instead of 12.5 on the 2-core machine
+# one worker per core (at most 4: a worker peaks at ~2.4 GB), each test file on one worker (its
+# module fixtures are built once): 9 min instead of 12.5 on the 2-core machine
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py --quick
