@@ -63,7 +63,7 @@ def judge(run, fresh):
         "nominal_error": float(scale * np.linalg.norm(e_nom[part])), "fresh_error_mean": float(cloud.mean()),
         "fresh_error_p95": float(np.percentile(cloud, 95)), "fresh_error_max": float(cloud.max()),
         "error_unit": "mm (hand position)" if arm else "output units",
-        "solve_s": float(run.runtime_s["solve"] + run.runtime_s.get("solve_unbounded", 0.0)),
+        "solve_s": float(run.runtime_s["solve"] + run.runtime_s.get("presolve", 0.0)),
         "initial_law_s": float(run.runtime_s["initial_law"]),
         "initial_law_nominal_peak": np.abs(np.asarray(run.initial.controls)).max(axis=0).tolist(),
     }

@@ -374,4 +374,9 @@ def test_a_saturated_run_starts_from_its_first_stage(presolve):
     assert np.all(np.abs(u[..., 0]) <= 8.0) and np.all(np.abs(u[..., 1]) <= 4.0)
     report = run.to_json()["bounds"]
     assert report["method"] == "saturation" and report["violations"]["control_max"] == [0.0, 0.0]
+    # result.json reports the kept trajectories: the same numbers as a fresh rollout's report
+    direct = ma.bound_violations(problem, run.solution.law)
+    assert report["violations"]["saturated_fraction"] == pytest.approx(direct["saturated_fraction"], abs=1e-12)
+    assert report["initial_law_violations"]["saturated_fraction"] == pytest.approx(
+        ma.bound_violations(problem, run.initial.law)["saturated_fraction"], abs=1e-12)
     assert (report["presolve"] is None) == (presolve == "none")

@@ -54,6 +54,7 @@ __all__ = [
     "residual_blocks",
     "bound_residuals",
     "bound_violations",
+    "violation_report",
     "rollout_problem",
     "violation",
     "trapezoid_weights",
@@ -276,13 +277,20 @@ def bound_violations(problem: AttentionProblem, law: AffineLaw, x0s: Any | None 
     applied ones: with ``control_bound_method="saturation"`` they lie in the box by
     construction, and ``saturated_fraction`` says how often the law leaned on the limit.
     """
-    import numpy as np
-
     if x0s is not None:
         problem = problem.with_particles(x0s)
-    result = rollout_problem(problem, law)
-    states, applied = np.asarray(result.states), np.asarray(result.controls)
+    return violation_report(problem, law, rollout_problem(problem, law).states)
+
+
+def violation_report(problem: AttentionProblem, law: AffineLaw, states: Any) -> dict[str, Any]:
+    """:func:`bound_violations` of a cloud already rolled out under ``law`` on the problem's
+    plant: ``states`` [N, T+1, n]. The commanded controls K_k x_k + v_k are recomputed from the
+    states and saturated as the plant does, so no rollout is repeated (``result.json`` reports
+    the trajectories of :class:`~minattention.run.RunResult` this way)."""
+    states = np.asarray(states)
     commanded = np.einsum("kmn,ikn->ikm", np.asarray(law.K)[:-1], states[:, :-1]) + np.asarray(law.v)[None, :-1]
+    lower, upper = np.asarray(problem.control_lower), np.asarray(problem.control_upper)
+    applied = np.clip(commanded, lower, upper) if problem.saturates else commanded
     cv = np.asarray(violation(applied, problem.control_lower, problem.control_upper))
     sv = np.asarray(violation(states[:, 1:], problem.state_limit_lower, problem.state_limit_upper))
     clipped = np.asarray(violation(commanded, problem.control_lower, problem.control_upper)) > 0 if problem.saturates else np.zeros_like(cv, bool)

@@ -363,7 +363,7 @@ def evaluate_run(
     output = _output_for(problem.output, system, plant)
     scale = 1e3 if cfg.system.is_arm else 1.0
     evaluated, times = {}, {"rollouts": 0.0, "eta": 0.0}
-    bounded = problem.has_control_bounds or problem.has_state_bounds
+    bounded = problem.has_bounds
     for label, law in laws.items():
         ta = time.perf_counter()
         res = rollout(plant, law, starts, substeps=problem.substeps, control_noise=noise,

@@ -19,7 +19,7 @@ from jaxtyping import Array, Float
 
 from .cost import _state_residuals, _terminal_residuals, residual_blocks, violation
 from .problem import AttentionProblem
-from .simulate import held_step
+from .simulate import held_step, saturate
 
 __all__ = ["state_sensitivities", "residual_jacobian", "causal_segments", "normal_equations"]
 
@@ -31,7 +31,7 @@ def _saturation_mask(u, control_limits):
         return u, None
     lower, upper = control_limits
     inside = (u > lower) & (u < upper)
-    return jnp.clip(u, lower, upper), inside.astype(u.dtype)
+    return saturate(u, control_limits), inside.astype(u.dtype)
 
 
 def state_sensitivities(system, ts, K, v, x0s, substeps: int = 1, basis=None, control_limits=None) -> tuple[jax.Array, jax.Array]:

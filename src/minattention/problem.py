@@ -343,6 +343,11 @@ class AttentionProblem:
         return self._bounded[1]
 
     @property
+    def has_bounds(self) -> bool:
+        """Whether any control or state component is bounded."""
+        return self._bounded[0] or self._bounded[1]
+
+    @property
     def saturates(self) -> bool:
         """Whether the plant saturates its controls (``control_bound_method="saturation"``)."""
         return self.control_bound_method == "saturation"

@@ -67,8 +67,9 @@ class RunResult:
         resumed: the solve continued from a checkpoint.
         files: names of the files written (empty when no folder was given).
         presolve: for a saturated plant (``[limits] method = "saturation"``), the
-            :class:`~minattention.Solution` of the same problem without control bounds that the
-            bounded solve started from (None otherwise, and on a resumed run).
+            :class:`~minattention.Solution` of the first stage that the saturated solve started
+            from (``[limits] presolve``: the bounds as a penalty, or no control bounds); None
+            otherwise, with ``presolve = "none"`` and on a resumed run.
     """
 
     config: Any
@@ -188,11 +189,11 @@ class RunResult:
                 "reference_output_error": float(init.position_error), "P_f": np.asarray(init.P_f),
             }
             result["goal_state"] = xg
-        if problem.has_control_bounds or problem.has_state_bounds:
-            from .cost import bound_violations
+        if problem.has_bounds:
+            from .cost import violation_report
 
-            report = bound_violations(problem, sol.law)
-            report0 = bound_violations(problem, init.law)
+            report = violation_report(problem, sol.law, self.final.cloud_states)  # the kept rollouts
+            report0 = violation_report(problem, init.law, self.start.cloud_states)
             result["bounds"] = {
                 "method": problem.control_bound_method, "weight": float(problem.bound_weight),
                 "control_lower": np.asarray(problem.control_lower), "control_upper": np.asarray(problem.control_upper),
@@ -367,17 +368,18 @@ def run_experiment(
         # that Gauss-Newton can end in a poor minimum (Experiment 1 at 60 % of the peak torque:
         # hand error 66 mm); from a first stage without saturation it converges (1.5-1.7 mm). A
         # resumed run continues the bounded stage from its checkpoint.
-        say(f"[{name}] saturated plant: a first solve with the bounds as a {stage} (the saturated solve starts there)")
+        what = "without control bounds" if stage == "unbounded" else "with the bounds as a penalty"
+        say(f"[{name}] saturated plant: a first solve {what} (the saturated solve starts there)")
         t1 = time.perf_counter()
         if stage == "unbounded":
             first = built.problem.replace(control_lower=None, control_upper=None, control_bound_method="penalty")
-        else:
-            first = built.problem.replace(control_bound_method="penalty", bound_tolerance=1e300)  # a stage: not judged
+        else:  # its status (BOUNDS_NOT_MET included) is reported in result.json; its law is the start
+            first = built.problem.replace(control_bound_method="penalty")
         presolve = solve(first, init.law, progress=progress, **built.solve_kwargs)
-        runtime["solve_unbounded"] = time.perf_counter() - t1
+        runtime["presolve"] = time.perf_counter() - t1
         start_law = presolve.law
-        say(f"[{name}] unbounded solve: {presolve.iterations} iterations, eta {presolve.eta_history[-1]:.6g} "
-            f"({presolve.result.name.lower()}) in {runtime['solve_unbounded']:.1f} s")
+        say(f"[{name}] first stage: {presolve.iterations} iterations, eta {presolve.eta_history[-1]:.6g} "
+            f"({presolve.result.name.lower()}) in {runtime['presolve']:.1f} s")
     t1 = time.perf_counter()
     solution = solve(built.problem, start_law, progress=progress, checkpoint=ckpt_arg,
                      checkpoint_every=max(checkpoint_every, 1), resume=ckpt if resume else None,

@@ -145,7 +145,7 @@ def solve(
             "gamma * integral (rho_T - psi)^2 is not a sum of squares (Gauss-Newton) nor a goal "
             "(Algorithm 1); use solver=LBFGS() (the default for a density target) or Descent()"
         )
-    if isinstance(solver, PaperAlgorithm1) and (problem.has_control_bounds or problem.has_state_bounds):
+    if isinstance(solver, PaperAlgorithm1) and problem.has_bounds:
         raise InputValueError(
             "solver=PaperAlgorithm1() cannot honour control or state bounds: the paper's update has no "
             "bound term; use solver=GaussNewton() (the default), LBFGS() or Descent()"
