@@ -218,6 +218,22 @@ def test_bad_inputs_raise(change, error, match):
         ilqr(args.pop("system"), args.pop("ts"), args.pop("x0"), **args)
 
 
+def _weighted_distance(goal, x):
+    return jnp.sum((x - goal) ** 2, axis=-1)
+
+
+def test_remembered_cost_check_is_keyed_on_the_bound_shapes():
+    """The scalar check of a terminal cost is remembered per function *and* bound shapes: a
+    Partial that passed with a goal [2] is checked again (and fails) with a goal [3, 2]."""
+    system, ts = ma.LinearSystem(np.eye(2), np.ones((2, 1))), np.linspace(0.0, 1.0, 11)
+    good = Partial(_weighted_distance, jnp.ones(2))
+    for _ in range(2):  # the second call takes the remembered check
+        assert ilqr(system, ts, [0.0, 0.0], terminal_cost=good, control_cost_weight=[[1.0]]).converged
+    with pytest.raises(ShapeError, match=r"terminal_cost\(x\) must return a scalar, got shape \(3,\)"):
+        ilqr(system, ts, [0.0, 0.0], terminal_cost=Partial(_weighted_distance, jnp.ones((3, 2))),
+             control_cost_weight=[[1.0]])
+
+
 def test_control_weight_must_be_symmetric():
     with pytest.raises(InputValueError, match=r"control_cost_weight must be symmetric; max \|control_cost_weight - control_cost_weight\^T\| = 1"):
         ilqr(ma.LinearSystem(np.eye(2), np.eye(2)), np.linspace(0, 1, 5), [0.0, 0.0], terminal_cost=lambda x: x @ x,

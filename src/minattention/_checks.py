@@ -15,10 +15,13 @@ def _is_tracer(value: Any) -> bool:
     return isinstance(value, jax.core.Tracer)
 
 
-def as_float_array(value: Any, name: str, shape: tuple | None = None, *, finite: bool = True) -> Any:
+def as_float_array(value: Any, name: str, shape: tuple | None = None, *, finite: bool = True,
+                   host: bool = False) -> Any:
     """Return ``value`` as a float64 array, checking shape (``None`` entries match any size).
 
-    Tracers pass through with only a shape check, so the check is safe inside ``jit``.
+    Tracers pass through with only a shape check, so the check is safe inside ``jit``. With
+    ``host`` a concrete value comes back as a NumPy array (no device transfer, for checks that
+    go on in NumPy); the default is a JAX array.
     """
     import jax.numpy as jnp
 
@@ -39,7 +42,7 @@ def as_float_array(value: Any, name: str, shape: tuple | None = None, *, finite:
         if finite and not np.all(np.isfinite(arr_np)):
             bad = int(np.size(arr_np) - np.count_nonzero(np.isfinite(arr_np)))
             raise InputValueError(f"{name} contains {bad} NaN/inf value(s); every entry must be finite")
-        arr = jnp.asarray(arr_np, dtype=jnp.float64)
+        arr = np.asarray(arr_np, dtype=np.float64) if host else jnp.asarray(arr_np, dtype=jnp.float64)
     if shape is not None:
         check_shape(arr, name, shape)
     return arr
@@ -56,7 +59,7 @@ def check_shape(arr: Any, name: str, shape: tuple) -> None:
 
 def check_spd(matrix: Any, name: str, *, semi: bool = False) -> np.ndarray:
     """Check that ``matrix`` is a symmetric (semi-)positive-definite square matrix."""
-    arr = np.asarray(as_float_array(matrix, name))
+    arr = np.asarray(as_float_array(matrix, name, host=True))
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
         raise ShapeError(f"{name} must be a square matrix, got shape {arr.shape}")
     scale = max(1.0, float(np.max(np.abs(arr))))

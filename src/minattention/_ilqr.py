@@ -452,7 +452,35 @@ def _as_partial(fn: Any, name: str) -> Partial:
     return Partial(fn)
 
 
+_SCALAR_FN_CHECKED: dict = {}  # keys of cost functions that passed _check_scalar_fn (bounded below)
+
+
+def _scalar_fn_key(fn: Partial, shapes):
+    """What the check's outcome depends on: the Partial's function and bound pytree (treedef,
+    leaf shapes and dtypes) and the argument shapes. None when unhashable (never cached)."""
+    try:
+        leaves, treedef = jax.tree_util.tree_flatten(fn)
+        key = (treedef, tuple((tuple(jnp.shape(x)), str(jnp.result_type(x))) for x in leaves), shapes)
+        hash(key)
+        return key
+    except TypeError:
+        return None
+
+
 def _check_scalar_fn(fn: Partial, name: str, *shapes) -> None:
+    """Trace ``fn`` on float64 arguments of ``shapes`` and require a scalar; remembered per
+    function and bound shapes (the trace costs ~0.5 ms, a twentieth of a warm solve)."""
+    key = _scalar_fn_key(fn, shapes)
+    if key is not None and key in _SCALAR_FN_CHECKED:
+        return
+    _check_scalar_fn_traced(fn, name, *shapes)
+    if key is not None:
+        if len(_SCALAR_FN_CHECKED) >= 256:
+            _SCALAR_FN_CHECKED.clear()
+        _SCALAR_FN_CHECKED[key] = True
+
+
+def _check_scalar_fn_traced(fn: Partial, name: str, *shapes) -> None:
     structs = [jax.ShapeDtypeStruct(s, jnp.float64) for s in shapes]
     try:
         out = jax.eval_shape(fn, *structs)
@@ -471,8 +499,7 @@ def _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_s
     n, m = system.state_dim, system.control_dim
     ts = check_time_grid(ts)
     x0 = as_float_array(x0, "x0", (n,))
-    R = as_float_array(control_cost_weight, "control_cost_weight", (m, m))
-    R = check_spd(R, "control_cost_weight")
+    R = check_spd(as_float_array(control_cost_weight, "control_cost_weight", (m, m), host=True), "control_cost_weight")
     term = _as_partial(terminal_cost, "terminal_cost")
     _check_scalar_fn(term, "terminal_cost(x)", (n,))
     run = None
@@ -643,18 +670,21 @@ def ilqr(
     check_positive(armijo, "armijo", minimum=0.0)
     if check_positive(mu_factor, "mu_factor") <= 1.0:
         raise InputValueError(f"mu_factor must be > 1 (it scales the regularisation), got {mu_factor}")
-    opts = _Options(*(jnp.asarray(float(v)) for v in (tolerance, grad_tolerance, mu_init, mu_min, mu_max, mu_factor, armijo)))
+    # NumPy scalars go through jit's fast argument path (a jnp.asarray each costs ~50 µs).
+    opts = _Options(*(np.float64(v) for v in (tolerance, grad_tolerance, mu_init, mu_min, mu_max, mu_factor, armijo)))
     out = _solve(problem, U0, opts, substeps, max_iterations, max_line_search)
-    it = int(out.it)
-    code = int(out.status)
+    # One transfer of the scalars and histories (the states and controls stay JAX arrays).
+    it, code, cost, costs, gnorms, mus, alphas = jax.device_get(
+        (out.it, out.status, out.J, out.costs, out.gnorms, out.mus, out.alphas))
+    it, code = int(it), int(code)
     result = ILQRResult(
         states=out.X,
         controls=out.U,
-        cost=float(out.J),
-        cost_history=np.asarray(out.costs[: it + 1]),
-        grad_norm_history=np.asarray(out.gnorms[: it + 1]),
-        regularization_history=np.asarray(out.mus[: it + 1]),
-        step_size_history=np.asarray(out.alphas[: it + 1]),
+        cost=float(cost),
+        cost_history=costs[: it + 1],
+        grad_norm_history=gnorms[: it + 1],
+        regularization_history=mus[: it + 1],
+        step_size_history=alphas[: it + 1],
         converged=code in _CONVERGED,
         iterations=it,
         status=_STATUS[code],

@@ -34,18 +34,19 @@ __all__ = ["AffineLaw", "time_derivative", "check_time_grid"]
 
 def check_time_grid(ts: Any, name: str = "ts") -> jax.Array:
     """Validate a time grid: 1-D, at least two points, finite and strictly increasing."""
-    ts = as_float_array(ts, name)
+    ts = as_float_array(ts, name, host=True)  # checked in NumPy, then one transfer
     if ts.ndim != 1 or ts.shape[0] < 2:
         raise ShapeError(f"{name} must be a 1-D array of at least 2 times, got shape {tuple(ts.shape)}")
-    if not _is_tracer(ts):
-        steps = np.diff(np.asarray(ts))
-        if np.any(steps <= 0):
-            k = int(np.argmax(steps <= 0))
-            raise InputValueError(
-                f"{name} must be strictly increasing; {name}[{k + 1}] = {float(ts[k + 1])} <= "
-                f"{name}[{k}] = {float(ts[k])}"
-            )
-    return ts
+    if _is_tracer(ts):
+        return ts
+    steps = np.diff(ts)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0))
+        raise InputValueError(
+            f"{name} must be strictly increasing; {name}[{k + 1}] = {float(ts[k + 1])} <= "
+            f"{name}[{k}] = {float(ts[k])}"
+        )
+    return jnp.asarray(ts)
 
 
 def time_derivative(values: jax.Array, ts: jax.Array) -> jax.Array:
