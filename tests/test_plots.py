@@ -171,3 +171,25 @@ def test_redraw_from_saved_files_gives_the_same_pngs(drawn, tmp_path):
     plots.redraw(tmp_path, gif=False, formats=("png",))
     for stem in ("fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
         assert (tmp_path / f"{stem}.png").read_bytes() == (out / f"{stem}.png").read_bytes(), stem
+
+
+def test_gif_palette_keeps_flat_colours_exact_and_maps_shades_to_the_nearest(tmp_path):
+    """One palette for all frames: the most used colours are exact (white, a moving blue block),
+    and with more than 256 colours in all the rare shades go to a close palette colour."""
+    white, blue = (255, 255, 255), (31, 119, 180)
+    ramp = np.linspace(0, 254, 20 * 20).round().astype(np.uint8).reshape(20, 20)  # 255 grey levels
+    frames = []
+    for k in range(3):
+        frame = np.full((40, 40, 3), 255, np.uint8)
+        frame[20:, 20:] = np.stack([ramp, np.roll(ramp, k, axis=1), ramp], axis=-1)  # >256 colours in all
+        frame[2 + 5 * k: 8 + 5 * k, 2:8] = blue
+        frames.append(frame)
+    plots._write_gif(tmp_path / "t.gif", frames, fps=10)
+    with Image.open(tmp_path / "t.gif") as im:
+        assert im.n_frames == 3 and im.info["duration"] == 100
+        for k, frame in enumerate(frames):
+            im.seek(k)
+            got = np.asarray(im.convert("RGB")).astype(int)
+            flat = np.all(frame == white, axis=-1) | np.all(frame == blue, axis=-1)
+            assert np.array_equal(got[flat], frame[flat].astype(int))
+            assert np.abs(got[~flat] - frame[~flat]).max() <= 16

@@ -279,16 +279,40 @@ def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str =
     return _save(fig, out_dir, stem, formats)
 
 
+def _write_gif(path: Path, frames: list[np.ndarray], fps: int) -> None:
+    """Write RGB frames [H, W, 3] (uint8) as a looping GIF with one palette for all frames: the
+    256 colours the frames use most (the flat colours, exact), every other pixel mapped to its
+    nearest palette colour (antialiasing shades). Quantising every frame on its own, as
+    matplotlib's PillowWriter does, cost ~20 ms a frame."""
+    from PIL import Image
+
+    stack = np.stack(frames)  # [F, H, W, 3]
+    keys = (stack[..., 0].astype(np.uint32) << 16) | (stack[..., 1].astype(np.uint32) << 8) | stack[..., 2]
+    colours, index, counts = np.unique(keys.ravel(), return_inverse=True, return_counts=True)
+    top = np.argsort(-counts, kind="stable")[:256]  # indices into colours
+    rgb = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], axis=-1).astype(np.int32)
+    palette = rgb[top]  # [≤256, 3]
+    # nearest palette colour of every distinct colour (exact for the palette's own colours);
+    # PIL's own mapping works on reduced-precision buckets and turned white into 252.
+    nearest = np.argmin(((rgb[:, None, :] - palette[None, :, :]) ** 2).sum(-1), axis=1)
+    index = nearest[index].reshape(keys.shape).astype(np.uint8)
+    flat_palette = palette.astype(np.uint8).ravel().tolist()
+    images = []
+    for frame_index in index:
+        im = Image.fromarray(frame_index, mode="P")
+        im.putpalette(flat_palette)
+        images.append(im)
+    images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+
 def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.gif",
             max_frames: int = 41, dpi: int = 80) -> Path:
-    """GIF of the converged motion with the particle cloud's hand positions (pillow writer).
+    """GIF of the converged motion with the particle cloud's hand positions (blitted frames, Pillow).
 
     The header says how much slower than real time it plays (0.5 s over ~3.4 s at 12 frames/s
     for 41 frames) and what the grey dots are: the hands of the particles, whose initial states
     are the problem's draws from ρ0, under the converged law.
     """
-    from matplotlib.animation import PillowWriter
-
     L1, L2 = _links(cfg)
     x, cloud, goal = law["x"], law["particles"], law["goal"]
     elbow, hand = _joints(x, L1, L2)
@@ -321,14 +345,27 @@ def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.
     title = ax.set_title("", fontsize=8)
     path = Path(out_dir) / name
     tmp = path.with_name(path.name + ".part.gif")
-    writer = PillowWriter(fps=fps)
-    with writer.saving(fig, str(tmp), dpi):
-        for k in frames:
-            arm_line.set_data([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]])
-            trace.set_data(hand[: k + 1, 0], hand[: k + 1, 1])
-            dots.set_offsets(cloud_hand[:, k])
-            title.set_text(f"t = {t[k]:.3f} s")
-            writer.grab_frame()
+    # Blitting: the axes, labels and fixed markers are drawn once; each frame redraws only the
+    # four moving artists on a copy of that background (a full redraw per frame, as matplotlib's
+    # PillowWriter does, took ~125 ms a frame, mostly text layout).
+    moving = (trace, arm_line, dots, title)
+    for artist in moving:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    fig.set_dpi(dpi)
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in frames:
+        arm_line.set_data([0, elbow[k, 0], hand[k, 0]], [0, elbow[k, 1], hand[k, 1]])
+        trace.set_data(hand[: k + 1, 0], hand[: k + 1, 1])
+        dots.set_offsets(cloud_hand[:, k])
+        title.set_text(f"t = {t[k]:.3f} s")
+        canvas.restore_region(background)
+        for artist in moving:
+            fig.draw_artist(artist)
+        images.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
+    _write_gif(tmp, images, fps)
     tmp.replace(path)
     return path
 

@@ -230,9 +230,11 @@ def _rollout_components(system, law, x0s, substeps, with_log_density, control_li
             u = tuple(u[i] + w[:, i] for i in range(m))
         return u
 
+    num_particles, num_intervals = x0s.shape[0], K.shape[0] - 1
+
     def body(carry, inputs):
-        x, logdet = carry
-        gain, ff, t, dt, w = inputs
+        x, logdet, states, controls, logs = carry
+        gain, ff, t, dt, w, k = inputs
         u = feedback(x, gain, ff, w)
         # u is recomputed from y inside the flow so that its Jacobian includes the feedback.
         flow = lambda y: _step_components(f, y, feedback(y, gain, ff, w), t, dt, substeps)
@@ -245,16 +247,24 @@ def _rollout_components(system, law, x0s, substeps, with_log_density, control_li
                 x_next, col = jax.jvp(flow, (x,), (tuple(ones if i == j else zeros for i in range(n)),))
                 cols.append(col)
             logdet = logdet - log_abs_det_columns(cols)
+            logs = jax.lax.dynamic_update_slice(logs, logdet[:, None], (0, k + 1))
         else:
             x_next = flow(x)
-        return (x_next, logdet), (jnp.stack(x_next, -1), jnp.stack(u, -1), logdet)
+        # Written in place into the [N, T+1, n] / [N, T, m] results: stacking the scan's outputs
+        # time-major and transposing at the end made two more result-sized arrays, and each
+        # fresh page of them costs a fault (measured: half the time of a large rollout).
+        states = jax.lax.dynamic_update_slice(states, jnp.stack(x_next, -1)[:, None], (0, k + 1, 0))
+        controls = jax.lax.dynamic_update_slice(controls, jnp.stack(u, -1)[:, None], (0, k, 0))
+        return (x_next, logdet, states, controls, logs), None
 
-    init = (x0, jnp.zeros(x0s.shape[:1], x0s.dtype))
+    zeros = jnp.zeros(x0s.shape[:1], x0s.dtype)
+    states = jnp.zeros((num_particles, num_intervals + 1, n), x0s.dtype).at[:, 0].set(x0s)
+    controls = jnp.zeros((num_particles, num_intervals, m), x0s.dtype)
+    logs = jnp.zeros((num_particles, num_intervals + 1), x0s.dtype) if with_log_density else None
     noise = None if control_noise is None else control_noise.transpose(1, 0, 2)  # [T, N, m]
-    _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], jnp.diff(ts), noise))
-    states = jnp.concatenate([x0s[None], xs], axis=0).transpose(1, 0, 2)
-    logs = jnp.concatenate([jnp.zeros((1,) + x0s.shape[:1], x0s.dtype), logs], axis=0).T
-    return RolloutResult(states, us.transpose(1, 0, 2), logs if with_log_density else None)
+    steps = (K[:-1], v[:-1], ts[:-1], jnp.diff(ts), noise, jnp.arange(num_intervals))
+    (_, _, states, controls, logs), _ = jax.lax.scan(body, (x0, zeros, states, controls, logs), steps)
+    return RolloutResult(states, controls, logs)
 
 
 # A registered pytree system (LinearSystem, TwoLinkArm) is traced: new instances of the same
