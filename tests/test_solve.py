@@ -349,3 +349,18 @@ def test_sigint_is_deferred_to_the_end_of_the_iteration(tmp_path):
     resumed = solve(problem, law, LBFGS(), resume=ckpt, tolerance=1e-14, max_iterations=50)
     full = solve(problem, law, LBFGS(), tolerance=1e-14, max_iterations=50)
     assert np.array_equal(resumed.eta_history, full.eta_history)
+
+
+def test_single_threaded_blas_limits_and_restores_every_time():
+    """The solvers' BLAS limit (one remembered controller) holds inside each use and is undone after."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from minattention._threads import single_threaded_blas
+
+    def blas_threads():
+        return [d["num_threads"] for d in threadpoolctl.threadpool_info() if d["user_api"] == "blas"]
+
+    before = blas_threads()
+    for _ in range(2):
+        with single_threaded_blas():
+            assert blas_threads() == [1] * len(before)
+        assert blas_threads() == before

@@ -62,6 +62,9 @@ def _save(fig: Figure, out_dir: Path, stem: str, formats: tuple[str, ...] = _FOR
         path = Path(out_dir) / f"{stem}.{ext}"
         tmp = path.with_name(path.name + ".part")
         fig.savefig(tmp, dpi=dpi, format=ext)
+        # The constrained layout is solved at the first save; later formats keep those axes
+        # positions instead of solving it again (half of a figure's time, measured).
+        fig.set_layout_engine("none")
         tmp.replace(path)
         paths.append(path)
     return paths
