@@ -21,6 +21,11 @@ public rollout inside our own ``jit``); the three paths (jnp trig + generic, fas
 generic (``path="generic"``), fast trig + structure-of-arrays); and the layout variants of the
 generic path.
 
+A last section counts page faults per call: the library rollout in this process, the same with ``keep="final"``
+(only x_T is kept: the arithmetic without result-sized writes), and the library
+rollout in a child process started with ``GLIBC_TUNABLES=glibc.malloc.hugetlb=1`` (glibc then
+asks for 2 MiB transparent huge pages for its large allocations, which XLA's CPU buffers are).
+
 Run: ``.venv/bin/python benchmarks/rollout.py [--quick] [--max-n N]``.
 Writes ``benchmarks/results/rollout.json``.
 """
@@ -29,6 +34,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -194,7 +202,38 @@ def elementwise_costs(arm, n: int = 2_000_000) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
+def fault_profile(fn, reps_for) -> dict:
+    """Throughput and minor page faults per call of a warm ``fn`` (median of the timed calls)."""
+    import resource
+
+    jax.block_until_ready(fn())
+    walls, faults = [], []
+    for _ in range(max(3, reps_for(0.0))):
+        f0, t0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt, time.perf_counter()
+        out = fn()
+        jax.block_until_ready(out)
+        walls.append(time.perf_counter() - t0)
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+        del out
+    run = float(np.median(walls))
+    return {"run_s": run, "minor_faults_per_call": float(np.median(faults)), "calls": len(walls)}
+
+
+def _fault_child(n: int) -> None:
+    """``--fault-child N``: the library rollout's fault profile at N, one JSON line."""
+    arm = ma.TwoLinkArm()
+    law = ma.AffineLaw.constant(np.linspace(0.0, T_END, INTERVALS + 1), GAIN, FEEDFORWARD)
+    rng = np.random.default_rng(0)
+    x0s = jnp.asarray(np.concatenate([rng.uniform(-0.05, 0.05, (n, 2)), rng.uniform(-1.0, 1.0, (n, 2))], axis=1))
+    e = fault_profile(lambda: ma.rollout(arm, law, x0s), reps_policy(True))
+    e["particle_steps_per_s"] = n * INTERVALS / e["run_s"]
+    e["GLIBC_TUNABLES"] = os.environ.get("GLIBC_TUNABLES", "")
+    print(json.dumps(e))
+
+
 def main() -> None:
+    if len(sys.argv) == 3 and sys.argv[1] == "--fault-child":
+        return _fault_child(int(sys.argv[2]))
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="N up to 10^5, fewer repetitions")
     parser.add_argument("--max-n", type=int, default=None, help="largest N (default 10^6, 10^5 with --quick)")
@@ -275,6 +314,10 @@ def main() -> None:
             print(f"{n:>8} {str(with_ld):>11} {stats['compile_s']:>10.2f} {stats['run_s']:>9.4f} "
                   f"{rate:>10.3g} {pcs:>10.3g} {rate / py_rate:>9.0f} {before_rate:>10.3g} "
                   f"{rate / before_rate:>9.2f}  load {entry['loadavg']}", flush=True)
+        final = timed(lambda: ma.rollout(arm, law, x0s, keep="final"), reps_for)
+        record.setdefault("rollout_final_only", []).append({"N": n, **final, **throughput(n, final), "loadavg": loadavg()})
+        print(f"{n:>8} {'final only':>11} {final['compile_s']:>10.2f} {final['run_s']:>9.4f} "
+              f"{throughput(n, final)['particle_steps_per_s']:>10.3g}", flush=True)
         del x0s
 
     # --- what limits it
@@ -328,6 +371,26 @@ def main() -> None:
         diag["layouts"].append(e)
         print(f"  layout {name:34s} N={n_diag}: {e['particle_steps_per_s']:.3g} particle-steps/s "
               f"({e['particle_steps_per_cpu_s']:.3g} per cpu-s)")
+    # Page faults: every call returns fresh [N, T+1, n] and [N, T, m] arrays; glibc serves
+    # allocations this large with mmap, so each call touches new 4 KiB pages (a fault each,
+    # ~3 µs in this VM). The same N in a child process with glibc's huge-page tunable (2 MiB
+    # pages through madvise) shows what that costs; keep="final" keeps no trajectory (the
+    # arithmetic alone, no result-sized writes).
+    final_only = lambda: ma.rollout(arm, law, x0s, keep="final")
+    assert np.array_equal(np.asarray(final_only().states[:, -1]), ref_states[:, -1])
+    faults = {"N": n_diag, "this_process": fault_profile(lambda: ma.rollout(arm, law, x0s), reps_for),
+              "final_state_only": fault_profile(final_only, reps_for)}
+    for key in ("this_process", "final_state_only"):
+        faults[key]["particle_steps_per_s"] = n_diag * INTERVALS / faults[key]["run_s"]
+    env = dict(os.environ, GLIBC_TUNABLES="glibc.malloc.hugetlb=1")
+    child = subprocess.run([sys.executable, __file__, "--fault-child", str(n_diag)], env=env,
+                           capture_output=True, text=True, check=True)
+    faults["child_glibc_malloc_hugetlb"] = json.loads(child.stdout.strip().splitlines()[-1])
+    diag["page_faults"] = faults
+    for key in ("this_process", "final_state_only", "child_glibc_malloc_hugetlb"):
+        e = faults[key]
+        print(f"  {key:28s} N={n_diag}: {e['particle_steps_per_s']:.3g} particle-steps/s, "
+              f"{e['minor_faults_per_call']:.0f} page faults per call")
     record["diagnostics"] = diag
     record["loadavg_end"] = loadavg()
     args.out.parent.mkdir(parents=True, exist_ok=True)

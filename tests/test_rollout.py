@@ -337,6 +337,8 @@ def _law(T=3, m=2, n=4):
             r"= \[\*, 1, 4\] but the system has m = 2 controls",
         ),
         (TwoLinkArm(), _law(), np.zeros((2, 4)), {"substeps": 0}, InputValueError, r"substeps must be >= 1, got 0"),
+        (TwoLinkArm(), _law(), np.zeros((2, 4)), {"keep": "last"}, InputValueError,
+         r"keep must be one of 'trajectory', 'final'; got 'last'"),
         (TwoLinkArm(), _law(), np.zeros((2, 4)), {"substeps": 2.0}, InputValueError, r"substeps must be an integer, got 2\.0"),
         (
             _BadArm(lambda x, u: x[:3]),
@@ -366,3 +368,27 @@ def test_rollout_rejects_non_law():
         rollout(TwoLinkArm(), {"K": 0}, np.zeros(4))
     with pytest.raises(TypeError, match=r"lacks 'state_dim'"):
         rollout(object(), _law(), np.zeros(4))
+
+
+@pytest.mark.parametrize("path", ["components", "generic"])
+@pytest.mark.parametrize("plant", ["plain", "saturated_noisy"])
+def test_final_only_rollout_equals_the_trajectory_end(rng, path, plant):
+    """keep="final" runs the same arithmetic without storing the trajectory: x_T and the total
+    log-density change equal the last entries of the full rollout to the last bit, on both
+    paths, also with a saturated, noisy plant."""
+    arm, n_t = TwoLinkArm(), 9
+    ts = np.linspace(0.0, 0.2, n_t)
+    law = AffineLaw(ts, rng.normal(scale=3.0, size=(n_t, 2, 4)), rng.normal(scale=2.0, size=(n_t, 2)))
+    x0s = rng.normal(scale=0.3, size=(7, 4))
+    extra = {}
+    if plant == "saturated_noisy":
+        extra = dict(control_limits=(np.array([-1.0, -np.inf]), np.array([1.5, 0.5])),
+                     control_noise=rng.normal(scale=0.2, size=(7, n_t - 1, 2)))
+    full = rollout(arm, law, x0s, with_log_density=True, path=path, **extra)
+    final = rollout(arm, law, x0s, with_log_density=True, path=path, keep="final", **extra)
+    assert final.states.shape == (7, 1, 4) and final.controls is None and final.log_density_change.shape == (7, 1)
+    np.testing.assert_array_equal(final.states[:, -1], full.states[:, -1])
+    np.testing.assert_array_equal(final.log_density_change[:, -1], full.log_density_change[:, -1])
+    plain = rollout(arm, law, x0s, path=path, keep="final", **extra)
+    assert plain.log_density_change is None
+    np.testing.assert_array_equal(plain.states[:, -1], full.states[:, -1])

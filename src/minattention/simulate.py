@@ -35,21 +35,25 @@ __all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step", "saturat
 
 #: Accepted ``path`` values of :func:`rollout`.
 ROLLOUT_PATHS = ("auto", "components", "generic")
+ROLLOUT_KEEP = ("trajectory", "final")
 
 
 class RolloutResult(NamedTuple):
     """Output of :func:`rollout`.
 
     Attributes:
-        states: [N, T+1, n] states on the law's grid (``states[:, 0]`` = ``x0s``).
+        states: [N, T+1, n] states on the law's grid (``states[:, 0]`` = ``x0s``); with
+            ``keep="final"`` [N, 1, n], the final states x_T only (``states[:, -1]`` is x_T
+            either way).
         controls: [N, T, m] the held (applied) controls ``u_k = K_k x_k + v_k``, saturated when
-            the rollout had ``control_limits``, plus ``control_noise`` when given.
-        log_density_change: [N, T+1] ``−Σ log|det ∂x_{j+1}/∂x_j|`` (zeros at k = 0), or
-            ``None`` when not requested.
+            the rollout had ``control_limits``, plus ``control_noise`` when given; ``None`` with
+            ``keep="final"``.
+        log_density_change: [N, T+1] ``−Σ log|det ∂x_{j+1}/∂x_j|`` (zeros at k = 0), [N, 1]
+            (the total at t_T) with ``keep="final"``, or ``None`` when not requested.
     """
 
     states: jax.Array
-    controls: jax.Array
+    controls: jax.Array | None
     log_density_change: jax.Array | None
 
 
@@ -101,13 +105,15 @@ def saturate(u, control_limits):
     return jnp.clip(u, control_limits[0], control_limits[1])
 
 
-def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None, control_noise=None):
+def _rollout_impl(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None, control_noise=None,
+                  keep="trajectory"):
     if path == "components" or (path == "auto" and has_components(system)):
-        return _rollout_components(system, law, x0s, substeps, with_log_density, control_limits, control_noise)
-    return _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits, control_noise)
+        return _rollout_components(system, law, x0s, substeps, with_log_density, control_limits, control_noise, keep)
+    return _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits, control_noise, keep)
 
 
-def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=None, control_noise=None):
+def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=None, control_noise=None,
+                  keep="trajectory"):
     """The generic rollout: vmap over particles of a scan over time of :func:`step`."""
     ts, K, v = law.ts, law.K, law.v
     dts = jnp.diff(ts)
@@ -130,10 +136,13 @@ def _rollout_vmap(system, law, x0s, substeps, with_log_density, control_limits=N
                 logdet = logdet - log_abs_det
             else:
                 x_next = flow(x)
-            return (x_next, logdet), (x_next, u, logdet)
+            return (x_next, logdet), ((x_next, u, logdet) if keep == "trajectory" else None)
 
         init = (x0, jnp.zeros((), x0.dtype))
-        _, (xs, us, logs) = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], dts, noise))
+        (x_final, logdet_final), outputs = jax.lax.scan(body, init, (K[:-1], v[:-1], ts[:-1], dts, noise))
+        if keep == "final":
+            return x_final[None], None, logdet_final[None]
+        xs, us, logs = outputs
         states = jnp.concatenate([x0[None], xs], axis=0)
         logs = jnp.concatenate([jnp.zeros((1,), x0.dtype), logs], axis=0)
         return states, us, logs
@@ -214,7 +223,8 @@ def log_abs_det_columns(cols):
     return total
 
 
-def _rollout_components(system, law, x0s, substeps, with_log_density, control_limits=None, control_noise=None):
+def _rollout_components(system, law, x0s, substeps, with_log_density, control_limits=None, control_noise=None,
+                        keep="trajectory"):
     """:func:`rollout` (no checks) on the structure-of-arrays path: x0s [N, n] → states
     [N, T+1, n], controls [N, T, m], log-density change [N, T+1] or None, as _rollout_vmap."""
     ts, K, v = law.ts, law.K, law.v
@@ -247,43 +257,50 @@ def _rollout_components(system, law, x0s, substeps, with_log_density, control_li
                 x_next, col = jax.jvp(flow, (x,), (tuple(ones if i == j else zeros for i in range(n)),))
                 cols.append(col)
             logdet = logdet - log_abs_det_columns(cols)
-            logs = jax.lax.dynamic_update_slice(logs, logdet[:, None], (0, k + 1))
+            if keep == "trajectory":
+                logs = jax.lax.dynamic_update_slice(logs, logdet[:, None], (0, k + 1))
         else:
             x_next = flow(x)
-        # Written in place into the [N, T+1, n] / [N, T, m] results: stacking the scan's outputs
-        # time-major and transposing at the end made two more result-sized arrays, and each
-        # fresh page of them costs a fault (measured: half the time of a large rollout).
-        states = jax.lax.dynamic_update_slice(states, jnp.stack(x_next, -1)[:, None], (0, k + 1, 0))
-        controls = jax.lax.dynamic_update_slice(controls, jnp.stack(u, -1)[:, None], (0, k, 0))
+        if keep == "trajectory":
+            # Written in place into the [N, T+1, n] / [N, T, m] results: stacking the scan's
+            # outputs time-major and transposing at the end made two more result-sized arrays,
+            # and each fresh page of them costs a fault (measured: half the time of a large rollout).
+            states = jax.lax.dynamic_update_slice(states, jnp.stack(x_next, -1)[:, None], (0, k + 1, 0))
+            controls = jax.lax.dynamic_update_slice(controls, jnp.stack(u, -1)[:, None], (0, k, 0))
         return (x_next, logdet, states, controls, logs), None
 
     zeros = jnp.zeros(x0s.shape[:1], x0s.dtype)
-    states = jnp.zeros((num_particles, num_intervals + 1, n), x0s.dtype).at[:, 0].set(x0s)
-    controls = jnp.zeros((num_particles, num_intervals, m), x0s.dtype)
-    logs = jnp.zeros((num_particles, num_intervals + 1), x0s.dtype) if with_log_density else None
+    states = controls = logs = None
+    if keep == "trajectory":
+        states = jnp.zeros((num_particles, num_intervals + 1, n), x0s.dtype).at[:, 0].set(x0s)
+        controls = jnp.zeros((num_particles, num_intervals, m), x0s.dtype)
+        logs = jnp.zeros((num_particles, num_intervals + 1), x0s.dtype) if with_log_density else None
     noise = None if control_noise is None else control_noise.transpose(1, 0, 2)  # [T, N, m]
     steps = (K[:-1], v[:-1], ts[:-1], jnp.diff(ts), noise, jnp.arange(num_intervals))
-    (_, _, states, controls, logs), _ = jax.lax.scan(body, (x0, zeros, states, controls, logs), steps)
+    (x_final, logdet, states, controls, logs), _ = jax.lax.scan(body, (x0, zeros, states, controls, logs), steps)
+    if keep == "final":  # x_T [N, 1, n] and the total log-density change [N, 1]; no controls
+        return RolloutResult(jnp.stack(x_final, -1)[:, None], None, logdet[:, None] if with_log_density else None)
     return RolloutResult(states, controls, logs)
 
 
 # A registered pytree system (LinearSystem, TwoLinkArm) is traced: new instances of the same
 # shapes reuse the compiled code. Any other object is a static argument (hashable, e.g. a user's
 # plain class hashed by identity) and its parameters are compiled in as constants.
-_rollout_traced = jax.jit(_rollout_impl, static_argnames=("substeps", "with_log_density", "path"))
-_rollout_static = jax.jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density", "path"))
+_rollout_traced = jax.jit(_rollout_impl, static_argnames=("substeps", "with_log_density", "path", "keep"))
+_rollout_static = jax.jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density", "path", "keep"))
 
 
 def _is_pytree(system) -> bool:
     return not jax.tree_util.all_leaves([system])
 
 
-def _rollout(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None, control_noise=None):
+def _rollout(system, law, x0s, substeps, with_log_density, path="auto", control_limits=None, control_noise=None,
+             keep="trajectory"):
     """Compiled rollout (no input checks); dispatches on whether ``system`` is a pytree."""
     fn = _rollout_traced if _is_pytree(system) else _rollout_static
-    if control_limits is None and control_noise is None:  # the call (and cache key) of a plain rollout, unchanged
-        return fn(system, law, x0s, substeps, with_log_density, path)
-    return fn(system, law, x0s, substeps, with_log_density, path, control_limits, control_noise)
+    if control_limits is None and control_noise is None and keep == "trajectory":
+        return fn(system, law, x0s, substeps, with_log_density, path)  # the call (and cache key) of a plain rollout, unchanged
+    return fn(system, law, x0s, substeps, with_log_density, path, control_limits, control_noise, keep=keep)
 
 
 _VALIDATED: dict = {}  # validation keys of systems that passed (bounded below)
@@ -331,6 +348,7 @@ def rollout(
     path: str = "auto",
     control_limits: Any = None,
     control_noise: jax.Array | None = None,
+    keep: str = "trajectory",
 ) -> RolloutResult:
     """Roll particles ``x0s`` [N, n] (or one state [n]) forward under the sampled-data ``law``.
 
@@ -352,6 +370,11 @@ def rollout(
             ``sat(K_k x_k + v_k) + control_noise[i, k]`` (e.g. i.i.d. torque noise, a disturbance
             acting after the actuator's limit); ``controls`` then holds these applied controls.
             None (default): no noise, the same program as before.
+        keep: ``"trajectory"`` (default): every state and control; ``"final"``: only x_T
+            (states [N, 1, n], controls ``None``, log-density change [N, 1]). The final states
+            are the same numbers; without result-sized writes a large rollout is ~3× faster
+            (3.6·10⁷ against 1.1·10⁷ particle-steps/s for the arm at N = 10⁵ on 2 CPU cores,
+            ``benchmarks/rollout.py``) and needs O(N n) memory instead of O(N T n).
 
     Returns:
         :class:`RolloutResult` with states [N, T+1, n], controls [N, T, m] and optionally the
@@ -375,6 +398,7 @@ def rollout(
         raise ShapeError("x0s must hold at least one particle, got shape (0, n)")
     substeps = check_positive(substeps, "substeps", integer=True)
     check_choice(path, "path", ROLLOUT_PATHS)
+    check_choice(keep, "keep", ROLLOUT_KEEP)
     if path == "components" and not has_components(system):
         raise InputValueError(
             f"path='components' needs a system with _dynamics_components for its own dynamics; "
@@ -391,4 +415,4 @@ def rollout(
                                           "control_limits[1] (upper)", "m")
     if control_noise is not None:
         control_noise = as_float_array(control_noise, "control_noise", (x0s.shape[0], law.num_intervals, m))
-    return _rollout(system, law, x0s, substeps, bool(with_log_density), path, control_limits, control_noise)
+    return _rollout(system, law, x0s, substeps, bool(with_log_density), path, control_limits, control_noise, keep)
