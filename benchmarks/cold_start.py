@@ -1,0 +1,93 @@
+"""Fresh-process ``reproduce --experiment 1`` with and without the persistent compilation cache.
+
+Three processes in a row, each ``python -m minattention.cli reproduce --experiment 1 --out DIR``
+in its own new folder: **first** with an empty cache folder (``MINATTENTION_CACHE_DIR`` set to a
+new temporary folder: every program is compiled and stored), **second** with the same folder
+(programs are loaded from it), and **off** with ``MINATTENTION_CACHE_DIR=off``. Reported: wall
+and CPU time of each process (``resource.getrusage`` of the child), the run's own phase times
+(``result.json`` → ``runtime_s``), the second/first ratio, and whether the three laws agree
+(``law.npz``: K and v, largest absolute difference).
+
+What the cache cannot skip: JAX traces and lowers every program again in each process (the key
+of a cache entry is computed from the lowered module), and loading an executable from disk is
+not free; the phases that do no compiling (the iterations themselves, the figures) are the same
+in both processes.
+
+    .venv/bin/python benchmarks/cold_start.py [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from _common import RESULTS, loadavg, machine_info
+
+
+def run_once(out_dir: Path, cache: str) -> dict:
+    env = dict(os.environ, MINATTENTION_CACHE_DIR=cache)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    load = loadavg()
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "minattention.cli", "reproduce", "--experiment", "1",
+                           "--out", str(out_dir)], env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"reproduce failed (rc {proc.returncode}): {proc.stderr[-2000:]}")
+    result = json.loads((out_dir / "result.json").read_text())
+    return {
+        "wall_s": wall,
+        "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+        "runtime_s": result["runtime_s"],
+        "iterations": result["iterations"],
+        "eta_final": result["cost_history"][-1],
+        "loadavg_start": load,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=RESULTS / "cold_start.json")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="ma-cold-") as tmp:
+        tmp = Path(tmp)
+        cache = tmp / "cache"
+        runs = {}
+        for name, folder in (("first", str(cache)), ("second", str(cache)), ("off", "off")):
+            runs[name] = run_once(tmp / name, folder)
+            r = runs[name]
+            print(f"{name:>6}: wall {r['wall_s']:.1f} s, cpu {r['cpu_s']:.1f} s, phases "
+                  + ", ".join(f"{k} {v:.1f} s" for k, v in r["runtime_s"].items())
+                  + f"; {r['iterations']} iterations, eta {r['eta_final']:.6g}", flush=True)
+        laws = {name: np.load(tmp / name / "law.npz") for name in runs}
+        agree = {name: max(float(np.max(np.abs(laws[name][key] - laws["first"][key]))) for key in ("K", "v"))
+                 for name in ("second", "off")}
+        entries = sum(1 for p in cache.rglob("*") if p.is_file())
+    ratio = runs["second"]["wall_s"] / runs["first"]["wall_s"]
+    record = {
+        "what": __doc__.splitlines()[0],
+        "machine": machine_info(),
+        "runs": runs,
+        "second_over_first_wall": ratio,
+        "cache_files": entries,
+        "max_abs_law_difference_vs_first": agree,
+        "loadavg_end": loadavg(),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"second / first wall time: {ratio:.2f} (goal 0.35); law difference vs first {agree}; "
+          f"{entries} cache files; wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
