@@ -173,23 +173,31 @@ def test_redraw_from_saved_files_gives_the_same_pngs(drawn, tmp_path):
         assert (tmp_path / f"{stem}.png").read_bytes() == (out / f"{stem}.png").read_bytes(), stem
 
 
-def test_gif_palette_keeps_flat_colours_exact_and_maps_shades_to_the_nearest(tmp_path):
+def test_gif_palette_keeps_flat_colours_exact_and_maps_every_pixel_to_its_nearest_colour(tmp_path):
     """One palette for all frames: the most used colours are exact (white, a moving blue block),
-    and with more than 256 colours in all the rare shades go to a close palette colour."""
+    and with more colours than a GIF holds (here > 4 096, several distance chunks) every pixel
+    gets the palette colour nearest to its own (brute force over the colours the GIF uses)."""
     white, blue = (255, 255, 255), (31, 119, 180)
-    ramp = np.linspace(0, 254, 20 * 20).round().astype(np.uint8).reshape(20, 20)  # 255 grey levels
+    rng = np.random.default_rng(3)
     frames = []
     for k in range(3):
-        frame = np.full((40, 40, 3), 255, np.uint8)
-        frame[20:, 20:] = np.stack([ramp, np.roll(ramp, k, axis=1), ramp], axis=-1)  # >256 colours in all
+        frame = np.full((80, 80, 3), 255, np.uint8)
+        frame[40:, 40:] = rng.integers(0, 256, (40, 40, 3), dtype=np.uint8)  # 1 600 new colours a frame
         frame[2 + 5 * k: 8 + 5 * k, 2:8] = blue
         frames.append(frame)
     plots._write_gif(tmp_path / "t.gif", frames, fps=10)
     with Image.open(tmp_path / "t.gif") as im:
         assert im.n_frames == 3 and im.info["duration"] == 100
-        for k, frame in enumerate(frames):
+        decoded = []
+        for k in range(3):
             im.seek(k)
-            got = np.asarray(im.convert("RGB")).astype(int)
-            flat = np.all(frame == white, axis=-1) | np.all(frame == blue, axis=-1)
-            assert np.array_equal(got[flat], frame[flat].astype(int))
-            assert np.abs(got[~flat] - frame[~flat]).max() <= 16
+            decoded.append(np.asarray(im.convert("RGB")).astype(int))
+    used = np.unique(np.concatenate([d.reshape(-1, 3) for d in decoded]), axis=0)  # ⊆ the one palette
+    assert used.shape[0] <= 256
+    for frame, got in zip(frames, decoded):
+        flat = np.all(frame == white, axis=-1) | np.all(frame == blue, axis=-1)
+        assert np.array_equal(got[flat], frame[flat].astype(int))
+        # no pixel could have had a closer colour among those the GIF uses anywhere
+        pixels = frame[~flat].astype(int)
+        best = ((pixels[:, None, :] - used[None]) ** 2).sum(-1).min(axis=1)
+        assert np.array_equal(((got[~flat] - pixels) ** 2).sum(-1), best)

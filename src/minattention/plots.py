@@ -295,14 +295,19 @@ def _write_gif(path: Path, frames: list[np.ndarray], fps: int) -> None:
     top = np.argsort(-counts, kind="stable")[:256]  # indices into colours
     rgb = np.stack([(colours >> 16) & 255, (colours >> 8) & 255, colours & 255], axis=-1).astype(np.int32)
     palette = rgb[top]  # [≤256, 3]
-    # nearest palette colour of every distinct colour (exact for the palette's own colours);
-    # PIL's own mapping works on reduced-precision buckets and turned white into 252.
-    nearest = np.argmin(((rgb[:, None, :] - palette[None, :, :]) ** 2).sum(-1), axis=1)
+    # nearest palette colour of every distinct colour (exact for the palette's own colours), in
+    # chunks to bound the [colours, 256] distance table; PIL's own mapping works on
+    # reduced-precision buckets and turned white into 252.
+    nearest = np.concatenate([
+        np.argmin(((chunk[:, None, :] - palette[None, :, :]) ** 2).sum(-1), axis=1)
+        for chunk in np.array_split(rgb, max(1, -(-rgb.shape[0] // 4096)))
+    ])
     index = nearest[index].reshape(keys.shape).astype(np.uint8)
     flat_palette = palette.astype(np.uint8).ravel().tolist()
+    height, width = keys.shape[1:]
     images = []
     for frame_index in index:
-        im = Image.fromarray(frame_index, mode="P")
+        im = Image.frombytes("P", (width, height), np.ascontiguousarray(frame_index).tobytes())
         im.putpalette(flat_palette)
         images.append(im)
     images[0].save(path, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
