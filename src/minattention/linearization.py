@@ -192,6 +192,10 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
 
     step_all = jax.vmap(held, in_axes=(0, 0, None, None))
     step_jacobians = jax.vmap(jax.jacfwd(held, argnums=(0, 1)), in_axes=(0, 0, None, None))
+    # One jitted callee for the width-independent part (the step and its Jacobians): traced and
+    # lowered once and called by every segment, instead of traced again in each (the trace of
+    # the whole program is paid by every fresh process, even with the compilation cache).
+    step_and_jacobians = jax.jit(lambda x, u, t, dt: (step_all(x, u, t, dt), step_jacobians(x, u, t, dt)))
 
     def columns(gain_part, feedforward_part, width):
         """[..., b, m, n] and [..., b, m] -> [..., b·m·n + b·m] (gain columns, then feedforward)."""
@@ -226,8 +230,7 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
         def body(inner, k):
             x, S, u, du, jtj, jtr = inner
             applied, mask = _saturation_mask(u, problem.control_limits)  # u: the commanded control
-            x_next = step_all(x, applied, ts[k], dts[k])
-            F, G = step_jacobians(x, applied, ts[k], dts[k])  # [N, n, n], [N, n, m]
+            x_next, (F, G) = step_and_jacobians(x, applied, ts[k], dts[k])  # F [N, n, n], G [N, n, m]
             if mask is not None:  # a saturated plant: clipped components do not act
                 G = G * mask[:, None, :]
             closed_loop = F + jnp.einsum("Nia,aj->Nij", G, K[k])

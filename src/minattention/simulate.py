@@ -30,11 +30,12 @@ from .errors import InputValueError, ShapeError
 from .law import AffineLaw
 from .systems import System, validate_system
 
-__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step", "saturate", "ROLLOUT_PATHS", "has_components",
+__all__ = ["RolloutResult", "rollout", "step", "held_step", "rk4_step", "saturate", "ROLLOUT_PATHS", "ROLLOUT_KEEP", "has_components",
            "log_abs_det_columns"]
 
 #: Accepted ``path`` values of :func:`rollout`.
 ROLLOUT_PATHS = ("auto", "components", "generic")
+#: Accepted ``keep`` values of :func:`rollout`.
 ROLLOUT_KEEP = ("trajectory", "final")
 
 
