@@ -15,6 +15,35 @@ def _is_tracer(value: Any) -> bool:
     return isinstance(value, jax.core.Tracer)
 
 
+def pytree_shape_key(tree: Any) -> tuple | None:
+    """A hashable key of ``tree``'s structure (treedef, static parts included) and its leaves'
+    shapes and dtypes: what a check that only traces on shapes depends on. None when some part is
+    unhashable (such a check is never remembered)."""
+    import jax
+    import jax.numpy as jnp
+
+    try:
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        key = (treedef, tuple((tuple(jnp.shape(x)), str(jnp.result_type(x))) for x in leaves))
+        hash(key)
+        return key
+    except TypeError:
+        return None
+
+
+def remembered_check(memo: dict, key: Any, check: Any) -> None:
+    """Run ``check()`` unless ``key`` already passed (is in ``memo``); remember it when it passes
+    (failures are not remembered, so they raise again). ``key`` None: always run. At most 256
+    keys are kept (the memo is emptied when full)."""
+    if key is not None and key in memo:
+        return
+    check()
+    if key is not None:
+        if len(memo) >= 256:
+            memo.clear()
+        memo[key] = True
+
+
 def as_float_array(value: Any, name: str, shape: tuple | None = None, *, finite: bool = True,
                    host: bool = False) -> Any:
     """Return ``value`` as a float64 array, checking shape (``None`` entries match any size).

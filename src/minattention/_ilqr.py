@@ -49,7 +49,7 @@ import numpy as np
 from jax.scipy.linalg import cho_solve
 from jax.tree_util import Partial
 
-from ._checks import as_float_array, check_positive, check_spd
+from ._checks import as_float_array, check_positive, check_spd, pytree_shape_key, remembered_check
 from .errors import InputValueError, ShapeError, SolveError
 from .law import check_time_grid
 from .simulate import _validate, step
@@ -455,29 +455,12 @@ def _as_partial(fn: Any, name: str) -> Partial:
 _SCALAR_FN_CHECKED: dict = {}  # keys of cost functions that passed _check_scalar_fn (bounded below)
 
 
-def _scalar_fn_key(fn: Partial, shapes):
-    """What the check's outcome depends on: the Partial's function and bound pytree (treedef,
-    leaf shapes and dtypes) and the argument shapes. None when unhashable (never cached)."""
-    try:
-        leaves, treedef = jax.tree_util.tree_flatten(fn)
-        key = (treedef, tuple((tuple(jnp.shape(x)), str(jnp.result_type(x))) for x in leaves), shapes)
-        hash(key)
-        return key
-    except TypeError:
-        return None
-
-
 def _check_scalar_fn(fn: Partial, name: str, *shapes) -> None:
     """Trace ``fn`` on float64 arguments of ``shapes`` and require a scalar; remembered per
     function and bound shapes (the trace costs ~0.5 ms, a twentieth of a warm solve)."""
-    key = _scalar_fn_key(fn, shapes)
-    if key is not None and key in _SCALAR_FN_CHECKED:
-        return
-    _check_scalar_fn_traced(fn, name, *shapes)
-    if key is not None:
-        if len(_SCALAR_FN_CHECKED) >= 256:
-            _SCALAR_FN_CHECKED.clear()
-        _SCALAR_FN_CHECKED[key] = True
+    key = pytree_shape_key(fn)
+    remembered_check(_SCALAR_FN_CHECKED, None if key is None else (key, shapes),
+                     lambda: _check_scalar_fn_traced(fn, name, *shapes))
 
 
 def _check_scalar_fn_traced(fn: Partial, name: str, *shapes) -> None:

@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._checks import as_float_array, check_choice, check_positive, check_shape
+from ._checks import as_float_array, check_choice, check_positive, check_shape, pytree_shape_key, remembered_check
 from .errors import InputValueError, ShapeError
 from .law import AffineLaw
 from .systems import System, validate_system
@@ -314,14 +314,12 @@ def _validation_key(system):
     try:
         leaves, treedef = jax.tree_util.tree_flatten(system)
         if treedef.num_leaves == 1 and treedef.num_nodes == 1 and leaves[0] is system:
-            key = ("object", system)
-        else:
-            key = ("pytree", type(system), treedef,
-                   tuple((tuple(jnp.shape(x)), str(jnp.result_type(x))) for x in leaves))
-        hash(key)
-        return key
+            hash(system)
+            return ("object", system)
     except TypeError:
         return None
+    shapes = pytree_shape_key(system)
+    return None if shapes is None else ("pytree", type(system), *shapes)
 
 
 def _validate(system) -> None:
@@ -329,14 +327,7 @@ def _validate(system) -> None:
     (jax.eval_shape), which cost 6 ms a call — 3/4 of a whole N = 1000 arm rollout — and ~19 ms
     in every ``ilqr``/``tvlqr`` call (measured). The compiled rollouts are cached on the same
     hash, so a system that passed once is the one they run. Failures are not cached."""
-    key = _validation_key(system)
-    if key is not None and key in _VALIDATED:
-        return
-    validate_system(system)
-    if key is not None:
-        if len(_VALIDATED) >= 256:
-            _VALIDATED.clear()
-        _VALIDATED[key] = True
+    remembered_check(_VALIDATED, _validation_key(system), lambda: validate_system(system))
 
 
 def rollout(
