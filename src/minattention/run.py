@@ -306,6 +306,7 @@ def run_experiment(
     figures: bool = True,
     gif: bool = True,
     reporter=None,
+    figure_helper: bool | None = None,
 ) -> RunResult:
     """Run one experiment end to end (module docstring) and return its :class:`RunResult`.
 
@@ -320,17 +321,18 @@ def run_experiment(
         gif: draw the animation ``arm.gif`` too.
         reporter: a ``minattention._progress.Reporter`` for the figure step (a bar on a
             terminal); None: one line per figure through ``log``.
+        figure_helper: draw about half of the figures in a second process, started now so that
+            its imports overlap the solve (``minattention._figure_helper``). None: where there
+            are two cores or more and ``MINATTENTION_FIGURE_HELPER`` is not ``0``.
 
     Raises:
         SolveInterrupted: on SIGINT/SIGTERM, after the checkpoint was written.
     """
-    from . import initial_law, solve
     from .experiments import build_experiment, config_hash, config_to_dict
     from .results import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, write_json
 
     say = log or (lambda line: None)
     out = None if out is None else Path(out)
-    name = config.name
     ckpt = None if out is None else out / CHECKPOINT_FILE
     if resume:
         if out is None:
@@ -342,8 +344,26 @@ def run_experiment(
                 stale.unlink()
     if out is not None:
         write_json(out / CONFIG_FILE, {"hash": config_hash(config), "source": config.source, **config_to_dict(config)})
+    helper = None
+    if out is not None and figures:
+        from ._figure_helper import FigureHelper, helper_wanted
 
-    built = build_experiment(config)
+        if helper_wanted() if figure_helper is None else figure_helper:
+            helper = FigureHelper()
+    try:
+        return _run_experiment(config, out, built=build_experiment(config), say=say, progress=progress,
+                               ckpt=ckpt, checkpoint_every=checkpoint_every, resume=resume, figures=figures,
+                               gif=gif, reporter=reporter, helper=helper)
+    finally:
+        if helper is not None:
+            helper.close()
+
+
+def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every, resume, figures, gif,
+                    reporter, helper) -> RunResult:
+    from . import initial_law, solve
+
+    name = config.name
     elbow = f" ({config.task.elbow} elbow)" if config.system.is_arm else ""
     say(f"[{name}] initial law for {config.system.label}: iLQR reference to phi_f = {list(config.task.goal)}"
         f"{elbow}, TV-LQR with P_f = {config.initial_law.P_f!r}")
@@ -392,16 +412,18 @@ def run_experiment(
     runtime["rollouts"] = time.perf_counter() - t2
     run = RunResult(config, built, init, solution, final, start, runtime, resumed=bool(resume), presolve=presolve)
     if out is not None:
-        run = write_run(run, out, figures=figures, gif=gif, log=say, reporter=reporter)
+        run = write_run(run, out, figures=figures, gif=gif, log=say, reporter=reporter, helper=helper)
     return run
 
 
 def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: bool = True,
-              log: Callable[[str], None] | None = None, reporter=None) -> RunResult:
+              log: Callable[[str], None] | None = None, reporter=None, helper=None) -> RunResult:
     """Write ``law.npz``, (optionally) the figures, and last ``result.json`` of ``run`` into
-    ``out``; returns the run with ``files`` and ``runtime_s["figures"]`` filled in."""
+    ``out``; returns the run with ``files`` and ``runtime_s["figures"]`` filled in. ``helper``:
+    a started ``minattention._figure_helper.FigureHelper`` that draws some of the figures."""
     import dataclasses
 
+    from ._figure_helper import draw_steps
     from ._progress import log_reporter
     from .plots import figure_steps
     from .results import LAW_FILE, RESULT_FILE, write_json, write_npz
@@ -416,13 +438,12 @@ def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: boo
         rep = reporter if reporter is not None else log_reporter(log)
         t = time.perf_counter()
         result = run.to_json()
-        steps = figure_steps(result, arrays, result["config"], out, gif=gif)
-        paths = []
-        rep.line(f"[{run.name}] drawing {len(steps)} figures into {out}")
+        figure_kwargs = {"result": result, "law": arrays, "cfg": result["config"], "out_dir": out, "gif": gif}
+        steps = figure_steps(**figure_kwargs)
+        rep.line(f"[{run.name}] drawing {len(steps)} figures into {out}"
+                 + (" (two processes)" if helper is not None and helper.alive and len(steps) > 1 else ""))
         with rep.steps(f"[{run.name}] figures", len(steps)) as done:
-            for fig_name, draw in steps:
-                paths += draw()
-                done(fig_name)
+            paths = draw_steps(steps, done, helper, figure_kwargs, say=rep.line)
         runtime = {**run.runtime_s, "figures": time.perf_counter() - t}
         files += [p.name for p in paths]
         run = dataclasses.replace(run, runtime_s=runtime)
