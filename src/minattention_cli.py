@@ -12,8 +12,9 @@ import os
 import signal
 import sys
 import time
+from typing import NoReturn
 
-__all__ = ["main"]
+__all__ = ["console", "exit_without_teardown", "main"]
 
 
 class _StartupInterrupt(KeyboardInterrupt):
@@ -59,5 +60,35 @@ def main(argv=None) -> int:
         return 143 if name == "SIGTERM" else 130
 
 
+def exit_without_teardown(code: int) -> NoReturn:
+    """End the process with ``code`` as ``sys.exit`` would, less the interpreter's teardown.
+
+    With jax loaded, tearing the interpreter down (every module's objects, XLA's clients and
+    thread pools) takes ~0.8 s after the command has finished (measured on the 2-core CI host);
+    the shell would wait for it after every command. What a normal exit does that matters is
+    kept: the ``atexit`` functions run (logging, multiprocessing, Ray), then stdout and stderr
+    are flushed. Where a non-daemon thread is still running (which a normal exit would wait
+    for), it is a normal exit."""
+    import atexit
+    import threading
+
+    if any(t is not threading.main_thread() and not t.daemon and t.is_alive() for t in threading.enumerate()):
+        sys.exit(code)
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - a closed pipe: nothing more can be said
+                pass
+        os._exit(code if isinstance(code, int) else 1)
+
+
+def console() -> NoReturn:
+    """The console script: :func:`main`, then :func:`exit_without_teardown`."""
+    exit_without_teardown(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -660,4 +660,6 @@ def _dispatch(args, debug: bool) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    from minattention_cli import exit_without_teardown
+
+    exit_without_teardown(main())
