@@ -167,8 +167,17 @@ def inverse_dynamics_controls(system: Any, ts: Any, x_start: Any, x_end: Any) ->
     mids = 0.5 * (ts[1:] + ts[:-1])
     q, dq, ddq = minimum_jerk(np.concatenate([[ts[0]], mids, [ts[-1]]]), x_start, x_end)
     q, dq, ddq = q[1:-1], dq[1:-1], ddq[1:-1]
+    # eager on purpose: jitted, XLA fuses M q̈ + b differently (last-bit changes that move the
+    # iLQR reference and every law after it at the 1e-12 level)
     tau = jax.vmap(lambda a, b, c: system.mass_matrix(a) @ c + system.bias(a, b))(q, dq, ddq)
     return np.asarray(tau)
+
+
+# One program instead of ~10 eagerly dispatched operations, each lowered and compiled (or loaded
+# from the cache) on its own in every fresh process.
+@jax.jit
+def _end_effector(box, x):
+    return box.system.end_effector(x)
 
 
 def joint_excursion(states: Any, joint_goal: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -396,7 +405,7 @@ def arm_initial_law(
         P_f_mat = _resolve_P_f(P_f, system, X[-1])
         lqr = tvlqr(system, ts, X, U, P_f=P_f_mat, R=R, Q=Q, method=lqr_method, substeps=substeps)
 
-    err = np.asarray(system.end_effector(X[-1])) - goal
+    err = np.asarray(_end_effector(_SystemBox(system), X[-1])) - goal
     excursion, travel = joint_excursion(X, x_goal)
     joint_goal_error = np.asarray(X[-1]) - x_goal
     extra_turn = bool(np.any(excursion > np.pi))

@@ -14,6 +14,8 @@ Shapes: T intervals (T+1 grid points), n states, m controls, N particles.
 
 from __future__ import annotations
 
+from functools import partial
+
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -220,6 +222,12 @@ class RunResult:
         return result
 
 
+@partial(jax.jit, static_argnums=0)
+def _outputs_of(output, states):
+    """φ(x) of states [M, n] (``output`` static: compiled once per output map)."""
+    return jax.vmap(output)(states)
+
+
 def terminal_output_errors(problem, config, nominal_final, cloud_final, *, output=None) -> dict[str, Any]:
     """Output errors at T of one nominal final state [n] and a cloud's final states [N, n]: the
     one computation behind :meth:`RunResult.terminal_errors` (same keys) and
@@ -230,8 +238,12 @@ def terminal_output_errors(problem, config, nominal_final, cloud_final, *, outpu
     output = problem.output if output is None else output
     goal = problem.goal
     goal = np.asarray(config.task.goal if goal is None else goal)  # a density target: [task] goal
-    e_nom = np.asarray(output(nominal_final)) - goal
-    e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(cloud_final))) - goal
+    try:  # one compiled program for both (eager, the map is a dozen programs of its own)
+        values = np.asarray(_outputs_of(output, jnp.concatenate([jnp.asarray(nominal_final)[None], jnp.asarray(cloud_final)])))
+        e_nom, e_cloud = values[0] - goal, values[1:] - goal
+    except TypeError:  # an output map that is not hashable: not a static argument
+        e_nom = np.asarray(output(nominal_final)) - goal
+        e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(cloud_final))) - goal
     if not config.system.is_arm:
         return {"output": float(np.linalg.norm(e_nom)), "cloud_output": np.linalg.norm(e_cloud, axis=1),
                 "nominal_vector": e_nom}

@@ -91,7 +91,7 @@ class GaussNewtonRunner(Runner):
 
     def iterate(self):
         increases = nonfinite = 0
-        if not bool(jnp.any(self.grad_half != 0)):
+        if not np.any(np.asarray(self.grad_half) != 0):  # on the host: no eager program to compile
             return Status.GRADIENT_ZERO, "the gradient is zero"
         self._begin()
         while True:

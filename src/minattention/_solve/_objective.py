@@ -47,6 +47,16 @@ def _value(problem, z, scale, basis):
     return terms.total, terms
 
 
+@jax.jit
+def _pack_jit(pinv, K, v, scale):
+    """(K [T+1, m, n], v [T+1, m]) -> z, through the basis' pseudo-inverse [b, T+1]."""
+    C_K = jnp.einsum("bk,kmn->bmn", pinv, K)
+    return jnp.concatenate([(C_K * scale[None, None, :]).ravel(), (pinv @ v).ravel()])
+
+
+# pack and unpack as one program each (eagerly they are a dozen small programs, each lowered and
+# compiled or loaded on its own in every fresh process)
+_unpack_jit = jax.jit(_unpack)
 _value_jit = jax.jit(_value)
 _value_and_grad_jit = jax.jit(jax.value_and_grad(_value, argnums=1, has_aux=True))
 
@@ -109,12 +119,10 @@ class Objective:
         """Coefficients of (K, v): exact on the grid basis, least squares on a spline basis."""
         if self._pinv is None:
             self._pinv = jnp.asarray(np.linalg.pinv(np.asarray(self.basis)))
-        C_K = jnp.einsum("bk,kmn->bmn", self._pinv, K)
-        C_v = self._pinv @ v
-        return jnp.concatenate([(C_K * self.scale[None, None, :]).ravel(), C_v.ravel()])
+        return _pack_jit(self._pinv, jnp.asarray(K), jnp.asarray(v), self.scale)
 
     def unpack(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return _unpack(self.problem, z, self.scale, self.basis)
+        return _unpack_jit(self.problem, z, self.scale, self.basis)
 
     def value(self, z) -> tuple[float, AttentionTerms]:
         self.evaluations += 1
