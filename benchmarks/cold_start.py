@@ -13,7 +13,7 @@ of a cache entry is computed from the lowered module), and loading an executable
 not free; the phases that do no compiling (the iterations themselves, the figures) are the same
 in both processes.
 
-    .venv/bin/python benchmarks/cold_start.py [--out FILE]
+    .venv/bin/python benchmarks/cold_start.py [--sequences K] [--out FILE]
 """
 
 from __future__ import annotations
@@ -55,38 +55,52 @@ def run_once(out_dir: Path, cache: str) -> dict:
     }
 
 
+def sequence(tmp: Path) -> dict:
+    """first (empty cache), second (the same cache), off: the three processes of one sequence."""
+    cache = tmp / "cache"
+    runs = {}
+    for name, folder in (("first", str(cache)), ("second", str(cache)), ("off", "off")):
+        runs[name] = run_once(tmp / name, folder)
+        r = runs[name]
+        print(f"{name:>6}: wall {r['wall_s']:.1f} s, cpu {r['cpu_s']:.1f} s, phases "
+              + ", ".join(f"{k} {v:.1f} s" for k, v in r["runtime_s"].items())
+              + f"; {r['iterations']} iterations, eta {r['eta_final']:.6g}", flush=True)
+    laws = {name: np.load(tmp / name / "law.npz") for name in runs}
+    agree = {name: max(float(np.max(np.abs(laws[name][key] - laws["first"][key]))) for key in ("K", "v"))
+             for name in ("second", "off")}
+    entries = sum(1 for p in cache.rglob("*") if p.is_file())
+    ratio = runs["second"]["wall_s"] / runs["first"]["wall_s"]
+    print(f"second / first wall time: {ratio:.2f} (goal 0.35); law difference vs first {agree}; {entries} cache files",
+          flush=True)
+    return {"runs": runs, "second_over_first_wall": ratio, "cache_files": entries,
+            "max_abs_law_difference_vs_first": agree}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=RESULTS / "cold_start.json")
+    ap.add_argument("--sequences", type=int, default=1,
+                    help="repeat the first/second/off sequence (each with a new empty cache); the "
+                         "host's speed drifts between runs, so the median ratio is reported")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="ma-cold-") as tmp:
-        tmp = Path(tmp)
-        cache = tmp / "cache"
-        runs = {}
-        for name, folder in (("first", str(cache)), ("second", str(cache)), ("off", "off")):
-            runs[name] = run_once(tmp / name, folder)
-            r = runs[name]
-            print(f"{name:>6}: wall {r['wall_s']:.1f} s, cpu {r['cpu_s']:.1f} s, phases "
-                  + ", ".join(f"{k} {v:.1f} s" for k, v in r["runtime_s"].items())
-                  + f"; {r['iterations']} iterations, eta {r['eta_final']:.6g}", flush=True)
-        laws = {name: np.load(tmp / name / "law.npz") for name in runs}
-        agree = {name: max(float(np.max(np.abs(laws[name][key] - laws["first"][key]))) for key in ("K", "v"))
-                 for name in ("second", "off")}
-        entries = sum(1 for p in cache.rglob("*") if p.is_file())
-    ratio = runs["second"]["wall_s"] / runs["first"]["wall_s"]
+    sequences = []
+    for k in range(args.sequences):
+        with tempfile.TemporaryDirectory(prefix="ma-cold-") as tmp:
+            sequences.append(sequence(Path(tmp)))
+    ratios = [s["second_over_first_wall"] for s in sequences]
+    median = sorted(sequences, key=lambda s: s["second_over_first_wall"])[len(sequences) // 2]
     record = {
         "what": __doc__.splitlines()[0],
         "machine": machine_info(),
-        "runs": runs,
-        "second_over_first_wall": ratio,
-        "cache_files": entries,
-        "max_abs_law_difference_vs_first": agree,
+        **median,  # the sequence with the median ratio (runs, ratio, cache files, law agreement)
+        "ratios": ratios,
+        "sequences": sequences,
         "loadavg_end": loadavg(),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2) + "\n")
-    print(f"second / first wall time: {ratio:.2f} (goal 0.35); law difference vs first {agree}; "
-          f"{entries} cache files; wrote {args.out}")
+    print(f"second / first: {', '.join(f'{r:.2f}' for r in ratios)}; median {median['second_over_first_wall']:.2f}; "
+          f"wrote {args.out}")
 
 
 if __name__ == "__main__":
