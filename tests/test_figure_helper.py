@@ -119,6 +119,18 @@ def test_the_helper_imports_neither_jax_nor_the_library():
     assert out.stdout.strip() == "[]"
 
 
+def test_a_helper_that_cannot_start_leaves_one_process_to_draw(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(fh.subprocess, "Popen", refuse)
+    lines = []
+    assert fh.start_helper(True, lines.append) is None
+    assert lines == ["figure helper not started ([Errno 11] Resource temporarily unavailable); "
+                     "drawing the figures in this process"]
+    assert fh.start_helper(False, lines.append) is None and len(lines) == 1  # not wanted: nothing tried
+
+
 def test_close_ends_the_helper_process(tmp_path):
     helper = fh.FigureHelper()
     helper.close()

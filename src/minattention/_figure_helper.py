@@ -3,10 +3,10 @@
 Why: the figures of a run (four static figures in PNG and PDF, and the animation) are
 single-threaded matplotlib work, about 5 s on the 2-core CI host, done after the solve when the
 XLA threads are idle. A helper process draws about half of them in parallel. It is started when
-the run begins (:class:`FigureHelper`), so its imports (matplotlib, minattention: ~1 s) overlap
+the run begins (:class:`FigureHelper`), so its imports (NumPy and matplotlib, ~0.6 s) overlap
 with the initial law and the solve instead of delaying the figures.
 
-Protocol (one :func:`multiprocessing.Pipe`, pickled tuples):
+Protocol (two OS pipes, each end a :class:`multiprocessing.connection.Connection`; pickled tuples):
 
 * parent → helper: ``("data", kwargs)`` once (the arguments of ``figure_steps``), then
   ``("draw", name)`` per figure step of :func:`minattention.plots.figure_steps`; ``None`` ends it.
@@ -32,7 +32,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["FigureHelper", "draw_steps", "helper_wanted"]
+__all__ = ["FigureHelper", "draw_steps", "helper_wanted", "start_helper"]
 
 #: Environment variable: "0" never starts a figure helper (one process draws every figure).
 HELPER_ENV = "MINATTENTION_FIGURE_HELPER"
@@ -49,6 +49,19 @@ def helper_wanted() -> bool:
     except AttributeError:  # not Linux
         cores = os.cpu_count() or 1
     return cores >= 2
+
+
+def start_helper(wanted: bool | None = None, say: Callable[[str], None] = lambda line: None) -> "FigureHelper | None":
+    """A started :class:`FigureHelper`, or None: not ``wanted`` (None: :func:`helper_wanted`), or
+    no process could be started (process limits, memory; ``say`` gets one line and one process
+    then draws every figure)."""
+    if not (helper_wanted() if wanted is None else wanted):
+        return None
+    try:
+        return FigureHelper()
+    except OSError as exc:
+        say(f"figure helper not started ({exc}); drawing the figures in this process")
+        return None
 
 
 def _child_env() -> dict:

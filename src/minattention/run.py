@@ -358,10 +358,9 @@ def run_experiment(
         write_json(out / CONFIG_FILE, {"hash": config_hash(config), "source": config.source, **config_to_dict(config)})
     helper = None
     if out is not None and figures:
-        from ._figure_helper import FigureHelper, helper_wanted
+        from ._figure_helper import start_helper
 
-        if helper_wanted() if figure_helper is None else figure_helper:
-            helper = FigureHelper()
+        helper = start_helper(figure_helper, lambda line: say(f"[{config.name}] {line}"))
     try:
         return _run_experiment(config, out, built=build_experiment(config), say=say, progress=progress,
                                ckpt=ckpt, checkpoint_every=checkpoint_every, resume=resume, figures=figures,
