@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -99,6 +100,22 @@ def test_an_error_in_the_helper_is_raised_again_in_the_caller(tmp_path):
         with pytest.raises(FileNotFoundError) as info:
             fh.draw_steps(steps, lambda name: None, helper, kwargs)
     assert "in the figure helper, drawing" in str(info.value.__cause__)
+
+
+def test_a_failure_here_ends_the_helper_before_it_is_raised(tmp_path):
+    kwargs = _kwargs(tmp_path)
+    steps = plots.figure_steps(**kwargs)
+
+    def broken():
+        raise ValueError("disk gone")
+
+    steps[0] = (steps[0][0], broken)
+    helper = fh.FigureHelper()
+    with pytest.raises(ValueError, match="disk gone"):
+        fh.draw_steps(steps, lambda name: None, helper, kwargs)
+    assert not helper.alive  # killed, and the thread feeding it has ended
+    assert not any(t.name == "minattention-figure-feeder" for t in threading.enumerate())
+    helper.close()
 
 
 def test_helper_wanted_follows_the_environment(monkeypatch):

@@ -196,7 +196,7 @@ class FigureHelper:
             threading.Thread(target=self._process.wait, name="minattention-figure-reaper", daemon=True).start()
 
     def kill(self) -> None:
-        """End the helper at once (tests: a helper that dies while drawing)."""
+        """End the helper at once (a run that failed or was interrupted while it drew)."""
         self._process.kill()
         self._process.wait()
 
@@ -254,20 +254,23 @@ def draw_steps(steps: list[tuple[str, Callable[[], list]]], done: Callable[[str]
             feeder.start()
         except (EOFError, OSError):
             feeder = None
-    while True:
-        while not failure and (step := take(from_end=False)) is not None:
-            try:
+    try:
+        while True:
+            while not failure and (step := take(from_end=False)) is not None:
                 drawn = list(step[1]())
-            except BaseException:
-                abandoned.set()
-                raise
-            with lock:
-                paths[step[0]] = drawn
-                done(step[0])
-        if feeder is None:
-            break
-        feeder.join()  # returns when the helper's list is empty or it failed
-        feeder = None  # a step it gave back (helper died) is drawn by the loop above
+                with lock:
+                    paths[step[0]] = drawn
+                    done(step[0])
+            if feeder is None:
+                break
+            feeder.join()  # returns when the helper's list is empty or it failed
+            feeder = None  # a step it gave back (helper died) is drawn by the loop above
+    except BaseException:  # this thread failed or was interrupted: the helper's figure is not wanted
+        abandoned.set()
+        if feeder is not None:
+            helper.kill()  # no figure lands after the run has ended; it also ends the feeder's wait
+            feeder.join()
+        raise
     if failure:
         raise failure[0]
     return [p for name, _ in steps for p in paths[name]]
