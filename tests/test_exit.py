@@ -1,5 +1,6 @@
-"""minattention_cli.exit_without_teardown: the exit status, the atexit functions, buffered output
-and running non-daemon threads are as with ``sys.exit``."""
+"""minattention_cli: exit_without_teardown keeps the exit status, the atexit functions, buffered
+output and running non-daemon threads as with ``sys.exit``; the console script tunes the garbage
+collector, a call in a caller's process does not."""
 
 from __future__ import annotations
 
@@ -72,3 +73,22 @@ def test_a_running_non_daemon_thread_gets_a_normal_exit(monkeypatch):
     except Stop:
         pass
     assert calls == [("atexit", None), ("os._exit", 4)]
+
+
+def test_the_console_script_tunes_the_collector_and_a_library_call_does_not(tmp_path):
+    import gc
+
+    import minattention_cli
+
+    code = ("import atexit, gc, sys, minattention_cli\n"
+            "atexit.register(lambda: print('GC', gc.get_threshold(), gc.get_freeze_count() > 0))\n"
+            "sys.argv = ['minattention', 'config', '--template']\n"
+            "minattention_cli.console()\n")
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("# minattention experiment configuration")
+    assert proc.stdout.strip().splitlines()[-1] == "GC (50000, 20, 10) True"
+    before = gc.get_threshold()
+    assert minattention_cli.main(["config", "--template"]) == 0  # in this process: left alone
+    assert gc.get_threshold() == before

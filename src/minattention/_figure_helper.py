@@ -292,7 +292,13 @@ class _Duplex:
 
 def _helper_main(read_fd: int, write_fd: int) -> None:
     """The helper process's entry point (:data:`_BOOTSTRAP`)."""
+    import gc
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
+    from . import plots  # noqa: F401  (imported first, then kept out of the collections)
+
+    gc.freeze()  # as the console script's collector (minattention_cli.tune_gc)
+    gc.set_threshold(50_000, 20, 10)
     _serve(_Duplex(read_fd, write_fd))
 
 

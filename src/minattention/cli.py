@@ -660,6 +660,7 @@ def _dispatch(args, debug: bool) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    from minattention_cli import exit_without_teardown
+    from minattention_cli import exit_without_teardown, tune_gc
 
+    tune_gc()
     exit_without_teardown(main())
