@@ -267,8 +267,11 @@ def fig_feedforward_feedback(law: dict, result: dict, out_dir: Path, stem: str =
             cross = [info["crossing_time_s"]]
         for j, tc in enumerate(cross):
             ax.axvline(tc, color=BLUE, lw=0.8, alpha=0.6)
-            ax.text(tc, 0.98 - 0.06 * (j % 2), f" {tc:.3f} s", transform=ax.get_xaxis_transform(),
-                    fontsize=8, va="top", color=BLUE)
+            # near the right edge the label goes left of its line (right of it, it ran off the axes)
+            left = tc > t[0] + 0.85 * (t[-1] - t[0])
+            ax.text(tc, 0.98 - 0.06 * (j % 2), f"{tc:.3f} s " if left else f" {tc:.3f} s",
+                    transform=ax.get_xaxis_transform(), fontsize=8, va="top", color=BLUE,
+                    ha="right" if left else "left")
         ax.set_xlabel("t (s)")
         ax.set_ylabel("N·m")
         ax.grid(alpha=0.3, which="both")
