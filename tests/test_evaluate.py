@@ -438,3 +438,33 @@ def test_cli_missing_or_corrupt_dir_exit_2(tmp_path, arm_run, capsys):
     assert main(["evaluate", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert re.search(r"'.*result.json' is not valid JSON", err[-1])
+
+
+class _UnhashableOutput:
+    """An output map that cannot be a static argument (no __hash__): evaluated eagerly."""
+
+    __hash__ = None
+
+    def __init__(self, system):
+        self.system = system
+
+    def __call__(self, x):
+        return self.system.end_effector(x)
+
+
+def test_terminal_errors_are_the_same_for_a_hashable_and_an_unhashable_output_map():
+    from minattention.experiments import build_experiment, experiment_config, with_overrides
+    from minattention.run import terminal_output_errors
+
+    cfg = with_overrides(experiment_config(1), particles=8)
+    problem = build_experiment(cfg).problem
+    rng = np.random.default_rng(5)
+    nominal, cloud = 0.3 * rng.standard_normal(4), 0.3 * rng.standard_normal((8, 4))
+    jitted = terminal_output_errors(problem, cfg, nominal, cloud)
+    eager = terminal_output_errors(problem, cfg, nominal, cloud, output=_UnhashableOutput(problem.system))
+    assert set(jitted) == set(eager)
+    for key in jitted:
+        np.testing.assert_allclose(np.asarray(eager[key]), np.asarray(jitted[key]), rtol=1e-13, atol=1e-15)
+    # and against the definition, one state at a time in NumPy terms
+    hand = np.asarray(problem.system.end_effector(nominal))
+    assert jitted["position"] == pytest.approx(float(np.linalg.norm(hand[:2] - np.asarray(problem.goal)[:2])), rel=1e-13)

@@ -222,6 +222,14 @@ class RunResult:
         return result
 
 
+def _hashable(obj) -> bool:
+    try:
+        hash(obj)
+    except TypeError:
+        return False
+    return True
+
+
 @partial(jax.jit, static_argnums=0)
 def _outputs_of(output, states):
     """φ(x) of states [M, n] (``output`` static: compiled once per output map)."""
@@ -238,10 +246,11 @@ def terminal_output_errors(problem, config, nominal_final, cloud_final, *, outpu
     output = problem.output if output is None else output
     goal = problem.goal
     goal = np.asarray(config.task.goal if goal is None else goal)  # a density target: [task] goal
-    try:  # one compiled program for both (eager, the map is a dozen programs of its own)
-        values = np.asarray(_outputs_of(output, jnp.concatenate([jnp.asarray(nominal_final)[None], jnp.asarray(cloud_final)])))
+    if _hashable(output):  # one compiled program for both (eager, the map is a dozen programs)
+        both = jnp.concatenate([jnp.asarray(nominal_final)[None], jnp.asarray(cloud_final)])
+        values = np.asarray(_outputs_of(output, both))
         e_nom, e_cloud = values[0] - goal, values[1:] - goal
-    except TypeError:  # an output map that is not hashable: not a static argument
+    else:  # not a static argument: evaluated eagerly
         e_nom = np.asarray(output(nominal_final)) - goal
         e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(cloud_final))) - goal
     if not config.system.is_arm:
