@@ -281,17 +281,35 @@ def load_run(folder: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray], di
     return result, law, cfg
 
 
-def redraw_atomically(folder: str | os.PathLike, *, gif: bool = True, formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+def redraw_atomically(folder: str | os.PathLike, *, gif: bool = True, formats: tuple[str, ...] = ("png", "pdf"),
+                      figure_helper: bool | None = None) -> list[Path]:
     """Redraw the figures of a run folder: all into a temporary folder inside it, then moved over
-    the old ones; a failure leaves the folder as it was. Returns the paths written."""
-    from .plots import draw_all
+    the old ones; a failure leaves the folder as it was. Returns the paths written.
+    ``figure_helper``: as for :func:`minattention.run.run_experiment` (about half of the
+    figures in a second process, started first so that its imports overlap the loading)."""
+    from ._figure_helper import start_helper
+    from .plots import check_formats
 
+    formats = check_formats(formats)
     folder = Path(folder)
+    helper = start_helper(figure_helper)
+    try:
+        return _redraw(folder, gif, formats, helper)
+    finally:
+        if helper is not None:
+            helper.close()
+
+
+def _redraw(folder: Path, gif: bool, formats: tuple[str, ...], helper) -> list[Path]:
+    from ._figure_helper import draw_steps
+    from .plots import figure_steps
+
     result, law, cfg = load_run(folder)
     tmp = Path(tempfile.mkdtemp(prefix=".redraw-", dir=folder))
     try:
         try:
-            drawn = draw_all(tmp, result, law, cfg, gif=gif, formats=formats)
+            kwargs = {"result": result, "law": law, "cfg": cfg, "out_dir": tmp, "gif": gif, "formats": formats}
+            drawn = draw_steps(figure_steps(**kwargs), lambda name: None, helper, kwargs)
         except KeyError as exc:
             raise FolderError(f"cannot redraw {str(folder)!r}: its saved files lack the entry {exc}; "
                               "they were written by another version or edited") from None

@@ -382,6 +382,14 @@ def animate(law: dict, result: dict, cfg: dict, out_dir: Path, name: str = "arm.
 
 
 # -------------------------------------------------------------------------------------- driver
+def check_formats(formats) -> tuple[str, ...]:
+    """``formats`` as a tuple, or a ValueError unless it is a non-empty subset of PNG and PDF."""
+    bad = [f for f in formats if f not in _FORMATS]
+    if bad or not formats:
+        raise ValueError(f"formats must be a non-empty subset of {_FORMATS}, got {formats!r}")
+    return tuple(formats)
+
+
 def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bool = True,
              formats: tuple[str, ...] = _FORMATS) -> list[Path]:
     """Every figure of a run into ``out_dir``; returns the paths written.
@@ -391,10 +399,7 @@ def draw_all(out_dir: str | Path, result: dict, law: dict, cfg: dict, *, gif: bo
     :mod:`minattention.plots_general` instead.
     ``formats``: file types of the static figures (default PNG and PDF).
     """
-    bad = [f for f in formats if f not in _FORMATS]
-    if bad or not formats:
-        raise ValueError(f"formats must be a non-empty subset of {_FORMATS}, got {formats!r}")
-    out_dir, formats = Path(out_dir), tuple(formats)
+    out_dir, formats = Path(out_dir), check_formats(formats)
     paths = []
     for name, draw in figure_steps(result, law, cfg, out_dir, gif=gif, formats=formats):
         paths += draw()
