@@ -411,10 +411,10 @@ def figure_steps(result: dict, law: dict, cfg: dict, out_dir: str | Path, *, gif
     """The figures of a run as ``(name, draw)`` pairs, ``draw()`` returning the paths written:
     what :func:`draw_all` runs, one at a time (so a caller can report progress per figure)."""
     out_dir = Path(out_dir)
-    if "system" in cfg:  # a system other than the arm: the general figures, as one step
-        from .plots_general import draw_general
+    if "system" in cfg:  # a system other than the arm: the general figures
+        from .plots_general import general_steps
 
-        return [("general figures", lambda: draw_general(out_dir, result, law, formats=formats))]
+        return general_steps(out_dir, result, law, formats=formats)
     first = "fig4" if result.get("experiment") == "experiment2" else "fig1"
     steps = [
         (first, lambda: fig1(law, result, cfg, out_dir, stem=first, formats=formats)),

@@ -17,12 +17,13 @@ The arm keeps its own figures (:mod:`minattention.plots`).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from .plots import BLUE, RED, _FORMATS, _held, _new_figure, _save, _title, feedforward_feedback_terms, fig3
 
-__all__ = ["draw_general", "fig_states", "fig_controls", "fig_feedforward_feedback_general", "fig_cloud",
+__all__ = ["draw_general", "general_steps", "fig_states", "fig_controls", "fig_feedforward_feedback_general", "fig_cloud",
            "GENERAL_FIGURES"]
 
 GENERAL_FIGURES = ("states", "controls", "feedforward_feedback", "cost", "cloud")
@@ -150,13 +151,20 @@ def fig_cloud(law: dict, result: dict, out_dir: Path, stem: str = "cloud", forma
     return _save(fig, out_dir, stem, formats)
 
 
+def general_steps(out_dir: str | Path, result: dict, law: dict, *,
+                  formats: tuple[str, ...] = _FORMATS) -> list[tuple[str, Callable[[], list[Path]]]]:
+    """The figures of a general system's run as ``(name, draw)`` pairs (as
+    :func:`minattention.plots.figure_steps`: one step each, so two processes can share them)."""
+    out_dir = Path(out_dir)
+    return [
+        ("states", lambda: fig_states(law, result, out_dir, formats=formats)),
+        ("controls", lambda: fig_controls(law, result, out_dir, formats=formats)),
+        ("feedforward_feedback", lambda: fig_feedforward_feedback_general(law, result, out_dir, formats=formats)),
+        ("cost", lambda: fig3(result, out_dir, stem="cost", formats=formats)),
+        ("cloud", lambda: fig_cloud(law, result, out_dir, formats=formats)),
+    ]
+
+
 def draw_general(out_dir: str | Path, result: dict, law: dict, *, formats: tuple[str, ...] = _FORMATS) -> list[Path]:
     """Every figure of a general system's run into ``out_dir``; returns the paths written."""
-    out_dir = Path(out_dir)
-    paths = []
-    paths += fig_states(law, result, out_dir, formats=formats)
-    paths += fig_controls(law, result, out_dir, formats=formats)
-    paths += fig_feedforward_feedback_general(law, result, out_dir, formats=formats)
-    paths += fig3(result, out_dir, stem="cost", formats=formats)
-    paths += fig_cloud(law, result, out_dir, formats=formats)
-    return paths
+    return [p for _, draw in general_steps(out_dir, result, law, formats=formats) for p in draw()]
