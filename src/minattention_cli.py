@@ -47,8 +47,9 @@ def tune_gc() -> None:
     the collections, and the youngest generation is collected every 50 000 allocations instead of
     700. Tracing a program allocates many short-lived objects, and each collection also scanned
     the imported ones. Measured on a second ``reproduce --experiment 1`` (2-core CI host): 743 →
-    230 collections, 0.9 → 0.25 s spent in them, the same peak memory (~600 MB). Only the console
-    entry points call it: ``main`` called in a caller's process leaves its collector alone."""
+    230 collections, 0.9 → 0.25 s spent in them, the same peak memory (~600 MB). Only processes of
+    minattention's own call it (the console entry points and the figure helper): ``main`` called
+    in a caller's process leaves its collector alone."""
     import gc
 
     gc.freeze()

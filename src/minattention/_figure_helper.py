@@ -163,10 +163,6 @@ class FigureHelper:
             self._process.wait()
             raise HelperDied(f"the figure helper ended (exit code {self._process.returncode}) before drawing {name}") from exc
 
-    def ready(self, timeout: float | None = 0.0) -> bool:
-        """Whether the answer to the submitted figure (or the helper's end) is there."""
-        return bool(self._recv.poll(timeout))
-
     def answer(self) -> list[Path]:
         """The paths the submitted figure wrote; raises the helper's exception again, or
         :class:`HelperDied`. Blocks until there is an answer."""
@@ -217,7 +213,6 @@ def draw_steps(steps: list[tuple[str, Callable[[], list]]], done: Callable[[str]
     helper fails (its figure and the rest are then drawn here). Returns the paths written, in the
     order of ``steps``."""
     pending = list(steps)
-    draws = dict(steps)
     paths: dict[str, list[Path]] = {}
     lock = threading.Lock()  # guards pending, paths and done (the reporter is not thread-safe)
     failure: list[BaseException] = []
@@ -292,13 +287,12 @@ class _Duplex:
 
 def _helper_main(read_fd: int, write_fd: int) -> None:
     """The helper process's entry point (:data:`_BOOTSTRAP`)."""
-    import gc
+    from minattention_cli import tune_gc  # signal, os, sys only: no jax
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
     from . import plots  # noqa: F401  (imported first, then kept out of the collections)
 
-    gc.freeze()  # as the console script's collector (minattention_cli.tune_gc)
-    gc.set_threshold(50_000, 20, 10)
+    tune_gc()
     _serve(_Duplex(read_fd, write_fd))
 
 

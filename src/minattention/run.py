@@ -14,10 +14,9 @@ Shapes: T intervals (T+1 grid points), n states, m controls, N particles.
 
 from __future__ import annotations
 
-from functools import partial
-
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 

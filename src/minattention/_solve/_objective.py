@@ -119,7 +119,7 @@ class Objective:
         """Coefficients of (K, v): exact on the grid basis, least squares on a spline basis."""
         if self._pinv is None:
             self._pinv = jnp.asarray(np.linalg.pinv(np.asarray(self.basis)))
-        return _pack_jit(self._pinv, jnp.asarray(K), jnp.asarray(v), self.scale)
+        return _pack_jit(self._pinv, K, v, self.scale)
 
     def unpack(self, z: jax.Array) -> tuple[jax.Array, jax.Array]:
         return _unpack_jit(self.problem, z, self.scale, self.basis)
