@@ -24,6 +24,7 @@ from hypothesis import HealthCheck, settings
 
 import minattention as ma
 from minattention.experiments import config_to_toml, experiment_config, with_overrides
+from minattention import _program_store
 
 settings.register_profile(
     "minattention",
@@ -68,6 +69,7 @@ def _release_compiled_programs():
     yield
     if os.environ.get("MINATTENTION_TEST_KEEP_CACHES") != "1":
         jax.clear_caches()
+        _program_store.clear_memory()  # the stored programs held in memory (their files stay)
         gc.collect()
         _return_freed_memory()
 

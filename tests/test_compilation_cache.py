@@ -136,7 +136,10 @@ def test_second_process_loads_the_cache_and_results_are_bit_identical(first_run,
     assert folder.parent == root and folder.name == cc.cache_key()
     written = entries(folder)
     assert written, "the first process wrote no cache entries"
-    assert any(name.startswith("jit__rollout_impl-") for name in written), sorted(written)
+    # the rollout is a stored program (minattention._program_store): its traced program sits in
+    # programs/ and the executable compiled from it is an entry like any other
+    assert any(p.name.startswith("minattention.simulate._rollout_traced-") for p in (folder / "programs").iterdir())
+    assert any(name.startswith("jit_call-") for name in written), sorted(written)
 
     second = run_child(str(root))
     assert second["cache_dir"] == first["cache_dir"]

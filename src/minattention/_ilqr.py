@@ -50,6 +50,7 @@ from jax.scipy.linalg import cho_solve
 from jax.tree_util import Partial
 
 from ._checks import as_float_array, check_positive, check_spd, pytree_shape_key, remembered_check
+from ._program_store import stored_jit
 from .errors import InputValueError, ShapeError, SolveError
 from .law import check_time_grid
 from .simulate import _validate, step
@@ -363,7 +364,7 @@ class _LoopState(NamedTuple):
     alphas: jax.Array
 
 
-@partial(jax.jit, static_argnames=("substeps", "max_iterations", "max_line_search"))
+@stored_jit(static_argnames=("substeps", "max_iterations", "max_line_search"))
 def _solve(problem: _Problem, U0, opts: _Options, substeps: int, max_iterations: int, max_line_search: int):
     X0 = _rollout(problem, substeps, U0)
     J0 = _cost(problem, X0, U0)

@@ -42,6 +42,7 @@ from jaxtyping import Array, Float
 
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
+from ._program_store import stored_jit
 from .simulate import _rollout
 from .errors import InputValueError
 from .terminal_cost import density_matching_terminal, terminal_residuals
@@ -250,8 +251,8 @@ def evaluate(problem: AttentionProblem, K: Float[Array, "T+1 m n"], v: Float[Arr
 
 
 # Compiled once per static configuration of the problem (its treedef): a new goal, γ, weight or
-# particle set reuses the program.
-@jax.jit
+# particle set reuses the program; traced once per configuration on a machine (_program_store).
+@stored_jit
 def _terms_jit(problem: AttentionProblem, K, v) -> AttentionTerms:
     return evaluate(problem, K, v)[0]
 

@@ -61,6 +61,7 @@ from ._checks import as_float_array, check_positive, check_shape, check_spd
 from .errors import InputValueError, ShapeError
 from .law import AffineLaw, check_time_grid
 from ._ilqr import _SystemBox
+from ._program_store import stored_jit
 from .simulate import _validate, step
 from .systems import System
 
@@ -107,7 +108,7 @@ def _affine_terms(K, X, U):
     return u_ext - jnp.einsum("kmn,kn->km", K, X)
 
 
-@partial(jax.jit, static_argnames=("substeps",))
+@stored_jit(static_argnames=("substeps",))
 def _discrete(box, ts, X, U, P_f, R, Q, substeps):
     A, B = _step_jacobians(box, ts, X, U, substeps)
 

@@ -88,6 +88,10 @@ class _Provenance:
     def __hash__(self) -> int:
         return 0
 
+    def _program_key(self) -> str:
+        # the program store's key (minattention._program_store): equal for all, as above
+        return "provenance"
+
 
 class _SystemOutput:
     """The system's own output map, ``system.<name>``, compared by the system's value.

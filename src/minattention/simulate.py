@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from ._checks import as_float_array, check_choice, check_positive, check_shape, pytree_shape_key, remembered_check
+from ._program_store import stored_jit
 from .errors import InputValueError, ShapeError
 from .law import AffineLaw
 from .systems import System, validate_system
@@ -287,8 +288,12 @@ def _rollout_components(system, law, x0s, substeps, with_log_density, control_li
 # A registered pytree system (LinearSystem, TwoLinkArm) is traced: new instances of the same
 # shapes reuse the compiled code. Any other object is a static argument (hashable, e.g. a user's
 # plain class hashed by identity) and its parameters are compiled in as constants.
-_rollout_traced = jax.jit(_rollout_impl, static_argnames=("substeps", "with_log_density", "path", "keep"))
-_rollout_static = jax.jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density", "path", "keep"))
+# Both are traced once per configuration on a machine, not once per process, where the system is
+# minattention's own (minattention._program_store; a user's system runs as a plain jit).
+_rollout_traced = stored_jit(_rollout_impl, static_argnames=("substeps", "with_log_density", "path", "keep"),
+                             name=f"{__name__}._rollout_traced")
+_rollout_static = stored_jit(_rollout_impl, static_argnames=("system", "substeps", "with_log_density", "path", "keep"),
+                             name=f"{__name__}._rollout_static")
 
 
 def _is_pytree(system) -> bool:

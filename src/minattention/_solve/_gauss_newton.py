@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._program_store import stored_jit
 from ._runner import Runner
 from ._solution import GaussNewtonModel, GaussNewtonRecord
 from ._status import Status
@@ -48,7 +49,7 @@ def damping_failure_text(mu: float) -> str:
     return f"increases of the damping (mu {mu:.3e})"
 
 
-@jax.jit
+@stored_jit
 def _damped_step(gn, grad_half, damping_diag, mu):
     """Solve (JᵀJ + μ diag(D)) δ = −Jᵀr. In XLA, not NumPy: OpenBLAS's spinning threads would
     compete with XLA's for the two cores (measured: 2.4× slower solves with NumPy's solve).

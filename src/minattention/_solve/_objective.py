@@ -24,6 +24,7 @@ from ..errors import InputValueError, ShapeError
 from ..law import AffineLaw
 from ..linearization import causal_segments, normal_equations, residual_jacobian
 from ..problem import AttentionProblem
+from .._program_store import stored_jit
 
 __all__ = ["Objective", "spline_basis_matrix", "exact_gradient", "check_law", "gain_scale"]
 
@@ -57,8 +58,11 @@ def _pack_jit(pinv, K, v, scale):
 # pack and unpack as one program each (eagerly they are a dozen small programs, each lowered and
 # compiled or loaded on its own in every fresh process)
 _unpack_jit = jax.jit(_unpack)
-_value_jit = jax.jit(_value)
-_value_and_grad_jit = jax.jit(jax.value_and_grad(_value, argnums=1, has_aux=True))
+# η and its gradient, the normal equations, iLQR and TV-LQR are traced once per configuration on a
+# machine, not once per process (minattention._program_store)
+_value_jit = stored_jit(_value)
+_value_and_grad_jit = stored_jit(jax.value_and_grad(_value, argnums=1, has_aux=True),
+                                 name=f"{__name__}._value_and_grad")
 
 
 def _residuals_and_jacobian(problem, z, scale, basis, reference):
@@ -71,7 +75,7 @@ def _residuals_and_jacobian(problem, z, scale, basis, reference):
     return r, J * _column_scale(problem, scale, basis.shape[1])[None, :]
 
 
-@partial(jax.jit, static_argnames=("reference", "segments"))
+@stored_jit(static_argnames=("reference", "segments"))
 def _normal_equations_jit(problem, z, scale, basis, reference=False, segments=None):
     """(‖r‖², Jᵀr, JᵀJ) of the residuals with respect to z (``reference``: J by ``jax.jacfwd``)."""
     if reference:

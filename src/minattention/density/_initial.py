@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import _is_tracer, as_float_array, check_positive, check_spd
+from .._program_store import stored_jit
 from ..errors import InputValueError, ShapeError
 from ._kernels import get_kernel
 
@@ -403,7 +404,7 @@ def inverse_cdf(kern, u: jax.Array, iterations: int = 6) -> jax.Array:
     return jnp.where(u > 0.5, -r, r)
 
 
-@partial(jax.jit, static_argnames=("num", "name", "half_width"))
+@stored_jit(static_argnames=("num", "name", "half_width"))
 def _sample_product_kernel_jit(key, center, spacing, *, num, name, half_width):
     kern = get_kernel(name, half_width)
     u = jax.random.uniform(key, (num, center.shape[0]), dtype=jnp.float64)
