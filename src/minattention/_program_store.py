@@ -285,10 +285,6 @@ def _default_device():
     return jax.devices()[0]
 
 
-def _default_platform() -> str:
-    return _default_device().platform
-
-
 class _StoredFunction:
     """``jax.jit(fun, static_argnames=...)`` whose traced programs persist (module docstring)."""
 
@@ -333,10 +329,10 @@ class _StoredFunction:
         arguments = bound.arguments
         static = tuple(arguments[n] for n in self._static)
         leaves, treedef = jax.tree_util.tree_flatten(tuple(arguments[n] for n in self._dynamic))
-        platform = _default_platform()
+        device = _default_device()
         for leaf in leaves:
-            if _is_tracer(leaf) or (
-                    isinstance(leaf, jax.Array) and next(iter(leaf.devices())).platform != platform):
+            if _is_tracer(leaf) or (isinstance(leaf, jax.Array) and leaf.committed
+                                    and next(iter(leaf.devices())) != device):
                 _counts["plain"] += 1
                 return self._jit(*args, **kwargs)
         avals = tuple(_aval(leaf) for leaf in leaves)
@@ -350,12 +346,6 @@ class _StoredFunction:
             _counts["plain"] += 1
             return self._jit(*args, **kwargs)
         call, out_tree = entry
-        # Committed arrays only: the call of a stored program lowers differently for uncommitted
-        # (NumPy, fresh jnp) and committed (its own outputs) arguments, so mixing them compiled
-        # every program twice (measured: +4 s in a first process).
-        device = _default_device()
-        leaves = [leaf if isinstance(leaf, jax.Array) and leaf.committed else jax.device_put(leaf, device)
-                  for leaf in leaves]
         return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
 
     def _prepare(self, folder: Path, static: tuple, treedef, leaves: list, avals: tuple):
@@ -380,7 +370,11 @@ class _StoredFunction:
                 return None
             _counts["exported"] += 1
             _write(path, data)
-        return jax.jit(exported.call), out_tree
+        # Every argument on the default device: without in_shardings the call lowers differently
+        # for uncommitted (NumPy, fresh jnp) and committed (its own outputs) arguments, and mixing
+        # them compiled every large program twice (measured: +4 s in a first process).
+        placed = jax.sharding.SingleDeviceSharding(_default_device())
+        return jax.jit(exported.call, in_shardings=placed), out_tree
 
     def _export(self, static: tuple, treedef, leaves: list):
         out = {}
