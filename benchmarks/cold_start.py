@@ -8,10 +8,11 @@ and CPU time of each process (``resource.getrusage`` of the child), the run's ow
 (``result.json`` → ``runtime_s``), the second/first ratio, and whether the three laws agree
 (``law.npz``: K and v, largest absolute difference).
 
-What the cache cannot skip: JAX traces and lowers every program again in each process (the key
-of a cache entry is computed from the lowered module), and loading an executable from disk is
-not free; the phases that do no compiling (the iterations themselves, the figures) are the same
-in both processes.
+The cache folder also holds the program store (``programs/``: the solver's traced programs, so
+the second process does not trace or lower them; ``minattention._program_store``). What neither
+skips: tracing and lowering the programs that are not stored (the small eager ones), loading
+the executables from disk, and the phases that do no compiling (the iterations themselves, the
+figures), which are the same in both processes.
 
     .venv/bin/python benchmarks/cold_start.py [--sequences K] [--out FILE]
 """
@@ -69,10 +70,11 @@ def sequence(tmp: Path) -> dict:
     agree = {name: max(float(np.max(np.abs(laws[name][key] - laws["first"][key]))) for key in ("K", "v"))
              for name in ("second", "off")}
     entries = sum(1 for p in cache.rglob("*") if p.is_file())
+    programs = sum(1 for p in cache.rglob("programs/*.program"))
     ratio = runs["second"]["wall_s"] / runs["first"]["wall_s"]
-    print(f"second / first wall time: {ratio:.2f} (goal 0.35); law difference vs first {agree}; {entries} cache files",
-          flush=True)
-    return {"runs": runs, "second_over_first_wall": ratio, "cache_files": entries,
+    print(f"second / first wall time: {ratio:.2f} (goal 0.35); law difference vs first {agree}; {entries} cache files "
+          f"({programs} stored programs)", flush=True)
+    return {"runs": runs, "second_over_first_wall": ratio, "cache_files": entries, "stored_programs": programs,
             "max_abs_law_difference_vs_first": agree}
 
 

@@ -19,6 +19,7 @@ slots idle. Shapes: B slots, Z variables per problem.
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Callable, Sequence
 
 import jax
@@ -26,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._checks import check_positive
+from .._program_store import stored_jit
 from .._threads import single_threaded_blas
 from ..cost import attention_terms
 from ..errors import InputValueError
@@ -86,11 +88,13 @@ def _ne_single(problem, z, scale, basis, segments):
     return _normal_equations_jit(problem, z, scale, basis, False, segments)
 
 
-_ne_batch = jax.jit(jax.vmap(_ne_single, in_axes=(0, 0, None, None, None)), static_argnums=(4,))
-_value_batch = jax.jit(jax.vmap(_value, in_axes=(0, 0, None, None)))
+# traced once per configuration and batch size on a machine, not once per process (_program_store)
+_ne_batch = stored_jit(jax.vmap(_ne_single, in_axes=(0, 0, None, None, None)), static_argnames=("segments",),
+                       name=f"{__name__}._ne_batch")
+_value_batch = stored_jit(jax.vmap(_value, in_axes=(0, 0, None, None)), name=f"{__name__}._value_batch")
 
 
-@jax.jit
+@partial(stored_jit, name=f"{__name__}._cholesky_step_batch")
 @jax.vmap
 def _cholesky_step_batch(gn, grad_half, damping_diag, mu):
     """The Cholesky branch of ``_damped_step`` per slot (a non-finite slot is redone alone with
