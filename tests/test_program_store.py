@@ -127,7 +127,7 @@ def test_a_bad_file_is_replaced_and_a_foreign_one_is_not_used(folder, data):
     assert changed(before) == {"exported": 1}
 
 
-def test_traced_arguments_and_unkeyable_statics_run_as_the_plain_jit(folder, data):
+def test_traced_arguments_unkeyable_statics_and_a_chosen_device_run_as_the_plain_jit(folder, data):
     A, x = data
     f = stored(_affine, static_argnames=("power",))
     xs = np.stack([x, 2 * x, -x])
@@ -142,6 +142,11 @@ def test_traced_arguments_and_unkeyable_statics_run_as_the_plain_jit(folder, dat
     before = ps.statistics()
     np.testing.assert_array_equal(apply(x, fn=lambda v: 2 * v), 2 * x)
     assert changed(before) == {"plain": 1}
+
+    with jax.default_device(jax.devices()[0]):  # a chosen default device: jax.jit places the call
+        before = ps.statistics()
+        assert_same_bits(f(A, x, power=3), _plain_affine(A, x, power=3))
+        assert changed(before) == {"plain": 1}
     assert not folder.exists() or not list(folder.iterdir())
 
 

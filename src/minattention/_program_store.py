@@ -24,8 +24,8 @@ minattention, jax or numpy referred to by name, and instances of minattention's 
 their full state, or their ``_program_key()`` where they define one). Anything else (a user's
 own system, dynamics function, lambda or closure) makes the call **unkeyable**: it runs as a
 plain ``jax.jit`` (compilation cache only), exactly as without the store. So do calls with
-traced arguments (under ``vmap``/``grad``), arrays on another platform, and a program that
-cannot be exported. A stored file that cannot be read (truncated, corrupt, another format) is
+traced arguments (under ``vmap``/``grad``), with arrays committed to another device or under a
+``jax.default_device``, and a program that cannot be exported. A stored file that cannot be read (truncated, corrupt, another format) is
 replaced; a folder that cannot be written leaves the program in memory. The store never
 changes a result: a program read back is the same StableHLO, compiled by the same XLA (tested
 bit for bit, in process and across processes).
@@ -311,17 +311,13 @@ class _StoredFunction:
     def _program_key(self) -> str:
         return self.name  # in a key (a static argument): the program it names
 
-    def lower(self, *args, **kwargs):
-        """The plain jit's lowering (for inspection; the store is not involved)."""
-        return self._jit.lower(*args, **kwargs)
-
     def clear(self) -> None:
         """Forget the programs held in memory (the files stay)."""
         self._memo.clear()
 
     def __call__(self, *args, **kwargs):
         folder = store_folder()
-        if folder is None:
+        if folder is None or jax.config.jax_default_device is not None:  # (a stored call places on devices()[0])
             _counts["plain"] += 1
             return self._jit(*args, **kwargs)
         bound = self._signature.bind(*args, **kwargs)
