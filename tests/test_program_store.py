@@ -162,6 +162,34 @@ def test_a_folder_that_cannot_be_written_keeps_the_program_in_memory(tmp_path, m
     assert changed(before) == {"exported": 1}
 
 
+class _UsersPendulum:
+    """A user's own system (a plain class of the test module): its code has no key."""
+
+    state_dim, control_dim = 2, 1
+
+    def dynamics(self, x, u, t=0.0):
+        return jnp.stack([x[1], -jnp.sin(x[0]) + u[0]])
+
+
+def test_a_users_own_system_runs_as_the_plain_jit(folder):
+    ts = np.linspace(0.0, 0.1, 5)
+    law = ma.AffineLaw(ts, -np.ones((5, 1, 2)), np.zeros((5, 1)))
+    x0s = np.full((3, 2), 0.1)
+    before = ps.statistics()
+    res = ma.rollout(_UsersPendulum(), law, x0s)
+    assert changed(before) == {"plain": 1}
+    assert not folder.exists() or not list(folder.iterdir())
+    # and the library's own system of the same shapes is stored
+    arm_law = ma.AffineLaw(ts, np.zeros((5, 2, 4)), np.zeros((5, 2)))
+    from minattention import simulate
+
+    simulate._rollout_traced.clear()  # as in a fresh process (another test may hold this program)
+    before = ps.statistics()
+    ma.rollout(ma.TwoLinkArm(), arm_law, np.zeros((3, 4)))
+    assert changed(before) == {"exported": 1}
+    assert np.all(np.isfinite(res.states))
+
+
 def test_a_program_that_cannot_be_serialized_runs_as_the_plain_jit(folder, data):
     A, x = data
 
