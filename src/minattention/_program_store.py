@@ -317,7 +317,8 @@ class _StoredFunction:
 
     def __call__(self, *args, **kwargs):
         folder = store_folder()
-        if folder is None or jax.config.jax_default_device is not None:  # (a stored call places on devices()[0])
+        # a chosen default device is left to jax.jit (a stored call places its arguments on devices()[0])
+        if folder is None or jax.config.jax_default_device is not None:
             _counts["plain"] += 1
             return self._jit(*args, **kwargs)
         bound = self._signature.bind(*args, **kwargs)
@@ -394,8 +395,8 @@ def stored_jit(fun: Callable | None = None, *, static_argnames: tuple[str, ...] 
     """``jax.jit`` with the traced program kept across processes (module docstring).
 
     Usable as ``@stored_jit`` or ``@stored_jit(static_argnames=(...))`` on a function of named
-    parameters (no ``*args``, ``**kwargs`` or positional-only ones). ``name`` (default ``module.qualname``) names its files; one name per
-    program.
+    parameters (no ``*args``, ``**kwargs`` or positional-only ones). ``name`` (default
+    ``module.qualname``) names its files; one name per program.
     """
     if isinstance(static_argnames, str):
         static_argnames = (static_argnames,)
