@@ -25,8 +25,9 @@ their full state, or their ``_program_key()`` where they define one). Anything e
 own system, dynamics function, lambda or closure) makes the call **unkeyable**: it runs as a
 plain ``jax.jit`` (compilation cache only), exactly as without the store. So do calls with
 traced arguments (under ``vmap``/``grad``), with arrays committed to another device or under a
-``jax.default_device``, and a program that cannot be exported. A stored file that cannot be read (truncated, corrupt, another format) is
-replaced; a folder that cannot be written leaves the program in memory. The store never
+``jax.default_device``, and a program that cannot be exported. A stored file that cannot be read
+(truncated, corrupt, another format) is replaced; a folder that cannot be written leaves the
+program in memory. The store never
 changes a result: a program read back is the same StableHLO, compiled by the same XLA (tested
 bit for bit, in process and across processes).
 
@@ -47,21 +48,22 @@ import logging
 import os
 import pickle
 import sys
-import tempfile
 import types
 from pathlib import Path
 from typing import Any, Callable
 
 import jax
 import numpy as np
+from jax._src import config as _jax_config  # trace_context(): what jax.jit keys its traces on
 
 from ._checks import _is_tracer
+from ._compilation_cache import _OFF_VALUES
+from ._io import atomic_write
 
 __all__ = ["ENV_VAR", "stored_jit", "store_folder", "statistics", "program_key", "Unkeyable"]
 
 ENV_VAR = "MINATTENTION_PROGRAM_STORE"
 FORMAT = 1
-_OFF_VALUES = frozenset({"off", "0", "none", "false", "no"})
 _SUFFIX = ".program"
 # Modules whose functions and classes a key may name: their code is fixed by the versions and
 # the package digest in the key.
@@ -109,6 +111,14 @@ def store_folder() -> Path | None:
 
 
 # --------------------------------------------------------------------------------------- key
+_aval = getattr(jax, "typeof", None) or jax.core.get_aval  # jax.typeof: jax >= 0.6
+
+
+@functools.lru_cache(maxsize=1)
+def _default_device():
+    return jax.devices()[0]
+
+
 @functools.lru_cache(maxsize=1)
 def _package_digest() -> str:
     """SHA-256 over the relative path and bytes of every ``.py`` file of the package."""
@@ -124,14 +134,12 @@ def _package_digest() -> str:
 
 def _environment() -> str:
     """Versions, platform and JAX settings: what, besides the package, shapes a traced program."""
-    from jax._src import config as jax_config
-
     import jaxlib
 
-    device = jax.devices()[0]
+    device = _default_device()
     flags = sorted((k, v) for k, v in jax.config.values.items() if not k.startswith(_FLAGS_IGNORED))
     trace_context = [_describe(v) if not type(v).__name__ == "AxisEnv" else "AxisEnv"
-                     for v in jax_config.trace_context()]
+                     for v in _jax_config.trace_context()]
     return repr((FORMAT, jax.__version__, jaxlib.__version__, np.__version__, sys.version_info[:3],
                  device.platform, getattr(device, "device_kind", ""), _package_digest(),
                  [(k, _describe(v)) for k, v in flags], trace_context))
@@ -255,20 +263,11 @@ def _payload(name: str, key: str, exported, out_tree) -> bytes:
 
 
 def _write(path: Path, data: bytes) -> None:
-    """Atomically (temporary file + rename); a folder that cannot be written is not an error."""
+    """Atomically (:func:`minattention._io.atomic_write`); a folder that cannot be written is not
+    an error."""
     try:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=_SUFFIX, dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        atomic_write(path, lambda f: f.write(data))
     except Exception as exc:  # noqa: BLE001 - not storing only costs the next process a trace
         _log.debug("program store: could not store %s (%s: %s)", path, type(exc).__name__, exc)
 
@@ -277,13 +276,6 @@ def _write(path: Path, data: bytes) -> None:
 _MISSING = object()
 
 
-_aval = getattr(jax, "typeof", None) or jax.core.get_aval  # jax.typeof: jax >= 0.6
-
-
-@functools.lru_cache(maxsize=1)
-def _default_device():
-    return jax.devices()[0]
-
 
 class _StoredFunction:
     """``jax.jit(fun, static_argnames=...)`` whose traced programs persist (module docstring)."""
@@ -291,10 +283,10 @@ class _StoredFunction:
     def __init__(self, fun: Callable, static_argnames: tuple[str, ...], name: str) -> None:
         self._fun = fun
         self.name = name
-        params = list(inspect.signature(fun).parameters.values())
+        self._signature = inspect.signature(fun)
+        params = list(self._signature.parameters.values())
         if any(p.kind not in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) for p in params):
             raise TypeError(f"stored_jit: {name} must take named parameters (no *args, **kwargs or positional-only)")
-        self._signature = inspect.signature(fun)
         names = [p.name for p in params]
         unknown = set(static_argnames) - set(names)
         if unknown:
@@ -333,9 +325,7 @@ class _StoredFunction:
                 _counts["plain"] += 1
                 return self._jit(*args, **kwargs)
         avals = tuple(_aval(leaf) for leaf in leaves)
-        from jax._src import config as jax_config
-
-        memo_key = (jax_config.trace_context(), treedef, static, avals)
+        memo_key = (_jax_config.trace_context(), treedef, static, avals)
         entry = self._memo.get(memo_key, _MISSING)
         if entry is _MISSING:
             entry = self._memo[memo_key] = self._prepare(folder, static, treedef, leaves, avals)
