@@ -1,7 +1,8 @@
 """A user's own system for minattention: a mass on a spring with a nonlinear (cubic) stiffening.
 
 Any class with state_dim, control_dim and dynamics(x, u, t) written with jax.numpy works;
-output(x) and state_box are optional. It must be hashable: a frozen dataclass is.
+output(x), state_box and the names and units that label the figures (state_names, state_units,
+control_names, control_units) are optional. It must be hashable: a frozen dataclass is.
 """
 
 from dataclasses import dataclass
@@ -20,6 +21,8 @@ class MySystem:
 
     state_dim = 2
     control_dim = 1
+    state_names, state_units = ("q", "q̇"), ("m", "m/s")  # optional: figure and table labels
+    control_names, control_units = ("F",), ("N",)
 
     def dynamics(self, x, u, t):
         q, dq = x[0], x[1]

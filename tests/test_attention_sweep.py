@@ -150,12 +150,92 @@ def test_the_trade_off_is_monotone_on_the_converged_arm_solves(arm_warm):
     att = np.array([p.attention for p in pts])
     term = np.array([p.terminal for p in pts])
     assert np.all(np.diff(att) <= 0) and np.all(np.diff(term) >= 0)
-    assert arm_warm.summary["monotone"] == {"holds": True, "points_checked": 4, "violations": []}
+    # computed over the chain's four points and the configured solve (s = 1 from TV-LQR)
+    assert arm_warm.summary["monotone"] == {"holds": True, "points_checked": 5, "configured_checked": True,
+                                            "chain_holds": True, "violations": []}
+    assert arm_warm.summary["all_converged"] == {"holds": True, "solves": 5, "not_converged": []}
     # the study spans a real trade-off: more than an order of magnitude of terminal cost
     assert term[-1] > 10 * term[0]
     for p in pts:  # attention achieved is the solved attention divided by s
         assert p.attention == pytest.approx((p.state_attention + p.time_attention) / p.weight, rel=1e-12)
         assert p.error_cloud_p95 >= 0 and p.error_nominal >= 0
+
+
+def _pt(weight, attention, terminal, result="converged"):
+    """A point of the study as the summary sees it (no solve: the claims are computed from these)."""
+    from minattention._sweep_attention import AttentionPoint
+
+    return AttentionPoint(weight=weight, configured=weight == 1.0, order=0, start="tv-lqr", result=result,
+                          converged=result == "converged", attention=attention, terminal=terminal)
+
+
+def test_the_monotone_claim_includes_the_configured_solve_and_names_the_offending_pairs():
+    """The issue's case: a monotone chain, and a configured solve (s = 1 from TV-LQR) that beats it
+    (less attention than the chain's s = 10 point, less terminal cost than its s = 0.1 point). The
+    claim is false, and each broken pair is named with its rows and values."""
+    from minattention._sweep_attention import _monotone, _violation_text
+
+    chain = [_pt(0.1, 700.0, 1.0), _pt(1.0, 600.0, 5.0), _pt(10.0, 500.0, 20.0)]
+    assert _monotone(chain) == {"holds": True, "points_checked": 3, "configured_checked": False,
+                                "chain_holds": True, "violations": []}
+    mono = _monotone(chain, _pt(1.0, 71.0, 0.5))
+    assert mono["holds"] is False and mono["chain_holds"] is True
+    assert mono["points_checked"] == 4 and mono["configured_checked"] is True
+    assert [(v["from"], v["from_row"], v["to"], v["to_row"], v["quantity"]) for v in mono["violations"]] == [
+        (0.1, "chain", 1.0, "configured", "terminal"),  # s grows, the terminal term falls (1 -> 0.5)
+        (1.0, "configured", 10.0, "chain", "attention"),  # s grows, the attention rises (71 -> 500)
+    ]
+    assert mono["violations"][0]["decrease"] == pytest.approx(0.5)
+    assert mono["violations"][1]["increase"] == pytest.approx(429.0)
+    assert _violation_text(mono["violations"][1]) == ("s = 1 (configured from TV-LQR) → s = 10: attention 71 → 500 "
+                                                      "rises")
+
+
+def test_the_monotone_claim_is_false_for_a_chain_that_breaks_it_and_skips_unconverged_points():
+    from minattention._sweep_attention import _monotone
+
+    chain = [_pt(0.1, 100.0, 1.0), _pt(1.0, 200.0, 0.5), _pt(10.0, 50.0, 30.0)]
+    mono = _monotone(chain, _pt(1.0, 150.0, 2.0))
+    assert mono["holds"] is False and mono["chain_holds"] is False
+    chain_pairs = [(v["from"], v["to"], v["quantity"]) for v in mono["violations"] if v["to_row"] == "chain"
+                   and v["from_row"] == "chain"]
+    assert chain_pairs == [(0.1, 1.0, "attention"), (0.1, 1.0, "terminal")]
+    # an unconverged point is no minimiser: it is left out of the check (and fails the other claim)
+    ok = _monotone([_pt(0.1, 100.0, 1.0), _pt(1.0, 1e6, 0.0, result="max_iterations"), _pt(10.0, 50.0, 30.0)])
+    assert ok == {"holds": True, "points_checked": 2, "configured_checked": False, "chain_holds": True,
+                  "violations": []}
+    # an unconverged configured solve is not checked either; one solve left: not checked, not "holds"
+    single = _monotone(chain[:1], _pt(1.0, 1e6, 0.0, result="stalled"))
+    assert single["configured_checked"] is False and single["holds"] is None and single["chain_holds"] is None
+
+
+def test_the_all_converged_claim_is_computed_from_every_status():
+    from minattention._sweep_attention import _all_converged, not_converged_line
+
+    rows = [("chain", _pt(0.1, 1.0, 1.0)), ("chain", _pt(10.0, 1.0, 1.0, result="max_iterations")),
+            ("chain", _pt(1.0, 1.0, 1.0, result="error")), ("configured", _pt(1.0, 1.0, 1.0, result="stalled"))]
+    claim = _all_converged(rows)
+    assert claim == {"holds": False, "solves": 4, "not_converged": [
+        {"row": "chain", "weight": 10.0, "result": "max_iterations"}, {"row": "chain", "weight": 1.0, "result": "error"},
+        {"row": "configured", "weight": 1.0, "result": "stalled"}]}
+    assert not_converged_line({"all_converged": claim}) == (
+        "3 of 4 solves did not converge: s = 10 (max_iterations), s = 1 (error), s = 1 configured from TV-LQR (stalled)")
+    assert not_converged_line({"all_converged": _all_converged(rows[:1])}) is None
+
+
+def test_the_goal_sweep_counts_every_case_that_did_not_converge():
+    from minattention.sweep import _summary, not_converged_line
+
+    cases = [{"case": 0, "elbow": "down", "converged": True, "result": "converged", "position_error_mm": 1.0,
+              "within_threshold": True},
+             {"case": 1, "elbow": "up", "converged": False, "result": "max_iterations", "position_error_mm": 9.0,
+              "within_threshold": False},
+             {"case": 2, "elbow": "down", "error": "InputValueError: boom"}]
+    summary = _summary(cases, {})
+    assert summary["all_converged"] == {"holds": False, "solves": 3, "not_converged": [
+        {"case": 1, "result": "max_iterations"}, {"case": 2, "result": "error"}]}
+    assert not_converged_line(summary) == "2 of 3 cases did not converge: case 1 (max_iterations), case 2 (error)"
+    assert not_converged_line(_summary(cases[:1], {})) is None
 
 
 def test_warm_starts_need_fewer_iterations_than_cold_starts(arm_warm, arm_cold):
@@ -278,6 +358,28 @@ def test_cli_runs_the_study_and_refuses_its_folder_without_overwrite(tmp_path, c
     err = capsys.readouterr().err
     assert err.count("s = ") == 4 and "[4/4" in err  # a line per solve: the configured one and 3 weights
     assert "configured problem: s = 1 (from tv-lqr)" in err
+
+
+def test_cli_exits_1_naming_the_points_that_did_not_converge_and_writes_every_file(tmp_path, capsys):
+    """One iteration per solve: no point converges. Every file is written, the table printed, and
+    the command exits 1 (as `solve` does) with one line naming each unconverged solve."""
+    out = tmp_path / "capped"
+    argv = ["sweep", str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1,10", "--particles", "8",
+            "--max-iterations", "1", "--out", str(out), "--quiet"]
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    line = one_line(captured.err)
+    data = json.loads((out / ATTENTION_SWEEP_FILE).read_text())
+    claim = data["summary"]["all_converged"]
+    assert claim["holds"] is False and claim["solves"] == 4 and len(claim["not_converged"]) == 4
+    assert line.startswith("minattention: error: attention sweep: 4 of 4 solves did not converge: s = 0.1 (")
+    assert "s = 1 configured from TV-LQR (" in line and f"(results written to {out})" in line
+    assert "every solve converged: NO (4 of 4)" in captured.out
+    assert data["summary"]["monotone"]["holds"] is None  # no converged solve: nothing to compare, not "yes"
+    assert "monotone over the 0 converged solves: not checked" in captured.out
+    assert data["complete"] is True
+    for name in (ATTENTION_SWEEP_CSV, ATTENTION_SWEEP_TABLE, ATTENTION_SWEEP_LAWS, "attention_sweep.png"):
+        assert (out / name).is_file(), name
 
 
 def test_the_folder_policy_knows_every_file_of_the_study():

@@ -20,6 +20,7 @@ from minattention.cli import main
 from minattention.results import LAW_KEYS, crossings, feedforward_feedback, measure_claims
 
 EXE = Path(sys.executable).with_name("minattention")
+ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ("fig1", "fig2", "fig3", "fig5_feedforward_feedback")
 
 
@@ -83,7 +84,8 @@ def test_result_json_schema(run1):
     assert set(r["cost_terms"]) == {"initial_law", "start", "final"}
     for when in ("initial_law", "start", "final"):
         t = r["cost_terms"][when]
-        assert set(t) == {"total", "terminal", "state_attention", "time_attention", "bounds"}
+        assert set(t) == {"total", "terminal", "state_attention", "time_attention", "bounds", "effort"}
+        assert t["effort"] == 0.0  # no control_weight: the paper's eta
         assert t["total"] == pytest.approx(t["terminal"] + t["state_attention"] + t["time_attention"] + t["bounds"], rel=1e-12)
     assert r["cost_terms"]["start"]["total"] == eta[0] and r["cost_terms"]["final"]["total"] == eta[-1]
     for key in ("terminal_error_position_m", "terminal_error_velocity_mps"):
@@ -195,6 +197,99 @@ def test_debug_adds_the_traceback(tmp_path, capsys):
     assert "missing required key 'goal' in [task]" in err and "Traceback" in err
 
 
+# A user's system that blows up at the start of every solve: the extra state c (c' = 0) is 0 on
+# the nominal path from x_init, so iLQR and TV-LQR are finite, but the particles of rho0 have
+# c != 0, where the dynamics are NaN; eta is non-finite under any law.
+BLOWUP_SYSTEM = """
+from dataclasses import dataclass
+import jax.numpy as jnp
+
+@dataclass(frozen=True)
+class Blowup:
+    state_dim = 3
+    control_dim = 1
+
+    def dynamics(self, x, u, t):
+        bad = jnp.where(x[2] == 0.0, 0.0, jnp.nan)
+        return jnp.stack([x[1], u[0] - 4.0 * x[0] + bad, 0.0 * x[2]])
+
+    def output(self, x):
+        return x[:1]
+"""
+BLOWUP_CONFIG = """name = "blowup"
+[system]
+file = "blowup.py"
+class = "Blowup"
+[task]
+x_init = [0.0, 0.0, 0.0]
+goal = [1.0]
+horizon = 1.0
+intervals = 10
+[grid]
+state_lower = [-3.0, -10.0, -1.0]
+state_upper = [3.0, 10.0, 1.0]
+cells = [16, 16, 16]
+[density]
+particles = 4
+"""
+
+
+def _blowup_config(tmp_path: Path) -> Path:
+    (tmp_path / "blowup.py").write_text(BLOWUP_SYSTEM)
+    cfg = tmp_path / "blowup.toml"
+    cfg.write_text(BLOWUP_CONFIG)
+    return cfg
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["new-folder", "existing-folder"])
+def test_a_run_that_fails_on_input_leaves_nothing_in_out_and_can_be_rerun(tmp_path, capsys, existing):
+    """The initial law blows up at the start of the solve (exit 2, one line): the run removes what
+    it created, the folders themselves when it created them (two levels here), only its own files
+    when the folder existed (the user's file stays); the same command then runs again without
+    --overwrite and fails the same way, not with "holds a previous run"."""
+    cfg = _blowup_config(tmp_path)
+    out = tmp_path / "runs" / "blowup"
+    if existing:
+        out.mkdir(parents=True)
+        (out / "notes.txt").write_text("mine")
+    argv = ["solve", str(cfg), "--out", str(out), "--quiet", "--no-figures"]
+    for attempt in range(2):  # the rerun is not refused
+        assert main(argv) == 2
+        line = one_line(capsys.readouterr().err)
+        assert line.startswith("minattention: error: input: ") and "non-finite" in line, line
+        assert "previous run" not in line
+        if existing:
+            assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+        else:
+            assert not (tmp_path / "runs").exists()
+
+
+def test_a_run_that_fails_on_input_after_overwrite_leaves_no_run_behind(tmp_path, capsys):
+    """--overwrite removes the old run; the failed new one leaves none of its files either, so the
+    next run needs no --overwrite."""
+    cfg = _blowup_config(tmp_path)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "config.json").write_text("{}")
+    (out / "result.json").write_text("{}")
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-figures"]) == 2
+    assert "holds a previous run" in one_line(capsys.readouterr().err)
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-figures", "--overwrite"]) == 2
+    assert "non-finite" in one_line(capsys.readouterr().err)
+    assert list(out.iterdir()) == []
+    assert main(["solve", str(cfg), "--out", str(out), "--quiet", "--no-figures"]) == 2
+    assert "previous run" not in one_line(capsys.readouterr().err)
+
+
+def test_a_run_that_iterated_and_did_not_converge_keeps_its_files(tmp_path, capsys):
+    out = tmp_path / "capped"
+    argv = ["solve", str(ROOT / "examples" / "systems" / "double_integrator.toml"), "--out", str(out),
+            "--particles", "8", "--max-iterations", "1", "--no-figures", "--quiet"]
+    assert main(argv) == 1
+    assert "did not converge" in capsys.readouterr().err
+    assert {"config.json", "result.json", "law.npz", "checkpoint.npz"} <= {p.name for p in out.iterdir()}
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -256,10 +351,18 @@ def test_help_on_every_command(capsys, command):
 def test_sweep_writes_json_table_and_figure(tmp_path, cache_dir):
     out = tmp_path / "sweep"
     proc = run_cli(["sweep", "--goals", 2, "--out", out, "--particles", 8, "--max-iterations", 3, "--seed", 5], cache_dir)
-    assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((out / "sweep.json").read_text())
     assert data["complete"] is True and len(data["cases"]) == 2
     s = data["summary"]
+    # 3 iterations: a case that did not converge makes the sweep exit 1 (as `solve`), every file written
+    failed = [c for c in data["cases"] if not c.get("converged")]
+    assert s["all_converged"] == {"holds": not failed, "solves": 2, "not_converged": [
+        {"case": c["case"], "result": c.get("result", "error")} for c in failed]}
+    assert proc.returncode == (1 if failed else 0), proc.stderr[-2000:]
+    if failed:
+        last = proc.stderr.strip().splitlines()[-1]
+        assert last.startswith(f"minattention: error: goal sweep: {len(failed)} of 2 cases did not converge: case ")
+        assert f"(results written to {out})" in last
     assert s["cases"] == 2 and s["converged"] + s["not_converged"] + s["failed_with_error"] == 2
     assert s["by_elbow"] == {"down": {"cases": 1, "converged": s["by_elbow"]["down"]["converged"]},
                              "up": {"cases": 1, "converged": s["by_elbow"]["up"]["converged"]}}

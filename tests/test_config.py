@@ -76,7 +76,7 @@ def test_build_uses_the_papers_density_and_problem_settings():
     kw = built.initial_law_kwargs
     assert kw["elbow"] == "down" and kw["P_f"] == "position"
     np.testing.assert_array_equal(kw["R"], np.diag([0.4, 1.3565]))
-    assert built.solve_kwargs == dict(solver=ma.GaussNewton(spline_basis="auto", max_halvings=30), tolerance=5e-5,
+    assert built.solve_kwargs == dict(solver=ma.GaussNewton(spline_basis=16, max_halvings=30), tolerance=5e-5,
                                       max_iterations=500)
     assert tuple(p.grid_cells) == (256, 256, 256, 256) and p.grid == ma.paper.paper_arm_grid()
 
@@ -86,8 +86,8 @@ def test_build_uses_the_papers_density_and_problem_settings():
     [
         (dict(method="paper"), ma.PaperAlgorithm1(update="printed", line_search_exit="accepted", density="characteristic",
                                                   step_size=2e-3, max_halvings=30)),
-        (dict(optimizer="lbfgs"), ma.LBFGS(history=10, rescale=True, step_size=2e-3, spline_basis="auto")),
-        (dict(optimizer="descent", step_size=1e-3), ma.Descent(step_size=1e-3, rescale=True, spline_basis="auto")),
+        (dict(optimizer="lbfgs"), ma.LBFGS(history=10, rescale=True, step_size=2e-3, spline_basis=16)),
+        (dict(optimizer="descent", step_size=1e-3), ma.Descent(step_size=1e-3, rescale=True, spline_basis=16)),
     ],
 )
 def test_the_solver_table_builds_the_solver_object(overrides, solver):
@@ -107,10 +107,15 @@ def test_a_minimal_user_file_gets_the_defaults(tmp_path):
     cfg = load_config(path)
     ref = experiment_config(1)
     assert cfg.name == "mine"  # default: the file's stem
-    for table in ("arm", "grid", "density", "initial_law", "cost"):
+    for table in ("arm", "grid", "density", "cost"):
         assert getattr(cfg, table) == getattr(ref, table), table
-    # left out, every [solver] key is the solver's own default, as in the shipped files
-    assert cfg.solver == ref.solver
+    # iLQR's cap defaults to "auto" (max(200, 25 T)); the shipped file spells the 100 it was measured with
+    assert dataclasses.replace(cfg.initial_law, max_iterations=100) == ref.initial_law
+    assert cfg.initial_law.max_iterations == "auto" and ref.initial_law.max_iterations == 100
+    assert build_experiment(cfg).initial_law_kwargs["max_iterations"] == 1000
+    # left out, every [solver] key is the solver's own default, as in the shipped files but for
+    # the basis: "auto" (the shipped file keeps the 16 it was measured with)
+    assert dataclasses.replace(cfg.solver, spline_basis=16) == ref.solver and cfg.solver.spline_basis == "auto"
     assert cfg.task.x_init == (0.0, 0.0, 0.0, 0.0)  # integers accepted as floats
 
 
@@ -160,10 +165,10 @@ def test_overrides_change_only_their_key():
         (r"^goal = .*$", "goal = [0.7, 0.0, 0.0, 0.0]", r"\[task\] goal = \[0.7, 0.0, 0.0, 0.0\]: .* the arm reaches only 0.03 m < r < 0.63 m"),
         (r"^state_upper = .*$", "state_upper = [5.0, -5.0, 300.0, 300.0]", r"\[grid\] state_upper = .* must exceed state_lower"),
         (r"^rescale = true", 'rescale = "yes"', r"\[solver\] rescale = 'yes' \(str\): expected true or false"),
-        (r'^spline_basis = "auto"', "spline_basis = 2",
+        (r'^spline_basis = 16', "spline_basis = 2",
          r"\[solver\] spline_basis = 2 \(int\): expected 'auto', 'none' or an integer >= 4"),
-        (r'^spline_basis = "auto"', "spline_basis = 50", r"\[solver\] spline_basis = 50: at most intervals \+ 1 = 41"),
-        (r'^spline_basis = "auto"', 'spline_basis = 16\nmethod = "paper"', r"invalid TOML: Cannot overwrite a value \(at line \d+"),
+        (r'^spline_basis = 16', "spline_basis = 50", r"\[solver\] spline_basis = 50: at most intervals \+ 1 = 41"),
+        (r'^spline_basis = 16', 'spline_basis = 16\nmethod = "paper"', r"invalid TOML: Cannot overwrite a value \(at line \d+"),
         (r"^\[arm\]", "arm = 3\n[arm_]", r"unknown key 'arm_' at the top level|arm = 3: expected a table"),
     ],
 )
@@ -175,13 +180,15 @@ def test_bad_values_name_file_key_value_and_what_is_accepted(tmp_path, old, new,
 
 
 def test_spline_basis_is_for_the_gradient_method_only(tmp_path):
-    text = edited(r'^spline_basis = "auto"', "spline_basis = 16").replace('method = "gradient"', 'method = "paper"')
+    text = edited(r'^spline_basis = 16', "spline_basis = 16").replace('method = "gradient"', 'method = "paper"')
     with pytest.raises(ConfigError, match=r"\[solver\] spline_basis = 16: B-spline coefficients apply to method = 'gradient' only"):
         load_config(write(tmp_path, text))
-    cfg = load_config(write(tmp_path, edited(r'^spline_basis = "auto"', "spline_basis = 16")))
-    assert build_experiment(cfg).solve_kwargs["solver"].spline_basis == 16
-    assert build_experiment(experiment_config(1)).solve_kwargs["solver"].spline_basis == "auto"  # 16 coefficients
-    none = load_config(write(tmp_path, edited(r'^spline_basis = "auto"', 'spline_basis = "none"')))
+    cfg = load_config(write(tmp_path, edited(r'^spline_basis = 16', 'spline_basis = "auto"')))
+    assert build_experiment(cfg).solve_kwargs["solver"].spline_basis == "auto"
+    assert build_experiment(experiment_config(1)).solve_kwargs["solver"].spline_basis == 16  # as measured
+    # the command line's --method paper on Experiment 1 drops the basis size (grid values)
+    assert with_overrides(experiment_config(1), method="paper").solver.spline_basis == "auto"
+    none = load_config(write(tmp_path, edited(r'^spline_basis = 16', 'spline_basis = "none"')))
     assert build_experiment(none).solve_kwargs["solver"].spline_basis is None  # "none": grid values
 
 

@@ -192,7 +192,9 @@ def test_problem_is_a_pytree_whose_arrays_are_traced_and_choices_static():
     with count_compilations() as compiled:
         terms = attention_terms(moved, law)
     assert len(compiled) == 0
-    assert float(terms.terminal) == pytest.approx(3.0 * float(np.mean(np.sum(
-        (np.asarray(ma.rollout(problem.system, law, problem.particles).states[:, -1]) - [0.5, 0.0]) ** 2, axis=1))), rel=1e-12)
+    error = np.asarray(ma.rollout(problem.system, law, problem.particles).states[:, -1]) - [0.5, 0.0]
+    W = np.asarray(moved.terminal_matrix)  # the default diag(1/s^2), kept by replace
+    np.testing.assert_array_equal(W, np.asarray(problem.terminal_matrix))
+    assert float(terms.terminal) == pytest.approx(3.0 * float(np.mean(np.einsum("ip,pq,iq->i", error, W, error))), rel=1e-12)
     fresh = problem.with_particles(np.zeros((5, 2)))
     assert fresh.num_particles == 5 and jax.tree_util.tree_structure(fresh) == treedef

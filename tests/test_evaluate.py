@@ -373,7 +373,7 @@ def test_write_evaluation_writes_json_and_figure(tmp_path, arm_run):
     assert init["terminal_error"]["p95"] == pytest.approx(ev.initial.p95)
     assert data["evaluation"]["param_scales"] == {"L2": 1.05}
     assert data["evaluation"]["perturbation"].startswith("L2 ×1.05, control noise σ = 0.3 N·m per 12.5 ms step")
-    assert set(conv["eta"]) == {"total", "terminal", "state_attention", "time_attention", "bounds"}
+    assert set(conv["eta"]) == {"total", "terminal", "state_attention", "time_attention", "bounds", "effort"}
     assert conv["bound_violations"] is None  # Experiment 1 has no bounds
     assert not [p for p in tmp_path.iterdir() if p.name.endswith((".tmp", ".part"))]
 

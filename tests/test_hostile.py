@@ -414,6 +414,8 @@ def test_a_signal_inside_an_iteration_stops_the_solve_at_the_next_trial_point(tm
     evaluations = []
 
     def progress(record):
+        if isinstance(record, ma.StartRecord):  # the start line, before the first iteration
+            return
         evaluations.append(record.evaluations)
         if record.iteration == 2:
             for sig in signals:

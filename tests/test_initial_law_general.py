@@ -49,7 +49,13 @@ def test_pendulum_swing_up_reaches_upright_and_the_law_reproduces_it():
     pend = ma.Pendulum()
     ts = np.linspace(0.0, 2.0, 41)
     res = ma.initial_law(pend, [0.0, 0.0], [np.pi, 0.0], ts)
-    assert res.ilqr.converged and res.position_error < 1e-4
+    # the default weight 1e6 diag(1/s^2) (s: the box's half-widths 2 pi, 4 pi) lands within 1e-3
+    # of the scale; the old 1e6 I within 1e-4 rad
+    scale = np.array([2 * np.pi, 4 * np.pi])
+    assert res.ilqr.converged and np.max(np.abs(res.terminal_error) / scale) < 1e-3
+    np.testing.assert_allclose(res.ilqr.cost, ma.initial_law(pend, [0.0, 0.0], [np.pi, 0.0], ts,
+                               terminal_weight=1e6 * np.diag(1 / scale**2)).ilqr.cost, rtol=1e-12)
+    assert ma.initial_law(pend, [0.0, 0.0], [np.pi, 0.0], ts, terminal_weight=1e6 * np.eye(2)).position_error < 1e-4
     states = np.asarray(ma.rollout(pend, res.law, np.zeros((1, 2))).states[0])
     np.testing.assert_allclose(states, res.states, atol=1e-8)
     # Particles near x_init end near the goal under the TV-LQR law.
@@ -65,7 +71,9 @@ def test_output_smaller_than_the_state():
     res = ma.initial_law(di, [0.0, 0.0], [2.0], TS, output=phi)
     assert res.ilqr.converged and abs(res.terminal_error[0]) < 1e-4
     np.testing.assert_allclose(goal_state(phi, [2.0], [0.0, 0.0]), [2.0, 0.0], atol=1e-5)  # regularised: 2e-6 short
-    np.testing.assert_allclose(res.P_f, np.diag([1e6, 0.0]))
+    # the default W is 1e6 / s^2 with s the position's half-range over the box (position_limit)
+    s = di.state_box[1][0]
+    np.testing.assert_allclose(res.P_f, np.diag([1e6 / s**2, 0.0]))
     assert res.output is phi
 
 

@@ -18,7 +18,7 @@ def _linear_problem(**kw):
     system = ma.LinearSystem([[0.0, 1.0], [-1.0, -0.2]], [[0.0], [1.0]])
     ts = jnp.linspace(0.0, 1.0, 9)
     base = dict(
-        goal=[0.5, 0.0], output=lambda x: x, terminal_weight=50.0,
+        goal=[0.5, 0.0], output=lambda x: x, terminal_weight=50.0, terminal_matrix=np.eye(2),
         state_lower=[-10.0, -10.0], state_upper=[10.0, 10.0], num_particles=16, seed=1,
     )
     base.update(kw)
@@ -193,7 +193,7 @@ def test_throw_raises_solve_error_when_not_converged():
         (lambda: Descent(step_size=0.0), "step_size must be > 0, got 0.0"),
         (lambda: LBFGS(history=0), "history must be >= 1, got 0"),
         (lambda: GaussNewton(jacobian="numeric"), "jacobian must be one of 'sensitivity', 'autodiff'; got 'numeric'"),
-        (lambda: GaussNewton(spline_basis=3), "spline_basis must be 'auto', None or an integer >= 4"),
+        (lambda: GaussNewton(spline_basis=3), r"spline_basis must be 'auto', None \(or 'none': the grid values\) or an integer >= 4"),
         (lambda: GaussNewton(max_halvings=-1), "max_halvings must be >= 0, got -1"),
     ],
 )

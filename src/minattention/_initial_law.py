@@ -105,6 +105,8 @@ class InitialLawResult(NamedTuple):
         initial_states, initial_controls: the minimum-jerk warm start [T+1, 4], [T, 2].
         goal_state: the state x_f [n] the start heads for (the arm: ``joint_goal``).
         output: φ, the output function the goal is set on (the arm: ``end_effector``).
+        P_f_scale: the factor the cloud check put on P_f (1: none; general systems with
+            ``cloud=``, see :func:`~minattention.initialization.general_initial_law`).
 
     For a system other than the arm (:func:`~minattention.initialization.general_initial_law`)
     ``goal`` is φ_f [p], ``terminal_error`` = φ(x*_T) − φ_f [p], ``position_error`` its norm
@@ -132,6 +134,7 @@ class InitialLawResult(NamedTuple):
     initial_controls: np.ndarray
     goal_state: np.ndarray | None = None
     output: Any = None
+    P_f_scale: float = 1.0
 
 
 # ----------------------------------------------------------------------------- pieces

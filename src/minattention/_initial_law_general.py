@@ -73,7 +73,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax.tree_util import Partial
 
-from . import paper
 from ._checks import as_float_array, check_positive, check_spd
 from ._ilqr import ilqr
 from ._threads import single_threaded_blas
@@ -243,11 +242,13 @@ def general_initial_law(
     control_cost_weight: Any = None,
     lqr_method: Literal["discrete", "continuous"] = "discrete",
     substeps: int = 1,
-    max_iterations: int = 100,
+    max_iterations: int | None = None,
     tolerance: float = 1e-10,
     control_lower: Any = None,
     control_upper: Any = None,
     throw: bool = False,
+    cloud: Any = None,
+    state_box: Any = None,
 ):
     """iLQR reference to φ_f, then TV-LQR, for any system (module docstring); returns an
     :class:`~minattention.InitialLawResult` with the arm-only fields ``joint_goal``,
@@ -255,7 +256,21 @@ def general_initial_law(
 
     ``control_lower``/``control_upper`` [m] (units of u; ±inf: none) make iLQR box-constrained
     (:func:`~minattention.ilqr`): the reference controls, hence the law's controls on its
-    nominal path, respect the box."""
+    nominal path, respect the box.
+
+    Defaults that fit the system (docs/systems.md#defaults):
+
+    * ``terminal_weight`` None: ``10⁶ · diag(1/s²)`` with s [p] the output's scale over the state
+      box (``state_box`` = (lower [n], upper [n]), else the system's ``state_box``;
+      :func:`~minattention.systems.output_scale`), the identity times 10⁶ without a box.
+    * ``max_iterations`` None: ``max(200, 25 T)`` iLQR iterations, a cap for its own convergence
+      test (``result.ilqr.converged`` says whether it held).
+    * ``cloud`` (initial states [N, n], e.g. ``problem.particles``) with ``P_f="output"``: the
+      TV-LQR law is rolled out from the cloud, and while a particle leaves the finite numbers or
+      the state box, P_f is divided by 10 (at most 10⁻⁶ of J_φᵀWJ_φ): high terminal gains are
+      exact for the nominal path and can throw a wide cloud of a non-linear system away.
+      ``P_f_scale`` of the result is the factor kept.
+    """
     from ._initial_law import InitialLawResult
 
     validate_system(system)
@@ -269,13 +284,24 @@ def general_initial_law(
     phi, p = resolve_output(system, output)
     x_init = np.asarray(as_float_array(x_init, "x_init", (n,)))
     goal = np.asarray(as_float_array(goal, "goal", (p,)))
-    W = paper.TERMINAL_WEIGHT * np.eye(p) if terminal_weight is None else terminal_weight
+    box = state_box if state_box is not None else getattr(system, "state_box", None)
+    if box is not None:
+        box = (np.asarray(as_float_array(box[0], "state_box lower", (n,))),
+               np.asarray(as_float_array(box[1], "state_box upper", (n,))))
+    if terminal_weight is None:
+        from .systems import scaled_terminal_matrix
+
+        W = DEFAULT_TERMINAL_WEIGHT * (np.eye(p) if box is None else scaled_terminal_matrix(system, phi, *box))
+    else:
+        W = terminal_weight
     W = jnp.asarray(check_spd(as_float_array(W, "terminal_weight", (p, p)), "terminal_weight", semi=True))
     Rw = np.eye(m) if control_weight is None else control_weight
     Rw = check_spd(as_float_array(Rw, "control_weight", (m, m)), "control_weight")
     R_lqr = jnp.asarray(Rw if R is None else check_spd(as_float_array(R, "R", (m, m)), "R"))
     R_ilqr = Rw if control_cost_weight is None else control_cost_weight
     substeps = check_positive(substeps, "substeps", integer=True)
+    if max_iterations is None:
+        max_iterations = default_ilqr_iterations(int(ts.shape[0]) - 1)
 
     x_goal = goal_state(phi, goal, x_init)
     X_start, u_init = _start(system, ts, x_init, x_goal, reference, substeps)
@@ -297,6 +323,10 @@ def general_initial_law(
         else:
             P_mat = check_spd(as_float_array(P_f, "P_f", (n, n)), "P_f", semi=True)
         lqr = tvlqr(system, ts, X, U, P_f=P_mat, R=R_lqr, Q=Q, method=lqr_method, substeps=substeps)
+        P_f_scale = 1.0
+        if cloud is not None and isinstance(P_f, str):
+            lqr, P_f_scale = _cloud_safe_lqr(system, ts, X, U, P_mat, R_lqr, Q, lqr_method, substeps, cloud, box, lqr)
+            P_mat = P_f_scale * P_mat
 
     err = np.asarray(phi(X[-1])) - goal
     if X_start is None:
@@ -308,5 +338,44 @@ def general_initial_law(
         terminal_error=err, joint_goal_error=None, position_error=float(np.linalg.norm(err)),
         velocity_error=None, joint_excursion=None, joint_travel=None, extra_turn=False,
         P_f=np.asarray(P_mat), initial_states=np.asarray(X_start), initial_controls=np.asarray(u_init),
-        goal_state=np.asarray(x_goal), output=phi,
+        goal_state=np.asarray(x_goal), output=phi, P_f_scale=P_f_scale,
     )
+
+
+#: The iLQR terminal weight's factor when none is given (the paper's γ).
+DEFAULT_TERMINAL_WEIGHT = 1e6
+#: The smallest factor the cloud check may put on P_f = J_φᵀWJ_φ.
+MIN_P_F_SCALE = 1e-6
+
+
+def default_ilqr_iterations(num_intervals: int) -> int:
+    """The default cap on iLQR iterations for T intervals: ``max(200, 25 T)``."""
+    return max(200, 25 * int(num_intervals))
+
+
+def _cloud_escapes(system, law, cloud, box, substeps) -> int:
+    """How many particles of ``cloud`` [N, n] leave the finite numbers (or the box) under ``law``."""
+    from .simulate import rollout
+
+    states = np.asarray(rollout(system, law, cloud, substeps=substeps).states)
+    bad = ~np.all(np.isfinite(states), axis=(1, 2))
+    if box is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= np.any((states < box[0]) | (states > box[1]), axis=(1, 2))
+    return int(np.sum(bad))
+
+
+def _cloud_safe_lqr(system, ts, X, U, P_mat, R, Q, method, substeps, cloud, box, lqr):
+    """(TV-LQR result, factor on P_f): the largest of 1, 0.1, ... ≥ MIN_P_F_SCALE whose law
+    keeps every particle of ``cloud`` finite and inside ``box``; if none does, the one that
+    loses the fewest (the solve then says that the start blows up)."""
+    cloud = np.asarray(as_float_array(cloud, "cloud"))
+    best = (_cloud_escapes(system, lqr.law, cloud, box, substeps), 1.0, lqr)
+    scale = 1.0
+    while best[0] > 0 and scale / 10 >= MIN_P_F_SCALE * (1 - 1e-9):
+        scale /= 10
+        trial = tvlqr(system, ts, X, U, P_f=scale * P_mat, R=R, Q=Q, method=method, substeps=substeps)
+        lost = _cloud_escapes(system, trial.law, cloud, box, substeps)
+        if lost < best[0]:
+            best = (lost, scale, trial)
+    return best[2], best[1]

@@ -55,8 +55,10 @@ more solve time (2 CPU cores). Not the default. ``warm_start="none"`` starts eve
 rule is relative, so at large s (large η) a solve stops at a larger absolute gap to the minimum
 than at small s. For exact minimisers A never increases and the terminal term never decreases as
 s grows ((s₂ − s₁)(A₂ − A₁) ≤ 0 from the two optimality inequalities); the summary's
-``monotone`` checks it on the converged points and lists every pair that breaks it, as a sign of
-an early stop or another local minimum.
+``monotone`` checks it on the converged solves, the configured one included, and lists every pair
+that breaks it, as a sign of an early stop or another local minimum (``chain_holds``: the chain
+alone). ``all_converged`` is computed from every solve's status; the command line exits 1 when
+it is false.
 
 Files (``out_dir``): ``attention_sweep.json`` (summary, the TV-LQR reference, the configured
 solve, every point; rewritten after each solve), ``attention_sweep.csv`` and
@@ -236,7 +238,9 @@ class AttentionSweep:
     Attributes:
         summary: counts and statuses of the chain's points, ``configured`` (η, iterations and
             status of the configured solve), settings, times (``wall_time_s``: the whole study,
-            ``initial_law_s``), ``monotone`` (the trade-off check), ``error_unit``.
+            ``initial_law_s``), ``monotone`` (the trade-off check, :func:`_monotone`),
+            ``all_converged`` (``holds``, ``solves``, ``not_converged``: from the statuses of the
+            chain and the configured solve), ``error_unit``.
         reference: the TV-LQR law on the configured problem: ``terminal``, ``state_attention``,
             ``time_attention``, ``attention`` and its errors.
         configured: the configured problem (s = 1) solved from TV-LQR, as ``minattention solve
@@ -289,19 +293,69 @@ def _point(weight: float, order: int, start: str, sol, run, rollouts_s: float, s
     )
 
 
-def _monotone(points: Sequence[AttentionPoint]) -> dict[str, Any]:
-    """The trade-off of exact minimisers on the converged points, neighbour by neighbour in s:
-    A does not increase and the terminal term does not decrease as s grows."""
-    conv = [p for p in points if p.converged]
-    violations = []
-    for a, b in zip(conv, conv[1:]):
+def _monotone(points: Sequence[AttentionPoint], configured: AttentionPoint | None = None) -> dict[str, Any]:
+    """The trade-off of exact minimisers, computed on the converged solves: the attention achieved A
+    does not increase and the terminal term does not decrease as s grows.
+
+    ``points``: the chain, ascending in s; ``configured``: the configured solve (s = 1 from TV-LQR;
+    None when it is not a separate solve). Checked between neighbours in s along the chain, and
+    between the configured solve and its nearest converged chain points below and above s = 1
+    (the chain's own s = 1 point has the same s, so no order holds between the two). Every
+    offending pair is listed (``violations``, each with its two weights, rows and values);
+    ``chain_holds`` is the same check on the chain alone. With fewer than two converged solves
+    there is nothing to compare: ``holds`` (and ``chain_holds``) is None, "not checked"."""
+    conv = [("chain", p) for p in points if p.converged]
+    pairs = list(zip(conv, conv[1:]))
+    chain_pairs = len(pairs)
+    with_configured = configured is not None and configured.converged
+    if with_configured:
+        below = [q for q in conv if q[1].weight < configured.weight]
+        above = [q for q in conv if q[1].weight > configured.weight]
+        if below:
+            pairs.append((below[-1], ("configured", configured)))
+        if above:
+            pairs.append((("configured", configured), above[0]))
+    violations, chain_violations = [], 0
+    for k, ((row_a, a), (row_b, b)) in enumerate(pairs):
+        where = {"from": a.weight, "from_row": row_a, "to": b.weight, "to_row": row_b}
+        found = []
         if b.attention > a.attention:
-            violations.append({"from": a.weight, "to": b.weight, "quantity": "attention",
-                               "increase": b.attention - a.attention})
+            found.append({**where, "quantity": "attention", "from_value": a.attention, "to_value": b.attention,
+                          "increase": b.attention - a.attention})
         if b.terminal < a.terminal:
-            violations.append({"from": a.weight, "to": b.weight, "quantity": "terminal",
-                               "decrease": a.terminal - b.terminal})
-    return {"holds": not violations, "points_checked": len(conv), "violations": violations}
+            found.append({**where, "quantity": "terminal", "from_value": a.terminal, "to_value": b.terminal,
+                          "decrease": a.terminal - b.terminal})
+        violations += found
+        chain_violations += len(found) if k < chain_pairs else 0
+    checked = len(conv) + int(with_configured)
+    return {"holds": not violations if checked >= 2 else None, "points_checked": checked,
+            "configured_checked": with_configured, "chain_holds": chain_violations == 0 if len(conv) >= 2 else None,
+            "violations": violations}
+
+
+def _all_converged(rows: Sequence[tuple[str, AttentionPoint]]) -> dict[str, Any]:
+    """The claim "every solve converged", from the statuses of ``rows`` ((row, point) pairs: the
+    chain's points and the configured solve); a solve that raised did not converge."""
+    failed = [{"row": row, "weight": p.weight, "result": p.result} for row, p in rows if not p.converged]
+    return {"holds": not failed, "solves": len(rows), "not_converged": failed}
+
+
+def not_converged_line(summary: dict[str, Any]) -> str | None:
+    """One line naming the solves of an attention sweep that did not converge (None if all did):
+    ``2 of 14 solves did not converge: s = 10 (max_iterations), s = 1 configured from TV-LQR (stalled)``."""
+    claim = summary["all_converged"]
+    if claim["holds"]:
+        return None
+    names = ", ".join(f"s = {d['weight']:.4g}{' configured from TV-LQR' if d['row'] == 'configured' else ''} "
+                      f"({d['result']})" for d in claim["not_converged"])
+    return f"{len(claim['not_converged'])} of {claim['solves']} solves did not converge: {names}"
+
+
+def _violation_text(v: dict[str, Any]) -> str:
+    name = lambda w, row: f"s = {w:.4g}" + (" (configured from TV-LQR)" if row == "configured" else "")
+    verb = "rises" if v["quantity"] == "attention" else "falls"
+    return (f"{name(v['from'], v['from_row'])} → {name(v['to'], v['to_row'])}: {v['quantity']} "
+            f"{v['from_value']:.5g} → {v['to_value']:.5g} {verb}")
 
 
 # ----------------------------------------------------------------------------------------- study
@@ -394,6 +448,8 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
         pts = [points[w] for w in sorted(points)]
         ok = [p for p in pts if p.error is None]
         conf = anchor[0]
+        # the configured solve is a solve of its own unless the chain reused it (warm_start "none")
+        separate = conf is not None and not (anchor[1] is not None and solutions.get(1.0) is anchor[1])
         return {
             "points": len(pts), "planned": len(chain), "converged": sum(p.converged for p in pts),
             "not_converged": [{"weight": p.weight, "result": p.result, "status": p.status} for p in ok if not p.converged],
@@ -403,7 +459,8 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
                 "error": conf.error},
             "total_iterations": int(sum(p.iterations for p in pts) + (0 if conf is None else conf.iterations)),
             "solve_s": float(sum(p.solve_s for p in ok) + (0.0 if conf is None or conf.error else conf.solve_s)),
-            "monotone": _monotone(pts), **settings,
+            "all_converged": _all_converged([("chain", p) for p in pts] + ([("configured", conf)] if separate else [])),
+            "monotone": _monotone(pts, conf if separate else None), **settings,
             "wall_time_s": time.perf_counter() - start_clock, "complete": done,
         }
 
@@ -515,7 +572,11 @@ def _g(x: float, fmt: str = ".4g") -> str:
 
 def _markdown(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s: dict) -> str:
     u = s["error_unit"]
-    mono = s["monotone"]
+    mono, every = s["monotone"], s["all_converged"]
+    shown = "; ".join(_violation_text(v) for v in mono["violations"][:3])
+    more = f"; and {len(mono['violations']) - 3} more" if len(mono["violations"]) > 3 else ""
+    monotone = ("not checked (fewer than two converged solves)" if mono["holds"] is None else "yes" if mono["holds"]
+                else f"NO ({len(mono['violations'])} violations: {shown}{more})")
     not_converged = ", ".join(f"{d['weight']:g} ({d['result']})" for d in s["not_converged"])
     conf_status = "error" if conf.error else "converged" if conf.converged else f"NOT converged ({conf.result})"
     lines = [
@@ -527,9 +588,10 @@ def _markdown(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict,
         f"attention at s = 1; the chain runs from the largest s down, each solve from its neighbour's law "
         f"(start). Converged: **{s['converged']} / {s['points']}**; not converged: "
         f"{not_converged or 'none'}; errors raised: "
-        f"{len(s['failed_with_error'])}; configured problem from TV-LQR: {conf_status}; iterations in all: "
-        f"{s['total_iterations']}; trade-off monotone over the "
-        f"converged points: {'yes' if mono['holds'] else 'NO (' + str(len(mono['violations'])) + ' violations)'}; "
+        f"{len(s['failed_with_error'])}; configured problem from TV-LQR: {conf_status}; every solve converged: "
+        f"{'yes' if every['holds'] else 'NO (' + str(len(every['not_converged'])) + ' of ' + str(every['solves']) + ')'}; "
+        f"iterations in all: {s['total_iterations']}; trade-off monotone over the {mono['points_checked']} converged "
+        f"solves{' (the configured one included)' if mono['configured_checked'] else ''}: {monotone}; "
         f"initial law {s['initial_law_s']:.1f} s, solves {s['solve_s']:.1f} s, total wall time {s['wall_time_s']:.1f} s.",
         "",
         f"| s | start | status | iterations | η_s | terminal | state attention | time attention | attention achieved | "
@@ -652,7 +714,8 @@ def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s
     bx.set_xlabel("attention weight s (1: the configured problem)")
     bx.set_ylabel("units of η")
     mono = s["monotone"]
-    bx.set_title(f"(c) the two terms against s (monotone: {'yes' if mono['holds'] else 'NO'}; "
+    bx.set_title(f"(c) the two terms against s (monotone: "
+                 f"{'not checked' if mono['holds'] is None else 'yes' if mono['holds'] else 'NO'}; "
                  f"{s['converged']}/{s['points']} converged)", fontsize=9)
     bx.grid(alpha=0.3, which="both")
     bx.legend(fontsize=7.5, loc="best")

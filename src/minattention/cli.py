@@ -9,7 +9,7 @@
                        [--backend auto|batch|sequential|ray] [--address HOST:PORT] [--workers W]
     minattention sweep CONFIG.toml --attention-weights LO:HI:COUNT --out DIR [--particles N]
                        [--max-iterations M] [--method gradient|paper] [--warm-start law|model|none]
-    minattention config --template [--experiment N]
+    minattention config --template [--experiment N | --system NAME|FILE.py:CLASS|MODULE:CLASS]
     minattention evaluate DIR [--particles N] [--seed S] [--param NAME=SCALE ...] [--torque-noise STD]
                           [--initial-spread SCALE] [--out DIR] [--no-figure]
 
@@ -35,10 +35,12 @@ DIR/experiment2. ``sweep --goals`` writes ``sweep.json``, ``sweep.md`` and ``swe
 ``sweep CONFIG --attention-weights`` writes ``attention_sweep.json``, ``.csv``, ``.md``,
 ``attention_sweep_laws.npz`` and ``attention_sweep.png``/``.pdf`` (:mod:`minattention.sweep`).
 
-Exit status: 0 success; 1 the solve did not converge (or failed); 2 bad input (configuration,
-option, output folder, missing checkpoint); 130/143 interrupted by SIGINT/SIGTERM (the checkpoint
-is written first; continue with ``--resume``). Errors are one line on stderr; ``--debug`` adds the
-traceback.
+Exit status: 0 success; 1 the solve did not converge (or failed; a sweep: any of its solves, named
+in one line after every file is written); 2 bad input (configuration, option, output folder,
+missing checkpoint, an initial law that blows up: such a run removes what it created in DIR, so
+the same command can be rerun without ``--overwrite``); 130/143 interrupted by SIGINT/SIGTERM
+(the checkpoint is written first; continue with ``--resume``). Errors are one line on stderr;
+``--debug`` adds the traceback.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ import sys
 import tempfile
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -110,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="minattention",
         description="Minimum attention optimal control laws u = K(t)x + v(t) (Lee & Park): "
                     "reproduce the paper's experiments, solve your own, redraw figures, sweep goals or attention weights.",
-        epilog="Exit status: 0 ok, 1 solve did not converge, 2 bad input, 130/143 interrupted.",
+        epilog="Exit status: 0 ok, 1 a solve (of a sweep: any) did not converge, 2 bad input, 130/143 interrupted.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -215,8 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "run it with 'minattention solve FILE.toml --out DIR'.")
     p.add_argument("--template", action="store_true", required=True,
                    help="print the template (the only action of this command)")
-    p.add_argument("--experiment", choices=("1", "2"), default="1",
-                   help="start from the paper's Experiment 1 (default) or 2")
+    p.add_argument("--experiment", choices=("1", "2"), default=None,
+                   help="start from the paper's Experiment 1 (default) or 2 (the arm)")
+    p.add_argument("--system", default=None, metavar="SYSTEM",
+                   help="a template for another system: a library name (double_integrator, pendulum, cartpole, "
+                        "unicycle, planar_quadrotor), FILE.py:CLASS or MODULE:CLASS (your own system); its vectors "
+                        "are sized to the system, [task] x_init and goal are left for you to fill in")
     p.set_defaults(func=_cmd_config)
     return parser
 
@@ -255,6 +262,68 @@ def prepare_out_dir(path: str | os.PathLike) -> Path:
     return out
 
 
+def _missing_root(path: str | os.PathLike) -> Path | None:
+    """The outermost folder of ``path`` (``path`` included) that does not exist yet, i.e. what
+    :func:`prepare_out_dir` will create; None when ``path`` exists."""
+    path = Path(path)
+    if os.path.lexists(path):
+        return None
+    top = path
+    for parent in path.parents:
+        if os.path.lexists(parent):
+            break
+        top = parent
+    return top
+
+
+def _input_errors() -> tuple[type, ...]:
+    """The failures on input (exit status 2) after which a run or sweep leaves nothing in ``--out``.
+    A folder error is not one of them: it may name a folder that another process is writing."""
+    from .errors import ConfigError, InputValueError, ShapeError
+
+    return (UsageError, ConfigError, InputValueError, ShapeError)
+
+
+@contextmanager
+def _leave_nothing_on_input_error(out: Path, started_files: Sequence[str], started=lambda: False):
+    """Run the block (inside the folder's lock); if it fails on input, remove every entry of ``out``
+    that it created (the lock excepted: its holder releases it), so that the same command can be
+    rerun without ``--overwrite``. Not when the work had started: ``started()`` (a solver iteration
+    was reported) or the block wrote one of ``started_files`` (a checkpoint, law, result or sweep
+    file): such a run keeps its files, as a run that did not converge does."""
+    import shutil
+
+    from ._run_folder import LOCK_FILE
+
+    before = set(os.listdir(out))
+    try:
+        yield
+    except _input_errors():
+        new = set(os.listdir(out)) - before - {LOCK_FILE}
+        if not started() and not new & set(started_files):
+            for name in new:
+                path = out / name
+                try:
+                    shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+                except OSError:
+                    pass
+        raise
+
+
+def _remove_created(out: Path, created: Path | None) -> None:
+    """Remove ``out`` and its parents up to ``created`` (the folders this command created,
+    :func:`_missing_root`), each only if it is empty."""
+    if created is None or not (created == out or created in out.parents):
+        return
+    for folder in (out, *out.parents):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (a file that is not ours, or a run that keeps its files), or gone
+            return
+        if folder == created:
+            return
+
+
 @dataclass
 class RunOptions:
     out: Path
@@ -265,6 +334,9 @@ class RunOptions:
     figures: bool = True
     gif: bool = True
     pause_after: int | None = None
+    #: the outermost folder of ``out`` that this command created (None: ``out`` existed); a run
+    #: that fails on input removes it again (:func:`run_config`)
+    created: Path | None = None
 
 
 def _overrides(args) -> dict[str, Any]:
@@ -295,7 +367,7 @@ def _check_memory(cfg, args) -> None:
                      num_basis=solver.resolved_basis(T + 1), reverse_mode=not isinstance(solver, GaussNewton), keys=keys)
 
 
-def _run_options(args, out: Path) -> RunOptions:
+def _run_options(args, out: Path, created: Path | None = None) -> RunOptions:
     from ._run_folder import check_out_argument
 
     check_out_argument(args.out)
@@ -306,7 +378,8 @@ def _run_options(args, out: Path) -> RunOptions:
     if args.pause_after is not None and args.pause_after < 1:
         raise UsageError(f"--pause-after must be >= 1, got {args.pause_after}")
     return RunOptions(out=out, checkpoint_every=args.checkpoint_every, resume=args.resume, overwrite=args.overwrite,
-                      quiet=args.quiet, figures=not args.no_figures, gif=not args.no_gif, pause_after=args.pause_after)
+                      quiet=args.quiet, figures=not args.no_figures, gif=not args.no_gif, pause_after=args.pause_after,
+                      created=created)
 
 
 def _pause(out: Path, limit_s: float = 600.0) -> None:
@@ -321,18 +394,23 @@ def run_config(cfg, opts: RunOptions) -> dict:
     """Run one experiment into ``opts.out`` (:func:`minattention.run.run_experiment`), print its
     summary; return its ``result.json`` content.
 
-    Raises :class:`RunFailed` (after writing every file) when the solve did not converge.
+    Raises :class:`RunFailed` (after writing every file) when the solve did not converge. A run
+    that fails on input before the solve iterates (a configuration error, an initial law that
+    blows up) removes what it created in ``opts.out`` (the folder too when ``opts.created``) and
+    re-raises; an interrupted run keeps its files.
     """
     from . import _signals
     from ._progress import Reporter
     from ._run_folder import FolderLock, claim_folder
-    from .results import format_claims
+    from .results import CHECKPOINT_FILE, LAW_FILE, RESULT_FILE, format_claims
     from .run import run_experiment
 
     name = cfg.name
     rep = Reporter(sys.stderr, quiet=opts.quiet)
+    iterated = []  # a record was reported: the solve iterates, and the run keeps its files
 
     def progress(record):
+        iterated.append(True)
         rep.line(f"[{name}] {record.line()}")
         if opts.pause_after is not None and record.accepted and record.iteration == opts.pause_after:
             _pause(opts.out)
@@ -341,13 +419,18 @@ def run_config(cfg, opts: RunOptions) -> dict:
         _signals.raise_if_pending()
         rep.line(line)
 
-    with FolderLock(opts.out, command=" ".join(sys.argv[:1] + sys.argv[1:3])) as lock, _signals.emergency(lock.release):
-        claim_folder(opts.out, resume=opts.resume, overwrite=opts.overwrite)
-        run = run_experiment(
-            cfg, opts.out, progress=progress, log=log, reporter=rep,
-            checkpoint_every=opts.checkpoint_every, resume=opts.resume, figures=opts.figures, gif=opts.gif,
-        )
-        _signals.raise_if_pending()
+    try:
+        with FolderLock(opts.out, command=" ".join(sys.argv[:1] + sys.argv[1:3])) as lock, _signals.emergency(lock.release):
+            claim_folder(opts.out, resume=opts.resume, overwrite=opts.overwrite)
+            with _leave_nothing_on_input_error(opts.out, (CHECKPOINT_FILE, LAW_FILE, RESULT_FILE), lambda: bool(iterated)):
+                run = run_experiment(
+                    cfg, opts.out, progress=progress, log=log, reporter=rep,
+                    checkpoint_every=opts.checkpoint_every, resume=opts.resume, figures=opts.figures, gif=opts.gif,
+                )
+            _signals.raise_if_pending()
+    except _input_errors():
+        _remove_created(opts.out, opts.created)  # after the lock is released: the folder is empty
+        raise
     result = run.to_json()
     out = opts.out
     if opts.quiet:
@@ -377,10 +460,11 @@ def _cmd_reproduce(args) -> int:
     for cfg, out in zip(configs, outs):  # every check before anything is created
         _check_run(cfg, args, out)
     failures = []
-    for cfg, out in zip(configs, outs):
+    created = [_missing_root(out) for out in outs]
+    for cfg, out, made in zip(configs, outs, created):
         prepare_out_dir(out)
         try:
-            run_config(cfg, _run_options(args, out))
+            run_config(cfg, _run_options(args, out, made))
         except RunFailed as exc:
             failures.append(str(exc))
     if failures:
@@ -407,7 +491,8 @@ def _cmd_solve(args) -> int:
     cfg = with_overrides(load_config(args.config), **_overrides(args))
     out = Path(args.out)
     _check_run(cfg, args, out)
-    run_config(cfg, _run_options(args, prepare_out_dir(out)))
+    created = _missing_root(out)
+    run_config(cfg, _run_options(args, prepare_out_dir(out), created))
     return EXIT_OK
 
 
@@ -448,18 +533,25 @@ def _cmd_plot(args) -> int:
 
 def _sweep_folder(args, study) -> Any:
     """Claim ``--out`` for a sweep (refused if it holds one, unless ``--overwrite``), hold its lock
-    while ``study(out)`` runs; return what it returned."""
+    while ``study(out)`` runs; return what it returned. A study that fails on input before its
+    first result file removes what it created, as a run does (:func:`run_config`)."""
     from . import _signals
-    from ._run_folder import FolderLock, claim_folder
+    from ._run_folder import SWEEP_MARKERS, FolderLock, claim_folder
 
     out = Path(args.out)
     if out.is_dir() and not args.overwrite:
         claim_folder(out, kind="sweep")
+    created = _missing_root(out)
     out = prepare_out_dir(out)
-    with FolderLock(out, command="sweep") as lock, _signals.emergency(lock.release):
-        claim_folder(out, overwrite=args.overwrite, kind="sweep")
-        result = study(out)
-        _signals.raise_if_pending()
+    try:
+        with FolderLock(out, command="sweep") as lock, _signals.emergency(lock.release):
+            claim_folder(out, overwrite=args.overwrite, kind="sweep")
+            with _leave_nothing_on_input_error(out, SWEEP_MARKERS):
+                result = study(out)
+            _signals.raise_if_pending()
+    except _input_errors():
+        _remove_created(out, created)
+        raise
     return result
 
 
@@ -491,6 +583,11 @@ def _cmd_attention_sweep(args) -> int:
     result = _sweep_folder(args, lambda out: run_attention_sweep(
         cfg, weights, out, warm_start=args.warm_start or "law", quiet=args.quiet))
     print(result.markdown, flush=True)
+    from ._sweep_attention import not_converged_line
+
+    failed = not_converged_line(result.summary)
+    if failed:  # every file is written: exit 1 as `solve` does
+        raise RunFailed(f"attention sweep: {failed} (results written to {args.out})")
     return EXIT_OK
 
 
@@ -530,6 +627,11 @@ def _cmd_sweep(args) -> int:
         method=args.method, quiet=args.quiet, backend=args.backend, address=args.address, workers=args.workers,
         batch_size=args.batch_size))
     print(summary["markdown"], flush=True)
+    from .sweep import not_converged_line
+
+    failed = not_converged_line(summary["summary"])
+    if failed:  # every file is written: exit 1 as `solve` does
+        raise RunFailed(f"goal sweep: {failed} (results written to {args.out})")
     return EXIT_OK
 
 
@@ -588,9 +690,17 @@ def _cmd_evaluate(args) -> int:
 
 def _cmd_config(args) -> int:
     from .experiments import experiment_config
-    from .experiments._reference import config_template
+    from .experiments._reference import config_template, parse_system_spec, system_config_template
 
-    sys.stdout.write(config_template(experiment_config(int(args.experiment))))
+    if args.system is not None:
+        sc = parse_system_spec(args.system)
+        if not sc.is_arm:
+            if args.experiment is not None:
+                raise UsageError(f"--experiment applies to the arm's template only, not with --system {args.system}")
+            sys.stdout.write(system_config_template(sc))
+            sys.stdout.flush()
+            return EXIT_OK
+    sys.stdout.write(config_template(experiment_config(int(args.experiment or 1))))
     sys.stdout.flush()
     return EXIT_OK
 

@@ -26,6 +26,11 @@ controls extended to the last grid point, ``u_{i,k} = K_k x_{i,k} + v_k`` [N, T+
   - ``attention_domain="box"`` (as printed): ∫_X ‖K̇x + v̇‖² dx in closed form from the box's
     moments, ``|X| (tr(K̇ S K̇ᵀ) + 2 v̇ᵀ K̇ μ + ‖v̇‖²)`` with μ, S the mean and second moment of
     the uniform distribution on X (only the partial derivative is defined there).
+* **effort** (optional, not in the paper; ``control_weight`` R, default 0): ``Σ_k Δt_k mean_i
+  u_{i,k}ᵀ R u_{i,k}`` over the applied samples k = 0..T−1, the particle estimate of
+  ∫∫ ρ uᵀRu dx dt (units of R·u²·s: N²·m²·s times R for the arm's torques). The control is the
+  one applied: with ``control_bound_method="saturation"`` the saturated sat(K_k x + v_k). A
+  problem with R = 0 has no effort residuals at all (:func:`effort_residuals`).
 
 Everything here is a pure JAX function, differentiable with respect to K and v.
 """
@@ -43,7 +48,7 @@ from jaxtyping import Array, Float
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
 from ._program_store import stored_jit
-from .simulate import _rollout
+from .simulate import _rollout, saturate
 from .errors import InputValueError
 from .terminal_cost import density_matching_terminal, terminal_residuals
 
@@ -54,6 +59,7 @@ __all__ = [
     "evaluate_residuals",
     "residual_blocks",
     "bound_residuals",
+    "effort_residuals",
     "bound_violations",
     "violation_report",
     "rollout_problem",
@@ -66,15 +72,17 @@ __all__ = [
 
 class AttentionTerms(NamedTuple):
     """The terms of η (each a scalar). ``total = terminal + state_attention + time_attention +
-    bounds``; ``terminal`` is the goal term γ E‖φ(x_T) − φ_f‖²_W, or with a density target the
+    bounds + effort``; ``terminal`` is the goal term γ E‖φ(x_T) − φ_f‖²_W, or with a density target the
     density matching term γ ∫(ρ_T − ψ)² dx; ``bounds`` (the penalty on control and state bounds)
-    is 0 for an unbounded problem."""
+    is 0 for an unbounded problem; ``effort`` (Σ_k Δt_k mean_i uᵀRu, see the module docstring)
+    is 0 without a ``control_weight``."""
 
     total: jax.Array
     terminal: jax.Array
     state_attention: jax.Array
     time_attention: jax.Array
     bounds: jax.Array = 0.0
+    effort: jax.Array = 0.0
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in self._asdict().items()}
@@ -145,13 +153,14 @@ def _time_residuals(problem: AttentionProblem, K, v, states) -> jax.Array:
     return (rate * jnp.sqrt(trapezoid_weights(ts) / num)[None, :, None]).ravel()
 
 
-def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-    """η as a sum of squares: flat residuals (terminal, state attention, time attention, bounds).
+def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
+    """η as a sum of squares: flat residuals (terminal, state attention, time attention, bounds,
+    effort).
 
-    ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² + ‖r_bounds‖² = η``; the Gauss–Newton solver uses
-    the Jacobian of their concatenation. Every term of η is defined here, once (the
+    ``‖r_terminal‖² + ‖r_state‖² + ‖r_time‖² + ‖r_bounds‖² + ‖r_effort‖² = η``; the Gauss–Newton
+    solver uses the Jacobian of their concatenation. Every term of η is defined here, once (the
     density-matching terminal term in :func:`_density_terminal`). ``r_bounds`` is empty for a
-    problem without bounds.
+    problem without bounds, ``r_effort`` for one without a ``control_weight``.
 
     Raises:
         InputValueError: for a problem with a density target (not a sum of squares).
@@ -164,7 +173,7 @@ def residual_blocks(problem: AttentionProblem, K, v, states) -> tuple[jax.Array,
     r_terminal = _terminal_residuals(problem, states[:, -1], states.shape[0]).ravel()
     r_state = _state_residuals(problem, K).ravel()
     r_time = jnp.sqrt(problem.time_attention_scale) * _time_residuals(problem, K, v, states)
-    return r_terminal, r_state, r_time, bound_residuals(problem, K, v, states)
+    return r_terminal, r_state, r_time, bound_residuals(problem, K, v, states), effort_residuals(problem, K, v, states)
 
 
 def violation(values, lower, upper):
@@ -187,6 +196,18 @@ def bound_residuals(problem: AttentionProblem, K, v, states) -> jax.Array:
         scale = jnp.sqrt(problem.bound_weight * dts / num)[None, :, None]
         blocks.append((scale * violation(states[:, 1:], problem.state_limit_lower, problem.state_limit_upper)).ravel())
     return jnp.concatenate(blocks) if blocks else jnp.zeros((0,), states.dtype)
+
+
+def effort_residuals(problem: AttentionProblem, K, v, states) -> jax.Array:
+    """Flat residuals of the effort term: ``sqrt(Δt_k / N) · R^{1/2} u_{i,k}`` of the applied
+    controls (k < T; saturated when the plant saturates), so that their squares sum to
+    ``Σ_k Δt_k mean_i u_{i,k}ᵀ R u_{i,k}``. Empty when ``control_weight`` is 0 (static)."""
+    if not problem.has_effort:
+        return jnp.zeros((0,), states.dtype)
+    num, dts = states.shape[0], jnp.diff(problem.ts)
+    u = saturate(_closed_loop_controls(K[:-1], v[:-1], states[:, :-1]), problem.control_limits)  # [N, T, m]
+    scale = jnp.sqrt(dts / num)[None, :, None]
+    return (scale * jnp.einsum("ab,ikb->ika", problem.control_weight_sqrt, u)).ravel()
 
 
 def _terminal_residuals(problem: AttentionProblem, final_states, num: int) -> jax.Array:
@@ -216,11 +237,13 @@ def _terms_from_states(problem: AttentionProblem, K, v, states, log_density_chan
         r_state = _state_residuals(problem, K)
         r_time = jnp.sqrt(problem.time_attention_scale) * _time_residuals(problem, K, v, states)
         r_bounds = bound_residuals(problem, K, v, states)
+        r_effort = effort_residuals(problem, K, v, states)
     else:
-        r_terminal, r_state, r_time, r_bounds = residual_blocks(problem, K, v, states)
+        r_terminal, r_state, r_time, r_bounds, r_effort = residual_blocks(problem, K, v, states)
         terminal = jnp.sum(r_terminal**2)
     state_att, time_att, bounds = jnp.sum(r_state**2), jnp.sum(r_time**2), jnp.sum(r_bounds**2)
-    return AttentionTerms(terminal + state_att + time_att + bounds, terminal, state_att, time_att, bounds)
+    effort = jnp.sum(r_effort**2)  # exactly 0 (no residuals) without a control_weight
+    return AttentionTerms(terminal + state_att + time_att + bounds + effort, terminal, state_att, time_att, bounds, effort)
 
 
 def rollout_problem(problem: AttentionProblem, law: AffineLaw, with_log_density: bool = False):

@@ -224,14 +224,18 @@ class EvaluationResult:
             (f"within {self.threshold:g} {u}", f"{100 * c.within(self.threshold):.1f} %",
              f"{100 * i.within(self.threshold):.1f} %"),
             ("eta (nominal model)", f"{c.eta['total']:.5g}", f"{i.eta['total']:.5g}"),
-            ("  terminal", f"{c.eta['terminal']:.5g}", f"{i.eta['terminal']:.5g}"),
-            ("  state attention", f"{c.eta['state_attention']:.5g}", f"{i.eta['state_attention']:.5g}"),
-            ("  time attention", f"{c.eta['time_attention']:.5g}", f"{i.eta['time_attention']:.5g}"),
         ]
+        from ._terms import PAPER_TERMS
+
+        for key in c.eta:  # every term of η (a zero term beyond the paper's three left out)
+            if key == "total" or (key not in PAPER_TERMS and not (c.eta[key] or i.eta.get(key, 0.0))):
+                continue
+            rows.append((f"  {_EVAL_TERMS.get(key, key)}", f"{c.eta[key]:.5g}", f"{i.eta.get(key, float('nan')):.5g}"))
         if c.bounds is not None:
-            rows += [("bound penalty", f"{c.eta['bounds']:.5g}", f"{i.eta['bounds']:.5g}"),
-                     ("control violation max", _vec(c.bounds["control_max"]), _vec(i.bounds["control_max"])),
-                     ("state violation max", _vec(c.bounds["state_max"]), _vec(i.bounds["state_max"])),
+            rows += [(_named("control violation max", self.plot.get("control_labels")),
+                      _vec(c.bounds["control_max"]), _vec(i.bounds["control_max"])),
+                     (_named("state violation max", self.plot.get("state_labels")),
+                      _vec(c.bounds["state_max"]), _vec(i.bounds["state_max"])),
                      ("violating (particle, time) pairs",
                       f"{100 * max(c.bounds['control_fraction'], c.bounds['state_fraction']):.2f} %",
                       f"{100 * max(i.bounds['control_fraction'], i.bounds['state_fraction']):.2f} %")]
@@ -240,6 +244,16 @@ class EvaluationResult:
         lines.append(f"  {'':<{w0}}  {'converged':>{w1}}  {'TV-LQR (initial)':>16}")
         lines += [f"  {a:<{w0}}  {b:>{w1}}  {c_:>16}" for a, b, c_ in rows]
         return "\n".join(lines)
+
+
+#: AttentionTerms key -> its row in :meth:`EvaluationResult.table`.
+_EVAL_TERMS = {"terminal": "terminal", "state_attention": "state attention", "time_attention": "time attention",
+               "bounds": "bound penalty", "effort": "effort"}
+
+
+def _named(row: str, labels) -> str:
+    """A table row's label with the components it lists: ``"row (θ (rad), θ̇ (rad/s))"``."""
+    return f"{row} ({', '.join(labels)})" if labels else row
 
 
 def _vec(values) -> str:
@@ -387,10 +401,18 @@ def evaluate_run(
     if cfg.system.is_arm:
         plot = {"links": [float(plant.params.L1), float(plant.params.L2)]}
     else:
+        from .results import variable_labels
+
         info = result.get("system") or {}
         n = problem.state_dim
-        names = info.get("state_names") or [f"x{k + 1}" for k in range(n)]
+        names = variable_labels(result, "state", n)  # "name (unit)", else x1..xn
         plot = {"state_names": list(names), "plot_coordinates": list(info.get("plot_coordinates") or (0, min(1, n - 1)))}
+    from .results import variable_labels as _labels
+    from .systems import variable_names
+
+    named = {"system": variable_names(system)}  # the table's per-component rows: "name (unit)"
+    plot.update(control_labels=_labels(named, "control", problem.control_dim),
+                state_labels=_labels(named, "state", problem.state_dim))
     return EvaluationResult(
         run_dir=folder, experiment=cfg.name, system=cfg.system.label, is_arm=cfg.system.is_arm,
         error_unit="mm" if cfg.system.is_arm else "output units",

@@ -172,7 +172,10 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
     Z tangents through the residuals one column at a time; here every operation is an
     element-wise multiply-add over [N, Z] arrays (vectorised) or one [m·N, Z]ᵀ[m·N, Z] product
     per step. The terminal and state-attention residuals are those of :func:`residual_blocks`
-    (the same functions); the time-attention rows restate its difference stencil step by step.
+    (the same functions); the time-attention rows restate its difference stencil step by step,
+    and the bound and effort rows (:func:`~minattention.cost.bound_residuals`,
+    :func:`~minattention.cost.effort_residuals`, when the problem has them: static) those of
+    each applied u_k.
     Equal to the generic path and to ``jax.jacfwd`` to rounding (tested).
     """
     system, ts, x0s = problem.system, problem.ts, problem.particles
@@ -185,6 +188,7 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
     dts = jnp.diff(ts)
     weight_time = jnp.sqrt(problem.time_attention_scale) / jnp.sqrt(num * dts)  # [T]
     weight_bound = jnp.sqrt(problem.bound_weight * dts / num)  # [T]
+    weight_effort = jnp.sqrt(dts / num)  # [T]
     eye_m = jnp.eye(m, dtype=K.dtype)
 
     def held(x, u, t, dt):
@@ -253,6 +257,12 @@ def _fused_normal_equations(problem: AttentionProblem, K, v, basis, segments=Non
                     rows_b = (weight_bound[k] * slope[..., None] * sens).reshape(-1, zw)
                     rb = (weight_bound[k] * rb).reshape(-1)
                     jtj, jtr, squares = jtj + rows_b.T @ rows_b, jtr + rows_b.T @ rb, squares + jnp.sum(rb**2)
+            if problem.has_effort:  # static: rows sqrt(Δt_k / N) R^{1/2} applied u_k (cost.effort_residuals)
+                root = problem.control_weight_sqrt
+                d_applied = du if mask is None else du * mask.T[:, :, None]  # [m, N, Z']
+                rows_e = (weight_effort[k] * jnp.einsum("ab,bNz->aNz", root, d_applied)).reshape(m * num, zw)
+                re = (weight_effort[k] * (applied @ root.T).T).reshape(m * num)
+                jtj, jtr, squares = jtj + rows_e.T @ rows_e, jtr + rows_e.T @ re, squares + jnp.sum(re**2)
             return (x_next, S_next, u_next, du_next, jtj, jtr), squares
 
         x, S, u, du, old = carry

@@ -6,7 +6,9 @@ Colours follow the captions: initial law **red**, converged law **blue**; the in
 * ``fig1`` — (a) q1–q2 paths of the nominal motion from x_init under the initial and the
   converged law, with the start (circle) and the inverse-kinematics goal of the elbow used (box);
   (b) arm pose snapshots along the converged motion, start and goal hand positions marked.
-* ``fig2`` — (a) u1(t), (b) u2(t), (c) ‖K(t)‖ (Frobenius), (d) ‖v(t)‖.
+* ``fig2`` — (a) u1(t), (b) u2(t), (c) ‖K(t)‖ (Frobenius), (d) ‖v(t)‖. The control panels
+  draw the control bounds of a bounded run dashed, and their axis says what is drawn: the
+  **applied** sat(Kx + v) of a saturated plant, else the **commanded** u = Kx + v (= applied).
 * ``fig3`` — (a) η against the iteration (iteration 0: the TV-LQR law projected on the
   solver's basis; the TV-LQR law itself is marked apart), (b) the three terms of η.
 * ``fig4`` — the paper's Figure 4: Experiment 2's joint paths and arm poses (the panels of
@@ -36,8 +38,11 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from .results import variable_labels
 
-__all__ = ["draw_all", "figure_steps", "redraw", "fig1", "fig2", "fig3", "fig_feedforward_feedback", "animate", "FIGURES"]
+
+__all__ = ["draw_all", "figure_steps", "redraw", "fig1", "fig2", "fig2_figure", "fig3", "fig_feedforward_feedback", "animate",
+           "variable_labels", "control_bounds", "control_kind", "FIGURES"]
 
 RED = "#d62728"
 BLUE = "#1f77b4"
@@ -103,6 +108,40 @@ def _title(result: dict) -> str:
     return name
 
 
+def control_bounds(result: dict, m: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(lower [m], upper [m], applied_is_saturated)`` of a run's control bounds, from
+    ``result["bounds"]`` (±inf where a component has no bound, and for a run without bounds;
+    ``result.json`` stores an infinite bound as null). ``applied_is_saturated``: the plant
+    applies sat(Kx + v) (``method = "saturation"``), so the saved controls are the applied,
+    clipped ones; otherwise the commanded u = Kx + v is what the plant applies."""
+    b = result.get("bounds") or {}
+
+    def side(key: str, fill: float) -> np.ndarray:
+        vals = b.get(key)
+        if vals is None or len(vals) != m:
+            return np.full(m, fill)
+        return np.array([fill if v is None else float(v) for v in vals])
+
+    lower, upper = side("control_lower", -np.inf), side("control_upper", np.inf)
+    saturated = b.get("method") == "saturation" and bool(np.any(np.isfinite(lower)) or np.any(np.isfinite(upper)))
+    return lower, upper, saturated
+
+
+def control_kind(result: dict, m: int) -> str:
+    """What the control curves of a run show: ``"applied"`` (a saturated plant: sat(Kx + v)) or
+    ``"commanded (= applied)"`` (u = Kx + v, which the plant applies as it is)."""
+    return "applied" if control_bounds(result, m)[2] else "commanded (= applied)"
+
+
+def _draw_control_bounds(ax, lower: float, upper: float) -> None:
+    """Dashed horizontal lines at a control's finite bounds (one legend entry)."""
+    label = "bound"
+    for value in (lower, upper):
+        if np.isfinite(value):
+            ax.axhline(value, color="0.3", ls="--", lw=1.1, label=label)
+            label = None
+
+
 # ------------------------------------------------------------------------------------ figures
 def fig1(law: dict, result: dict, cfg: dict, out_dir: Path, stem: str = "fig1",
          formats: tuple[str, ...] = _FORMATS) -> list[Path]:
@@ -159,14 +198,24 @@ def fig1(law: dict, result: dict, cfg: dict, out_dir: Path, stem: str = "fig1",
 
 
 def fig2(law: dict, result: dict, out_dir: Path, stem: str = "fig2", formats: tuple[str, ...] = _FORMATS) -> list[Path]:
-    """u1(t), u2(t), ‖K(t)‖, ‖v(t)‖: initial red, converged blue."""
+    """u1(t), u2(t), ‖K(t)‖, ‖v(t)‖: initial red, converged blue (:func:`fig2_figure`)."""
+    return _save(fig2_figure(law, result), out_dir, stem, formats)
+
+
+def fig2_figure(law: dict, result: dict) -> Figure:
+    """The :class:`~matplotlib.figure.Figure` of :func:`fig2`, not saved. The control panels
+    draw the control bounds dashed and say whether u is the applied (saturated plant) or the
+    commanded (= applied) control."""
     t = law["t"]
     fig = _new_figure(9.0, 6.4)
     axes = fig.subplots(2, 2, sharex=True).ravel()
+    lower, upper, _ = control_bounds(result, 2)
+    kind = control_kind(result, 2)
     for i, ax in enumerate(axes[:2]):
         _held(ax, t, law["u0"][:, i], color=RED, lw=1.6, label="initial (TV-LQR)")
         _held(ax, t, law["u"][:, i], color=BLUE, lw=1.6, label="converged")
-        ax.set_ylabel(f"$u_{i + 1}$ (N·m)")
+        _draw_control_bounds(ax, lower[i], upper[i])
+        ax.set_ylabel(f"$u_{i + 1}$ (N·m), {kind}")
         ax.set_title(f"({'ab'[i]}) $u_{i + 1}(t)$ on the nominal path")
     ax = axes[2]
     _held(ax, t, np.linalg.norm(law["K0"], axis=(1, 2)), color=RED, lw=1.6, log=True, label="initial (TV-LQR)")
@@ -187,7 +236,7 @@ def fig2(law: dict, result: dict, out_dir: Path, stem: str = "fig2", formats: tu
         ax.set_xlabel("t (s)")
     fig.suptitle(f"{_title(result)}: control, feedback gain and feedforward\n"
                  f"(each sample held over [t_k, t_k+1); K and v at t = T are never applied)", fontsize=11)
-    return _save(fig, out_dir, stem, formats)
+    return fig
 
 
 def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ...] = _FORMATS) -> list[Path]:

@@ -5,11 +5,16 @@ x_init a circle, the goal state a box.
 
 * ``states`` — every state coordinate against t: the nominal paths under both laws, the
   converged law's particle cloud (5–95 % band) and the goal state.
-* ``controls`` — u_i(t) on the nominal paths, ‖K(t)‖_F and ‖v(t)‖.
+* ``controls`` — u_i(t) on the nominal paths (the applied sat(Kx + v) of a saturated plant,
+  else the commanded u = Kx + v, which is applied as it is; the control bounds dashed),
+  ‖K(t)‖_F and ‖v(t)‖.
 * ``feedforward_feedback`` — ‖v‖ against ‖Kx‖ on the nominal path, and about the goal state.
 * ``cost`` — η against the iteration and its terms (:func:`minattention.plots.fig3`).
 * ``cloud`` — the particle cloud in two state coordinates (``result["system"]
   ["plot_coordinates"]``) at several times, under both laws.
+
+States and controls are labelled with the system's ``state_names`` / ``state_units`` and
+``control_names`` / ``control_units`` (saved in ``result["system"]``), else x1..xn, u1..um.
 
 The arm keeps its own figures (:mod:`minattention.plots`).
 """
@@ -21,17 +26,18 @@ from typing import Callable
 
 import numpy as np
 
-from .plots import BLUE, RED, _FORMATS, _held, _new_figure, _save, _title, feedforward_feedback_terms, fig3
+from .plots import (BLUE, RED, _FORMATS, _draw_control_bounds, _held, _new_figure, _save, _title, control_bounds,
+                    control_kind, feedforward_feedback_terms, fig3, variable_labels)
 
 __all__ = ["draw_general", "general_steps", "fig_states", "fig_controls", "fig_feedforward_feedback_general", "fig_cloud",
-           "GENERAL_FIGURES"]
+           "states_figure", "controls_figure", "cloud_figure", "GENERAL_FIGURES"]
 
 GENERAL_FIGURES = ("states", "controls", "feedforward_feedback", "cost", "cloud")
 
 
 def _names(result: dict, n: int) -> list[str]:
-    names = (result.get("system") or {}).get("state_names")
-    return list(names) if names and len(names) == n else [f"$x_{{{i + 1}}}$" for i in range(n)]
+    """"name (unit)" of each state (the system's ``state_names`` / ``state_units``; x1..xn)."""
+    return variable_labels(result, "state", n)
 
 
 def _grid(k: int) -> tuple[int, int]:
@@ -40,6 +46,12 @@ def _grid(k: int) -> tuple[int, int]:
 
 
 def fig_states(law: dict, result: dict, out_dir: Path, stem: str = "states", formats=_FORMATS) -> list[Path]:
+    return _save(states_figure(law, result), out_dir, stem, formats)
+
+
+def states_figure(law: dict, result: dict):
+    """The figure of :func:`fig_states` (a matplotlib ``Figure``, not saved): one panel per state,
+    titled and y-labelled with the state's name and unit."""
     t, x, x0, cloud = law["t"], law["x"], law["x0"], law["particles"]
     n = x.shape[1]
     names = _names(result, n)
@@ -56,6 +68,7 @@ def fig_states(law: dict, result: dict, out_dir: Path, stem: str = "states", for
         if "goal_state" in law:
             ax.plot(t[-1], law["goal_state"][i], "s", mfc="none", mec="k", ms=8)
         ax.set_title(names[i], fontsize=10)
+        ax.set_ylabel(names[i])
         ax.grid(alpha=0.3)
     for ax in axes[n:]:
         ax.set_visible(False)
@@ -63,12 +76,22 @@ def fig_states(law: dict, result: dict, out_dir: Path, stem: str = "states", for
         ax.set_xlabel("t (s)")
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(f"{_title(result)}: states on the nominal path (circle x_init, box goal state)")
-    return _save(fig, out_dir, stem, formats)
+    return fig
 
 
 def fig_controls(law: dict, result: dict, out_dir: Path, stem: str = "controls", formats=_FORMATS) -> list[Path]:
+    return _save(controls_figure(law, result), out_dir, stem, formats)
+
+
+def controls_figure(law: dict, result: dict):
+    """The figure of :func:`fig_controls` (not saved): each control against t, labelled with its
+    name and unit and with what is drawn — the applied sat(Kx + v) of a saturated plant, else the
+    commanded u = Kx + v (= applied) — and its bounds as dashed lines; then ‖K‖ and ‖v‖."""
     t = law["t"]
     m = law["u"].shape[1]
+    labels = variable_labels(result, "control", m)
+    lower, upper, saturated = control_bounds(result, m)
+    kind = control_kind(result, m)
     panels = m + 2
     rows, cols = _grid(panels)
     fig = _new_figure(3.6 * cols, 2.7 * rows + 0.6)
@@ -77,7 +100,9 @@ def fig_controls(law: dict, result: dict, out_dir: Path, stem: str = "controls",
         ax = axes[i]
         ax.step(t[:-1], law["u0"][:, i], where="post", color=RED, lw=1.5, label="initial")
         ax.step(t[:-1], law["u"][:, i], where="post", color=BLUE, lw=1.7, label="converged")
-        ax.set_title(f"$u_{{{i + 1}}}(t)$ on the nominal path", fontsize=10)
+        _draw_control_bounds(ax, lower[i], upper[i])
+        ax.set_title(f"{labels[i]} on the nominal path", fontsize=10)
+        ax.set_ylabel(f"{labels[i]}, {kind}")
     ax = axes[m]
     ax.set_yscale("log")
     _held(ax, t, np.linalg.norm(law["K0"], axis=(1, 2)), color=RED, lw=1.5, label="initial", log=True)
@@ -94,13 +119,16 @@ def fig_controls(law: dict, result: dict, out_dir: Path, stem: str = "controls",
         ax.set_visible(False)
     for ax in axes[max(0, panels - cols):panels]:
         ax.set_xlabel("t (s)")
-    fig.suptitle(f"{_title(result)}: controls, feedback gain and feedforward")
-    return _save(fig, out_dir, stem, formats)
+    shown = "applied u = sat(Kx + v)" if saturated else "u = Kx + v, commanded (= applied)"
+    fig.suptitle(f"{_title(result)}: controls ({shown}), feedback gain and feedforward")
+    return fig
 
 
 def fig_feedforward_feedback_general(law: dict, result: dict, out_dir: Path, stem: str = "feedforward_feedback",
                                      formats=_FORMATS) -> list[Path]:
     t, xg = law["t"], law["goal_state"]
+    units = set((result.get("system") or {}).get("control_units") or [""])
+    unit = f"control units ({units.pop()})" if len(units) == 1 and "" not in units else "control units"
     fig = _new_figure(10.0, 4.2)
     axes = fig.subplots(1, 2)
     for panel, ax in enumerate(axes):
@@ -111,7 +139,7 @@ def fig_feedforward_feedback_general(law: dict, result: dict, out_dir: Path, ste
             _held(ax, t, ff, "-", color=color, lw=1.8, label=f"{labels[0]} feedforward, {name}", log=True)
             _held(ax, t, fb, "--", color=color, lw=1.8, label=f"{labels[1]} feedback, {name}", log=True)
         ax.set_xlabel("t (s); held over the T applied samples (t = T is never applied)")
-        ax.set_ylabel("control units")
+        ax.set_ylabel(unit)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     axes[0].set_title("(a) u = K x + v, on the nominal path", fontsize=10)
@@ -122,6 +150,12 @@ def fig_feedforward_feedback_general(law: dict, result: dict, out_dir: Path, ste
 
 def fig_cloud(law: dict, result: dict, out_dir: Path, stem: str = "cloud", formats=_FORMATS,
               snapshots: int = 6) -> list[Path]:
+    return _save(cloud_figure(law, result, snapshots), out_dir, stem, formats)
+
+
+def cloud_figure(law: dict, result: dict, snapshots: int = 6):
+    """The figure of :func:`fig_cloud` (not saved); its axes are labelled with the two states'
+    names and units."""
     n = law["x"].shape[1]
     i, j = (result.get("system") or {}).get("plot_coordinates") or (0, 1 if n > 1 else 0)
     names = _names(result, n)
@@ -148,7 +182,7 @@ def fig_cloud(law: dict, result: dict, out_dir: Path, stem: str = "cloud", forma
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=7, loc="best")
     fig.suptitle(f"{_title(result)}: the particle cloud over time")
-    return _save(fig, out_dir, stem, formats)
+    return fig
 
 
 def general_steps(out_dir: str | Path, result: dict, law: dict, *,

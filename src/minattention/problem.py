@@ -8,12 +8,17 @@ The attention functional minimised by :func:`minattention.solve` is (Section IV 
     η(K, v) = γ ∫ ‖W^{1/2}(φ(x) − φ_f)‖² ρ(x, T) dx                  (terminal)
             + a_x ∫∫ w(x, t) ‖∂u/∂x‖² dx dt                          (state attention)
             + a_t ∫∫ w(x, t) ‖∂u/∂t‖² dx dt                          (time attention)
+            [+ ∫∫ ρ(x, t) uᵀ R u dx dt                                 (effort, optional)]
 
 with ``w = ρ`` (``attention_domain="density"``, the default: Brockett's probabilistic weighting,
 estimated from the particles) or ``w = 1`` on the state box (``"box"``: the printed
 equation, integrated in closed form from the box's moments). See :mod:`minattention.cost` and
 ``docs/paper-errata-and-choices.md`` ("Over what the attention is integrated") for why the default
 differs from the print.
+
+The effort term is not in the paper: it is off by default (``control_weight`` R = 0, the paper's
+η) and estimated on the particles as ``Σ_k Δt_k mean_i u_{i,k}ᵀ R u_{i,k}`` over the applied
+samples k = 0..T−1 (units of R times u² times s).
 
 **Density target** (``target_density=ψ`` instead of ``goal``): the terminal term is the paper's
 eq. (attn_cost) density matching ``γ ∫ (ρ(x, T) − ψ(x))² dx``, estimated from the particles with
@@ -61,14 +66,14 @@ CONTROL_BOUND_METHODS = ("penalty", "saturation")
 _LEAVES = ("ts", "goal", "terminal_weight", "terminal_matrix", "state_lower", "state_upper",
            "attention_weight", "state_attention_weight", "time_attention_weight",
            "control_lower", "control_upper", "state_limit_lower", "state_limit_upper", "bound_weight", "bound_tolerance",
-           "_terminal_matrix_sqrt", "_target_sq_integral", "_initial_log_density", "_particles")
+           "control_weight", "_control_weight_sqrt", "_terminal_matrix_sqrt", "_target_sq_integral", "_initial_log_density", "_particles")
 # The density target ψ: a leaf (subtree) when it is a pytree, else static (see tree_flatten).
 _TARGET = "target_density"
 #: Draws of the Monte Carlo estimate of ∫ψ² for a target without ``sq_integral()``.
 TARGET_SQ_SAMPLES = 1 << 16
 # Fields that select the compiled program (hashed).
 _STATIC = ("system", "output", "attention_domain", "time_derivative", "time_stencil", "substeps",
-           "grid_cells", "control_bound_method", "_bounded")
+           "grid_cells", "control_bound_method", "_bounded", "_effort")
 # Provenance of the particles: carried along, never compared (compiled code does not read it).
 _PROVENANCE = ("initial_density", "num_particles", "seed")
 
@@ -141,7 +146,11 @@ class AttentionProblem:
             (kept for reporting only, None when the system has none).
         terminal_weight: γ > 0 (paper: 1e6). It multiplies either terminal term as it is:
             with a density target γ·∫ψ² is the cost of missing ψ entirely.
-        terminal_matrix: W [p, p] symmetric positive semi-definite; default identity (goal only).
+        terminal_matrix: W [p, p] symmetric positive semi-definite (goal only); default
+            ``diag(1 / s²)`` with s [p] the output's scale
+            (:func:`~minattention.systems.output_scale`: the system's ``output_scale`` if it has
+            one, else half the output's range over the state box), so every output component is
+            weighed by its own size (a system whose ``output_scale`` is ones gets the identity).
         state_lower: lower corner of the state box X [n]; default the system's ``state_box``
             (the arm: the paper's [−5,5]² × [−300,300]²); required for a system without one.
         state_upper: upper corner of X [n] (as ``state_lower``).
@@ -179,11 +188,12 @@ class AttentionProblem:
             density, uses the saturated Jacobian; the attention terms stay those of the law
             (K and the commanded u), and the control penalty is dropped. State limits are
             always penalised. ``"saturation"`` needs control bounds.
-        bound_tolerance: a converged solve whose law still breaks a bound on the problem's
-            particles by more than ``bound_tolerance`` times that bound's scale (the width
-            upper − lower, or |bound| (at least 1) for a one-sided bound) ends with
-            :attr:`~minattention.Status.BOUNDS_NOT_MET` instead of ``CONVERGED``: a penalty
-            leaves a small violation by design; a large one means the bounds cannot be met.
+        bound_tolerance: a converged solve whose law breaks a bound on N held-out particles
+            (fresh draws of ρ0 with seed + 1) by more than ``bound_tolerance`` times that
+            bound's magnitude (max(|lower|, |upper|); the tolerance is printed in the bound's
+            units) ends with :attr:`~minattention.Status.BOUNDS_NOT_MET` instead of
+            ``CONVERGED``; default 0.01 (1 % of the bound). A penalty leaves a small violation by
+            design, and the cloud's tails beyond the solve's own particles are what a user meets.
     """
 
     system: Any
@@ -211,10 +221,13 @@ class AttentionProblem:
     state_limit_upper: Any = None
     bound_weight: float = 1e6
     control_bound_method: str = "penalty"
-    bound_tolerance: float = 0.05
+    bound_tolerance: float = 0.01
     _particles: Any = field(default=None, repr=False)
     _bounded: Any = field(default=(False, False), init=False, repr=False)
     target_density: Any = field(default=None, kw_only=True)
+    control_weight: Any = field(default=0.0, kw_only=True)
+    _control_weight_sqrt: Any = field(default=None, init=False, repr=False)
+    _effort: Any = field(default=False, init=False, repr=False)
     _terminal_matrix_sqrt: Any = field(default=None, init=False, repr=False)
     _target_sq_integral: Any = field(default=None, init=False, repr=False)
     _initial_log_density: Any = field(default=None, init=False, repr=False)
@@ -245,6 +258,7 @@ class AttentionProblem:
 
                 output = full_state  # no output map: the goal is a state [n]
         set_("output", output)
+        self._box()  # validated before the goal: the default terminal matrix reads it
         if target is None:
             self._check_goal(output, n)
         else:
@@ -256,6 +270,40 @@ class AttentionProblem:
             set_("_terminal_matrix_sqrt", None)
             set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
             _check_target(target, n)
+        lower, upper = self._box()
+        set_("state_lower", lower)
+        set_("state_upper", upper)
+        cells = np.broadcast_to(np.asarray(self.grid_cells), (n,)) if np.ndim(self.grid_cells) == 0 else np.asarray(self.grid_cells)
+        if cells.shape != (n,) or not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1 for c in cells.tolist()):
+            raise InputValueError(f"grid_cells must be an integer >= 1 or [n] = [{n}] such integers, got {self.grid_cells!r}")
+        set_("grid_cells", tuple(int(c) for c in cells))
+        for name in ("attention_weight", "state_attention_weight", "time_attention_weight"):
+            set_(name, check_positive(getattr(self, name), name, minimum=0.0))
+        check_choice(self.attention_domain, "attention_domain", ATTENTION_DOMAINS)
+        check_choice(self.time_derivative, "time_derivative", TIME_DERIVATIVES)
+        check_choice(self.time_stencil, "time_stencil", TIME_STENCILS)
+        set_("num_particles", check_positive(self.num_particles, "num_particles", integer=True))
+        set_("seed", check_seed(self.seed))
+        set_("substeps", check_positive(self.substeps, "substeps", integer=True))
+        self._check_bounds(set_)
+        weight, weight_sqrt = _check_control_weight(self.control_weight, self.control_dim)
+        set_("control_weight", jnp.asarray(weight))
+        set_("_control_weight_sqrt", jnp.asarray(weight_sqrt))
+        set_("_effort", bool(np.any(weight != 0)))
+        # refuse sizes whose solve cannot fit in memory, before drawing anything (minattention._resources)
+        check_run_memory(self.num_particles, int(self.ts.shape[0]) - 1, n, self.control_dim, substeps=self.substeps,
+                         keys=("num_particles", "intervals (len(ts) - 1)"))
+        if self._particles is None:
+            set_("_particles", self._draw_particles())
+        else:
+            check_shape(self._particles, "particles", (self.num_particles, n))
+        if target is not None:
+            set_("_target_sq_integral", _target_sq_integral(target, n, self.particles))
+            set_("_initial_log_density", _initial_log_density(self.initial_density, self.particles))
+
+    def _box(self):
+        """The validated state box (lower [n], upper [n]): the given one, else the system's."""
+        n = self.system.state_dim
         lower, upper = self.state_lower, self.state_upper
         if lower is None or upper is None:
             box = getattr(self.system, "state_box", None)
@@ -273,31 +321,7 @@ class AttentionProblem:
                 f"state box is empty or inverted: state_lower = {np.asarray(lower).tolist()}, "
                 f"state_upper = {np.asarray(upper).tolist()}; need lower < upper in every dimension"
             )
-        set_("state_lower", lower)
-        set_("state_upper", upper)
-        cells = np.broadcast_to(np.asarray(self.grid_cells), (n,)) if np.ndim(self.grid_cells) == 0 else np.asarray(self.grid_cells)
-        if cells.shape != (n,) or not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1 for c in cells.tolist()):
-            raise InputValueError(f"grid_cells must be an integer >= 1 or [n] = [{n}] such integers, got {self.grid_cells!r}")
-        set_("grid_cells", tuple(int(c) for c in cells))
-        for name in ("attention_weight", "state_attention_weight", "time_attention_weight"):
-            set_(name, check_positive(getattr(self, name), name, minimum=0.0))
-        check_choice(self.attention_domain, "attention_domain", ATTENTION_DOMAINS)
-        check_choice(self.time_derivative, "time_derivative", TIME_DERIVATIVES)
-        check_choice(self.time_stencil, "time_stencil", TIME_STENCILS)
-        set_("num_particles", check_positive(self.num_particles, "num_particles", integer=True))
-        set_("seed", check_seed(self.seed))
-        set_("substeps", check_positive(self.substeps, "substeps", integer=True))
-        self._check_bounds(set_)
-        # refuse sizes whose solve cannot fit in memory, before drawing anything (minattention._resources)
-        check_run_memory(self.num_particles, int(self.ts.shape[0]) - 1, n, self.control_dim, substeps=self.substeps,
-                         keys=("num_particles", "intervals (len(ts) - 1)"))
-        if self._particles is None:
-            set_("_particles", self._draw_particles())
-        else:
-            check_shape(self._particles, "particles", (self.num_particles, n))
-        if target is not None:
-            set_("_target_sq_integral", _target_sq_integral(target, n, self.particles))
-            set_("_initial_log_density", _initial_log_density(self.initial_density, self.particles))
+        return lower, upper
 
     def _check_goal(self, output, n: int) -> None:
         set_ = lambda k, v: object.__setattr__(self, k, v)
@@ -307,7 +331,13 @@ class AttentionProblem:
         p = out.shape[0]
         set_("goal", as_float_array(self.goal, "goal", (p,)))
         set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
-        W = jnp.eye(p) if self.terminal_matrix is None else as_float_array(self.terminal_matrix, "terminal_matrix", (p, p))
+        if self.terminal_matrix is None:  # the default fits the system: diag(1/s²), s the output's scale
+            from .systems import scaled_terminal_matrix
+
+            lower, upper = self._box()
+            W = jnp.asarray(scaled_terminal_matrix(self.system, output, lower, upper))
+        else:
+            W = as_float_array(self.terminal_matrix, "terminal_matrix", (p, p))
         Wn = np.asarray(W)
         if not np.allclose(Wn, Wn.T) or np.min(np.linalg.eigvalsh(Wn)) < -1e-12:
             raise InputValueError("terminal_matrix must be symmetric positive semi-definite")
@@ -360,6 +390,16 @@ class AttentionProblem:
     def has_control_penalty(self) -> bool:
         """Whether η carries the control-bound penalty (bounded, not saturated)."""
         return self._bounded[0] and not self.saturates
+
+    @property
+    def has_effort(self) -> bool:
+        """Whether η carries the effort term (a nonzero ``control_weight``; static)."""
+        return self._effort
+
+    @property
+    def control_weight_sqrt(self) -> Float[Array, "m m"]:
+        """The symmetric square root R^{1/2} [m, m] of ``control_weight``."""
+        return self._control_weight_sqrt
 
     @property
     def control_limits(self) -> tuple[jax.Array, jax.Array] | None:
@@ -480,6 +520,29 @@ class AttentionProblem:
         if any(k in changes for k in ("initial_density", "num_particles", "seed", "state_lower", "state_upper", "system")):
             kwargs["_particles"] = None
         return AttentionProblem(**kwargs)
+
+
+def _check_control_weight(value: Any, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(R [m, m], R^{1/2} [m, m]) of ``control_weight``: a number r >= 0 (R = r·I) or a symmetric
+    positive semi-definite [m, m] matrix; else one clear error naming the value."""
+    accepted = (f"a number >= 0 (R = r*I) or a symmetric positive semi-definite [m, m] = [{m}, {m}] matrix")
+    try:
+        R = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        R = None
+    ok = R is not None and np.all(np.isfinite(R)) and (R.shape == () or R.shape == (m, m))
+    if ok and R.shape == ():
+        ok = bool(R >= 0)
+        R = float(R) * np.eye(m) if ok else R
+    elif ok:
+        scale = max(1.0, float(np.abs(R).max()))
+        ok = bool(np.allclose(R, R.T, rtol=0, atol=1e-12 * scale) and np.min(np.linalg.eigvalsh(R)) >= -1e-12 * scale)
+    if not ok:
+        shown = R.tolist() if R is not None else value
+        raise InputValueError(f"control_weight must be {accepted}; got {shown!r}")
+    R = (R + R.T) / 2
+    eigval, eigvec = np.linalg.eigh(R)
+    return R, (eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T
 
 
 def _is_pytree(obj: Any) -> bool:

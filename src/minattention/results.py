@@ -60,6 +60,7 @@ __all__ = [
     "read_json",
     "read_law",
     "format_claims",
+    "variable_labels",
 ]
 
 RESULT_FILE = "result.json"
@@ -92,6 +93,21 @@ def _jsonable(value: Any) -> Any:
         f = float(value)
         return f if np.isfinite(f) else None  # JSON has no NaN/inf
     return value
+
+
+def variable_labels(result: dict, kind: str, count: int) -> list[str]:
+    """Labels ``"name (unit)"`` of the ``count`` states (``kind="state"``) or controls
+    (``"control"``) of a run, from ``result["system"]``'s ``state_names`` / ``state_units`` (or
+    ``control_...``): x1..xn / u1..um where the names are missing, the name alone where a unit is
+    missing or empty."""
+    info = result.get("system") or {}
+    names = info.get(f"{kind}_names")
+    if not names or len(names) != count:
+        names = [f"{'x' if kind == 'state' else 'u'}{i + 1}" for i in range(count)]
+    units = info.get(f"{kind}_units")
+    if not units or len(units) != count:
+        units = [""] * count
+    return [f"{name} ({unit})" if unit else str(name) for name, unit in zip(names, units)]
 
 
 def write_json(path: str | Path, data: dict) -> None:
@@ -291,6 +307,16 @@ def _goal_line(result: dict[str, Any]) -> str:
     )
 
 
+def eta_line(label: str, terms: dict[str, Any]) -> str:
+    """``"  eta  LABEL  total (terminal ..., attn_x ..., attn_t ..., bounds ...)"``: η and every
+    term of it (an ``AttentionTerms`` dict; a zero term beyond the paper's three left out), so
+    the printed terms add up to the total."""
+    from ._terms import format_terms
+
+    total = float("nan") if terms.get("total") is None else float(terms["total"])
+    return f"  eta  {label:<24} {total:.5e} ({format_terms(terms)})"
+
+
 def format_claims(result: dict[str, Any]) -> str:
     """A few lines summarising a result's measured numbers and claims (for the terminal)."""
     c = result["claims"]
@@ -309,10 +335,6 @@ def format_claims(result: dict[str, Any]) -> str:
                  f"{g['nominal_output_error']:.3g} (initial law {g['initial_law_nominal_output_error']:.3g}; "
                  f"particle mean {g['particle_mean_output_error']:.3g}) -> within {g['threshold']:g}: "
                  f"{g['within_threshold']}")
-
-    def eta_line(label: str, t: dict) -> str:
-        return (f"  eta  {label:<24} {t['total']:.5e} (terminal {t['terminal']:.4e}, attn_x "
-                f"{t['state_attention']:.4e}, attn_t {t['time_attention']:.4e})")
 
     lines = [
         f"{result['experiment']}: solver {result['solver']['solver']}, {result['status']} after "

@@ -148,6 +148,12 @@ class RunResult:
             "cost_terms": {"initial_law": dict(sol.given_law_terms), "start": dict(sol.initial_terms),
                            "final": dict(sol.final_terms)},
             "cost_terms_history": {k: np.asarray(v) for k, v in sol.terms_history.items()},
+            # the start of the solve against the law it came from, and how the initial law was made
+            "start": {"spline_basis": sol.spline_basis,
+                      "eta_ratio_to_initial_law": float(sol.initial_terms["total"] / sol.given_law_terms["total"]),
+                      "tried": [[int(b), float(e)] for b, e in sol.start_tried]},
+            "initial_law": {"ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
+                            "ilqr_status": str(init.ilqr.status), "P_f_scale": float(getattr(init, "P_f_scale", 1.0))},
         }
         if self.is_arm:
             result["terminal_error_position_m"] = {
@@ -264,15 +270,17 @@ def terminal_output_errors(problem, config, nominal_final, cloud_final, *, outpu
 
 
 def _plot_info(system, travel, n: int) -> dict[str, Any]:
-    """State names and the two coordinates of the cloud figure: the system's ``state_names`` /
-    ``plot_coordinates`` if it has them, else x1..xn and the two that travel furthest."""
-    names = getattr(system, "state_names", None)
+    """Names and units of the states and controls and the two coordinates of the cloud figure:
+    the system's ``state_names``, ``state_units``, ``control_names``, ``control_units`` /
+    ``plot_coordinates`` if it has them, else x1..xn, u1..um, no units and the two states that
+    travel furthest (:func:`~minattention.systems.variable_names`)."""
+    from .systems import variable_names
+
     coords = getattr(system, "plot_coordinates", None)
     if coords is None:
         order = np.argsort(-np.abs(travel), kind="stable")
         coords = tuple(int(c) for c in sorted(order[:2])) if n > 1 else (0, 0)
-    return {"state_names": list(names) if names is not None and len(names) == n else [f"x{i + 1}" for i in range(n)],
-            "plot_coordinates": [int(c) for c in coords]}
+    return {**variable_names(system), "plot_coordinates": [int(c) for c in coords]}
 
 
 def _check_resume(cfg, out: Path) -> None:
@@ -394,6 +402,12 @@ def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every
     say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: iLQR {int(init.ilqr.iterations)} "
         f"iterations ({init.ilqr.status}), reference {error}; TV-LQR law "
         f"(the 'initial law' of every figure and summary)")
+    if not init.ilqr.converged:
+        say(f"[{name}] warning: iLQR stopped short of its convergence test at {int(init.ilqr.iterations)} "
+            "iterations; the reference may miss the goal: raise [initial_law] max_iterations (or use \"auto\")")
+    if init.P_f_scale != 1.0:
+        say(f"[{name}] P_f = 'output' lowered to {init.P_f_scale:g} x J^T W J: with the full weight "
+            "particles of the cloud left the state box under the TV-LQR law")
 
     ckpt_arg = ckpt if (ckpt is not None and checkpoint_every > 0) else None
     solver = built.solve_kwargs["solver"]

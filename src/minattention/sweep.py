@@ -147,6 +147,10 @@ def _summary(cases: list[dict], settings: dict) -> dict[str, Any]:
         "position_error_mm_median_converged": stat(err_conv, np.median),
         "position_error_mm_max_converged": stat(err_conv, np.max),
         "extra_turns": int(sum(c.get("extra_turn", False) for c in ok)),
+        "all_converged": {  # the claim, from every case's status (a case that raised did not converge)
+            "holds": len(conv) == len(cases), "solves": len(cases),
+            "not_converged": [{"case": c["case"], "result": "error" if "error" in c else c["result"]}
+                              for c in cases if not c.get("converged", False)]},
         "by_elbow": {
             e: {"cases": sum(c["elbow"] == e for c in cases),
                 "converged": sum(c["elbow"] == e and c.get("converged", False) for c in cases)}
@@ -154,6 +158,16 @@ def _summary(cases: list[dict], settings: dict) -> dict[str, Any]:
         },
         **settings,
     }
+
+
+def not_converged_line(summary: dict[str, Any]) -> str | None:
+    """One line naming the cases of a goal sweep that did not converge (None if all did):
+    ``2 of 20 cases did not converge: case 3 (max_iterations), case 7 (error)``."""
+    claim = summary["all_converged"]
+    if claim["holds"]:
+        return None
+    names = ", ".join(f"case {d['case']} ({d['result']})" for d in claim["not_converged"])
+    return f"{len(claim['not_converged'])} of {claim['solves']} cases did not converge: {names}"
 
 
 def _markdown(cases: list[dict], summary: dict) -> str:

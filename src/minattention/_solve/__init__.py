@@ -10,7 +10,7 @@ from ._batch import solve_batch, stack_problems
 from ._driver import solve
 from ._objective import exact_gradient, spline_basis_matrix
 from ._paper import paper_direction
-from ._solution import GaussNewtonModel, GaussNewtonRecord, IterationRecord, LineSearchRecord, Solution
+from ._solution import GaussNewtonModel, GaussNewtonRecord, IterationRecord, LineSearchRecord, Solution, StartRecord
 from ._solvers import LBFGS, Descent, GaussNewton, PaperAlgorithm1, Solver
 from ._status import SolveInterrupted, Status
 
@@ -27,6 +27,7 @@ __all__ = [
     "Status",
     "SolveInterrupted",
     "IterationRecord",
+    "StartRecord",
     "GaussNewtonRecord",
     "LineSearchRecord",
     "GaussNewtonModel",

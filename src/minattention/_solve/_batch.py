@@ -39,16 +39,17 @@ from ._gauss_newton import (
     damping_failure_text,
     decreased_damping,
     increased_damping,
+    cut_short_text,
 )
-from ._runner import search_failure
-from ._objective import Objective, _normal_equations_jit, _value, check_law, spline_basis_matrix
+from ._runner import search_failure, stopping_rule
+from ._objective import Objective, _normal_equations_jit, _value, auto_basis_sizes, check_law, choose_start, spline_basis_matrix
 from ._solution import GaussNewtonModel, GaussNewtonRecord, Solution
 from ._solvers import GaussNewton
 from ._status import Status
 
 __all__ = ["solve_batch", "stack_problems"]
 
-_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention")
+_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention", "effort")
 
 
 def stack_problems(problems: Sequence[AttentionProblem]) -> AttentionProblem:
@@ -119,6 +120,7 @@ class _Case:
         self.linearized_at_z = False
         self.eta = np.nan
         self.increases = self.trial_nonfinite = 0
+        self.stalls = 0
         self.started = time.perf_counter()
         self.wall_time = 0.0
 
@@ -135,6 +137,7 @@ class _Case:
         rec = GaussNewtonRecord(
             iteration=self.iteration, eta=eta, terminal=terms["terminal"],
             state_attention=terms["state_attention"], time_attention=terms["time_attention"],
+            effort=terms.get("effort", 0.0), bounds=terms.get("bounds", 0.0),
             accepted=accepted, nonfinite_trials=nonfinite, evaluations=self.evaluations, **extra,
         )
         self.records.append(rec)
@@ -158,6 +161,20 @@ def _make_emitter(progress):
             print(f"[problem {index}] {record.line()}", file=sys.stderr, flush=True)
 
     return emit
+
+
+def _batch_basis(problems, laws, solver) -> int | None:
+    """One parametrisation for the batch: ``"auto"`` resolved per problem (:func:`choose_start`;
+    a problem whose law blows up is left to the NONFINITE stop), the largest size taken."""
+    if solver.spline_basis != "auto":
+        return solver.spline_basis
+    sizes = []
+    for p, law in zip(problems, laws):
+        try:
+            sizes.append(choose_start(p, law, "auto").num_basis)
+        except InputValueError:
+            continue
+    return max(sizes) if sizes else auto_basis_sizes(int(problems[0].ts.shape[0]))[0]
 
 
 def solve_batch(
@@ -216,7 +233,7 @@ def solve_batch(
     B = min(B, len(problems), 64 if batch_size is None else B)
     emit = _make_emitter(progress)
 
-    num_basis = solver.resolved_basis(int(ts0.shape[0]))
+    num_basis = _batch_basis(problems, laws, solver)
     basis_np = None if num_basis is None else spline_basis_matrix(ts0, num_basis)
     scale = np.ones(problems[0].state_dim)
     template = Objective(problems[0], scale, basis_np)
@@ -312,7 +329,7 @@ def solve_batch(
                     c.trial_nonfinite += 0 if finite else 1
                     if finite and eta_new < c.eta:
                         accepted.add(s)
-                        _accept(c, s, Znew[s], eta_new, _terms_dict(terms, s), tolerance, emit)
+                        _accept(c, s, Znew[s], eta_new, _terms_dict(terms, s), tolerance, emit, solver.initial_damping)
                         continue
                     if c.increases >= solver.max_halvings:
                         c.nonfinite += c.trial_nonfinite
@@ -336,18 +353,22 @@ def solve_batch(
     return [_solution(c, solver, basis_np) for c in cases]
 
 
-def _accept(c: _Case, s: int, z_new, eta_new: float, terms_new: dict, tolerance: float, emit) -> None:
+def _accept(c: _Case, s: int, z_new, eta_new: float, terms_new: dict, tolerance: float, emit,
+            initial_damping: float) -> None:
     c.nonfinite += c.trial_nonfinite
     mu_used = c.mu
     c.mu = decreased_damping(c.mu)
     rel = abs(c.eta - eta_new) / max(abs(c.eta), 1e-300)
+    cut = (cut_short_text(mu_used, c.gn, c.grad_half, c.damping_diag, initial_damping, c.eta, tolerance)
+           if rel <= tolerance else None)  # the runner's rule (_runner.stopping_rule), on this case
     c.z, c.eta = np.array(z_new), eta_new
     c.terms_hist.append(terms_new)
     c.iteration += 1
     c.record(eta_new, terms_new, True, c.trial_nonfinite, emit, damping=mu_used, damping_increases=c.increases)
     c.linearized_at_z = False
-    if rel <= tolerance:
-        c.stop(Status.CONVERGED, f"|d eta|/eta = {rel:.3e} <= tolerance {tolerance:g}")
+    reason = stopping_rule(c, rel, tolerance, cut)
+    if reason is not None:
+        c.stop(*reason)
 
 
 def _solution(c: _Case, solver: GaussNewton, basis_np) -> Solution:
@@ -357,7 +378,7 @@ def _solution(c: _Case, solver: GaussNewton, basis_np) -> Solution:
     shape = (int(c.problem.ts.shape[0]), c.problem.control_dim, c.problem.state_dim)
     obj = c.obj
     model = GaussNewtonModel(
-        (lambda z=z: obj.normal_equations(z)[2]), spline_basis=solver.resolved_basis(shape[0]), shape=shape,
+        (lambda z=z: obj.normal_equations(z)[2]), spline_basis=obj.spline_basis, shape=shape,
         matrix=c.gn if c.linearized_at_z else None,
         warm_up=lambda z=z: jax.block_until_ready(obj.value_and_grad(z)[2]),
     )

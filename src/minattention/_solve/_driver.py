@@ -9,6 +9,7 @@ paper's ε_tol = 5e-5); ``Solution.result`` says why it stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import signal
@@ -23,17 +24,16 @@ import numpy as np
 from .. import _signals
 from .._checks import check_positive
 from .._threads import single_threaded_blas
-from ..cost import attention_terms
 from ..errors import InputValueError, SolveError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
 from ._checkpoint import read_checkpoint, write_checkpoint
 from ._gauss_newton import GaussNewtonRunner
 from ._line_search import GradientRunner
-from ._objective import Objective, check_law, gain_scale, spline_basis_matrix
+from ._objective import Objective, auto_basis_sizes, check_law, choose_start, gain_scale, spline_basis_matrix
 from ._paper import PaperRunner
 from ._runner import Abandoned
-from ._solution import GaussNewtonModel, IterationRecord, Solution
+from ._solution import GaussNewtonModel, IterationRecord, Solution, StartRecord
 from ._solvers import LBFGS, Descent, GaussNewton, PaperAlgorithm1, Solver
 from ._status import SolveInterrupted, Status
 
@@ -60,7 +60,9 @@ def _check_warm_start(warm_start, problem: AttentionProblem, solver: Solver) -> 
     if not isinstance(solver, GaussNewton):
         raise InputValueError(f"warm_start applies to solver=GaussNewton() only, got {type(solver).__name__}")
     shape = (int(problem.ts.shape[0]), problem.control_dim, problem.state_dim)
-    basis = solver.resolved_basis(shape[0])
+    basis = solver.spline_basis
+    if basis == "auto" and (model.spline_basis is None or model.spline_basis in auto_basis_sizes(shape[0])):
+        basis = model.spline_basis  # "auto" resolved by the solve warm-started from
     if tuple(model.shape) != shape or model.spline_basis != basis:
         raise InputValueError(
             f"warm_start belongs to a law of shape (T+1, m, n) = {tuple(model.shape)} with spline_basis = "
@@ -150,15 +152,24 @@ def solve(
             "solver=PaperAlgorithm1() cannot honour control or state bounds: the paper's update has no "
             "bound term; use solver=GaussNewton() (the default), LBFGS() or Descent()"
         )
+    if isinstance(solver, PaperAlgorithm1) and problem.has_effort:
+        raise InputValueError(
+            "solver=PaperAlgorithm1() cannot minimise the effort term (control_weight): the paper's update "
+            "has none; use solver=GaussNewton() (the default), LBFGS() or Descent(), or control_weight = 0"
+        )
     tolerance = check_positive(tolerance, "tolerance")
     max_iterations = check_positive(max_iterations, "max_iterations", integer=True, minimum=0)
     checkpoint_every = check_positive(checkpoint_every, "checkpoint_every", integer=True)
-    num_basis = solver.resolved_basis(int(problem.ts.shape[0]))
-    basis = None if num_basis is None else spline_basis_matrix(problem.ts, num_basis)
     warm_model = None if warm_start is None else _check_warm_start(warm_start, problem, solver)
     if not (np.all(np.isfinite(np.asarray(law.K))) and np.all(np.isfinite(np.asarray(law.v)))):
         raise InputValueError("law contains NaN/inf in K or v; start from a finite law")
     emit = _make_emitter(progress)
+    # the parametrisation: "auto" takes the fewest coefficients whose projection keeps the law's
+    # closed-loop behaviour (a warm start keeps the basis of the solve it comes from)
+    basis_option = solver.spline_basis if warm_model is None or solver.spline_basis != "auto" else warm_model.spline_basis
+    start_choice = choose_start(problem, law, basis_option)
+    num_basis = start_choice.num_basis
+    basis = None if num_basis is None else spline_basis_matrix(problem.ts, num_basis)
 
     saved = None if resume is None else read_checkpoint(Path(resume))  # a bad file fails before any work
     start = time.perf_counter()
@@ -166,6 +177,11 @@ def solve(
     scale = gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)
     obj = Objective(problem, scale, basis)
     state = _RUNNERS[type(solver)](problem, law, obj, solver, tolerance, emit, warm_model)
+    emit(StartRecord(iteration=0, eta=state.initial_terms["total"], terminal=state.initial_terms["terminal"],
+                     state_attention=state.initial_terms["state_attention"],
+                     time_attention=state.initial_terms["time_attention"], accepted=False, nonfinite_trials=0,
+                     evaluations=obj.evaluations, given_eta=start_choice.given_terms["total"],
+                     spline_basis=num_basis, tried=start_choice.tried))
     if resume is not None:
         state.load(saved, str(resume))
 
@@ -231,8 +247,9 @@ def solve(
     written = save()
     if pending:  # a signal after the last iteration: the checkpoint holds the finished solve
         raise SolveInterrupted(pending[0], str(checkpoint) if written else None)
-    given = state.initial_terms if basis is None else attention_terms(problem, law).as_dict()
+    given = state.initial_terms if basis is None else start_choice.given_terms
     solution = state.solution(time.perf_counter() - start, law, given)
+    solution = dataclasses.replace(solution, spline_basis=num_basis, start_tried=start_choice.tried)
     solution = _judge_bounds(problem, solution)
     if throw and not solution.converged:
         raise SolveError(f"solve did not converge: {solution.result.message} ({solution.detail})")
@@ -240,33 +257,53 @@ def solve(
 
 
 def bound_scale(lower, upper) -> np.ndarray:
-    """Per component: the width upper − lower of a two-sided bound, max(|bound|, 1) of a one-sided
-    one, 1 of none (the scale of ``bound_tolerance``)."""
+    """Per component: the bound's magnitude max(|lower|, |upper|) over its finite sides, floored
+    at 1 unit where both are 0, and 1 where the component has no bound (the scale of
+    ``bound_tolerance``: the accepted violation is ``bound_tolerance · bound_scale``, in the
+    bound's units)."""
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
-    both = np.isfinite(lower) & np.isfinite(upper)
-    one = np.where(np.isfinite(lower), np.abs(lower), np.where(np.isfinite(upper), np.abs(upper), 1.0))
-    return np.where(both, upper - lower, np.maximum(one, 1.0))
+    magnitude = np.maximum(np.where(np.isfinite(lower), np.abs(lower), 0.0), np.where(np.isfinite(upper), np.abs(upper), 0.0))
+    return np.where(magnitude > 0, magnitude, 1.0)
+
+
+#: The seed offset of the held-out particles that judge a bounded solve (the problem's seed + this).
+HELD_OUT_SEED_OFFSET = 1
+
+
+def held_out_particles(problem: AttentionProblem) -> np.ndarray:
+    """N fresh initial states [N, n] from ρ0 with the seed after the problem's (the same N: the
+    compiled rollout is reused)."""
+    import jax
+
+    seed = (int(problem.seed) + HELD_OUT_SEED_OFFSET) % (2**63)
+    return np.asarray(problem.initial_density.sample(jax.random.PRNGKey(seed), problem.num_particles))
 
 
 def _judge_bounds(problem: AttentionProblem, solution):
-    """CONVERGED becomes BOUNDS_NOT_MET when the law breaks a bound on the problem's own
-    particles by more than ``bound_tolerance`` times its scale (:func:`bound_scale`)."""
-    import dataclasses
-
+    """CONVERGED becomes BOUNDS_NOT_MET when the law breaks a bound on held-out particles (N
+    fresh draws of ρ0, :func:`held_out_particles`) by more than ``bound_tolerance · bound_scale``
+    (in the bound's units, :func:`bound_scale`); the detail gives the measured maximum, the
+    tolerance and the fraction of particle-times that violate, on the held-out and the solve's
+    own particles."""
     from ..cost import bound_violations
 
     if not solution.result.converged or not (problem.has_control_penalty or problem.has_state_bounds):
         return solution
-    report = bound_violations(problem, solution.law)
+    fresh = bound_violations(problem, solution.law, held_out_particles(problem))
+    own = bound_violations(problem, solution.law)
     worst = []
     for kind, lower, upper in (("control", problem.control_lower, problem.control_upper),
                                ("state", problem.state_limit_lower, problem.state_limit_upper)):
-        excess = np.asarray(report[f"{kind}_max"]) / (float(problem.bound_tolerance) * bound_scale(lower, upper))
+        allowed = float(problem.bound_tolerance) * bound_scale(lower, upper)
+        excess = np.asarray(fresh[f"{kind}_max"]) / allowed
         i = int(np.argmax(excess))
-        worst.append((float(excess[i]), kind, i, float(report[f"{kind}_max"][i]), report[f"{kind}_fraction"]))
-    ratio, kind, i, amount, fraction = max(worst)
+        worst.append((float(excess[i]), kind, i, float(fresh[f"{kind}_max"][i]), float(allowed[i]),
+                      fresh[f"{kind}_fraction"], own[f"{kind}_fraction"]))
+    ratio, kind, i, amount, allowed, fraction, own_fraction = max(worst)
     if ratio <= 1.0:
         return solution
-    detail = (f"{solution.detail}; but {kind} {i} exceeds its bound by {amount:.4g} on the particles "
-              f"({ratio:.3g} x the tolerance; {100 * fraction:.3g} % of particle-times violate)")
+    detail = (f"{solution.detail}; but on {problem.num_particles} held-out particles {kind} {i} exceeds its bound "
+              f"by {amount:.4g} (tolerance {allowed:.4g} in the bound's units, {ratio:.3g} x the tolerance); "
+              f"{100 * fraction:.3g} % of held-out particle-times violate ({100 * own_fraction:.3g} % of the "
+              "solve's own)")
     return dataclasses.replace(solution, result=Status.BOUNDS_NOT_MET, detail=detail)

@@ -44,6 +44,35 @@ def decreased_damping(mu: float) -> float:
     return max(mu / 3.0, 1e-12)
 
 
+#: A step accepted at a damping μ at or above this (Marquardt's scaling: each variable's step is
+#: then at most about half its Gauss–Newton step) is cut short ...
+STALL_DAMPING = 1.0
+#: ... when the lightly damped model (μ = the solver's initial damping) still predicts a relative
+#: decrease of η above this many times the tolerance.
+STALL_PREDICTION = 10.0
+
+
+def predicted_relative_decrease(gn, grad_half, damping_diag, mu: float, eta: float) -> float:
+    """The Gauss–Newton model's decrease of η for the step damped by μ, relative to η:
+    ``−(2 gᵀδ + δᵀ JᵀJ δ) / η`` with ``g = Jᵀr`` and ``δ`` of :func:`_damped_step`."""
+    delta = np.asarray(_damped_step(gn, grad_half, damping_diag, mu))
+    g, G = np.asarray(grad_half), np.asarray(gn)
+    return float(-(2.0 * g @ delta + delta @ G @ delta) / max(abs(eta), 1e-300))
+
+
+def cut_short_text(mu_used: float, gn, grad_half, damping_diag, initial_damping: float, eta: float,
+                   tolerance: float) -> str | None:
+    """Why a Gauss–Newton step accepted at damping ``mu_used`` was cut short (see
+    :data:`STALL_DAMPING`, :data:`STALL_PREDICTION`), or None if it was not."""
+    if mu_used < STALL_DAMPING:
+        return None
+    predicted = predicted_relative_decrease(gn, grad_half, damping_diag, initial_damping, eta)
+    if not np.isfinite(predicted) or predicted <= STALL_PREDICTION * tolerance:
+        return None
+    return (f"damping mu {mu_used:.3e} >= {STALL_DAMPING:g}, and the model at mu {initial_damping:g} still "
+            f"predicts a relative decrease of {predicted:.3e}")
+
+
 def damping_failure_text(mu: float) -> str:
     """How the failed trials of a damping search are named in ``Solution.detail``."""
     return f"increases of the damping (mu {mu:.3e})"
@@ -110,7 +139,8 @@ class GaussNewtonRunner(Runner):
             self.mu = increased_damping(self.mu)
             increases += 1
         self.nonfinite += nonfinite
-        mu_used = self.mu
+        mu_used = self._mu_used = self.mu
+        self._eta_before = self.eta
         self.mu = decreased_damping(self.mu)
         reason = self._accept(z_new, eta_new, terms_new)
         self._record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
@@ -120,12 +150,17 @@ class GaussNewtonRunner(Runner):
             self._linearize()
         return reason
 
+    def _cut_short(self):
+        # the linearisation of this iteration (at the point the step left) is still in self.gn
+        return cut_short_text(self._mu_used, self.gn, self.grad_half, self.damping_diag,
+                              self.solver.initial_damping, self._eta_before, self.tolerance)
+
     def model(self) -> GaussNewtonModel:
         matrix = np.asarray(self.gn) if self.linearized_at_z else None
         shape = (int(self.problem.ts.shape[0]), self.problem.control_dim, self.problem.state_dim)
         return GaussNewtonModel(
             (lambda z=self.z: self._normal_equations(z)[2]),
-            spline_basis=self.solver.resolved_basis(shape[0]), shape=shape, matrix=matrix,
+            spline_basis=self.obj.spline_basis, shape=shape, matrix=matrix,
             warm_up=lambda obj=self.obj, z=self.z: jax.block_until_ready(obj.value_and_grad(z)[2]),
         )
 

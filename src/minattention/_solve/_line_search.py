@@ -13,6 +13,10 @@ from ._status import Status
 from ._solvers import LBFGS
 
 
+#: An accepted step halved this many times (a factor 2¹⁰ below its first trial) is cut short.
+STALL_HALVINGS = 10
+
+
 class GradientRunner(Runner):
     record_type = LineSearchRecord
 
@@ -86,9 +90,15 @@ class GradientRunner(Runner):
         else:
             self.eps = 1.5 * alpha
         self.grad = grad_new
+        self._halvings = halvings
         reason = self._accept(z_new, eta_new, terms_new)
         self._record(eta_new, self.terms_hist[-1], True, nonfinite, step_size=alpha, halvings=halvings)
         return reason
+
+    def _cut_short(self):
+        if self._halvings < STALL_HALVINGS:
+            return None
+        return f"the accepted step was halved {self._halvings} times (>= {STALL_HALVINGS})"
 
     def dump(self):
         out = super().dump()

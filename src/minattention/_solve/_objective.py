@@ -13,7 +13,7 @@ reused across goals, γ, weights, seeds and particle sets.
 from __future__ import annotations
 
 from functools import partial
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +26,13 @@ from ..linearization import causal_segments, normal_equations, residual_jacobian
 from ..problem import AttentionProblem
 from .._program_store import stored_jit
 
-__all__ = ["Objective", "spline_basis_matrix", "exact_gradient", "check_law", "gain_scale"]
+__all__ = ["Objective", "spline_basis_matrix", "exact_gradient", "check_law", "gain_scale", "project_law",
+           "StartChoice", "choose_start", "auto_basis_sizes", "AUTO_START_RATIO"]
+
+#: ``spline_basis="auto"`` takes the fewest B-spline coefficients whose projection of the given
+#: law has an η at most this many times the given law's own (a start never much worse than the
+#: law it comes from); the last candidate, one coefficient per grid point, reproduces the law.
+AUTO_START_RATIO = 1.5
 
 
 def _unpack(problem: AttentionProblem, z, scale, basis):
@@ -105,6 +111,87 @@ def spline_basis_matrix(ts: Any, num_basis: int) -> np.ndarray:
     return BSpline.design_matrix(ts, knots, degree).toarray()
 
 
+def auto_basis_sizes(num_grid_points: int) -> tuple[int, ...]:
+    """The sizes ``spline_basis="auto"`` tries, in order: 16 (or T+1 if fewer), then ×1.5 each
+    time, ending at T+1 coefficients per entry (a square, invertible design matrix: the
+    projection is the law itself)."""
+    T1 = int(num_grid_points)
+    sizes = [min(16, T1)]
+    while sizes[-1] < T1:
+        sizes.append(min(T1, int(np.ceil(sizes[-1] * 1.5))))
+    return tuple(sizes)
+
+
+def project_law(law: AffineLaw, basis: np.ndarray) -> AffineLaw:
+    """The least-squares projection of ``law``'s K and v on the span of ``basis`` [T+1, b]
+    (the start a spline solver begins from)."""
+    basis = np.asarray(basis, float)
+    P = basis @ np.linalg.pinv(basis)
+    return law.replace(K=np.einsum("kj,jmn->kmn", P, np.asarray(law.K)), v=P @ np.asarray(law.v))
+
+
+class StartChoice(NamedTuple):
+    """What a solve starts from: ``num_basis`` coefficients per entry (None: grid values),
+    the η terms of the given law and of its projection (``start_terms``), and every size
+    tried with the η of its projection (``tried``: ((b, η), ...))."""
+
+    num_basis: int | None
+    given_terms: dict
+    start_terms: dict
+    tried: tuple
+
+    @property
+    def ratio(self) -> float:
+        """η of the start / η of the given law."""
+        return self.start_terms["total"] / max(self.given_terms["total"], 1e-300)
+
+
+def _blow_up_text(problem: AttentionProblem, law: AffineLaw) -> str:
+    """How many particles leave the finite numbers under ``law``, and its largest gain."""
+    states = np.asarray(rollout_problem(problem, law).states)
+    bad = int(np.sum(~np.all(np.isfinite(states), axis=(1, 2))))
+    return f"{bad} of {states.shape[0]} particles blow up under it (largest gain |K| {float(np.abs(np.asarray(law.K)).max()):.3g})"
+
+
+def choose_start(problem: AttentionProblem, law: AffineLaw, spline_basis, given_terms: dict | None = None) -> StartChoice:
+    """The parametrisation and start of a solve from ``law`` (module ``_solvers``: spline_basis).
+
+    ``"auto"`` tries :func:`auto_basis_sizes` until the projection's η is finite and at most
+    :data:`AUTO_START_RATIO` times the law's own; an integer is used as given; None is the grid.
+
+    Raises:
+        InputValueError: one line naming the stage that blows up: the given law itself (what
+            to change in the initial law) or its projection on a fixed basis (use "auto").
+    """
+    from ..cost import attention_terms
+
+    given = attention_terms(problem, law).as_dict() if given_terms is None else dict(given_terms)
+    if not np.isfinite(given["total"]):
+        raise InputValueError(
+            f"the initial law gives a non-finite cost (eta = {given['total']}) as given to solve, before any "
+            f"projection: {_blow_up_text(problem, law)}; its gains are too high for this cloud: give the "
+            "initial law a smaller P_f ([initial_law] P_f), narrow rho0 ([density] spread) or lengthen the horizon"
+        )
+    if spline_basis is None:
+        return StartChoice(None, given, given, ())
+    T1 = int(problem.ts.shape[0])
+    sizes = auto_basis_sizes(T1) if spline_basis == "auto" else (int(spline_basis),)
+    tried = []
+    for b in sizes:
+        start = attention_terms(problem, project_law(law, spline_basis_matrix(problem.ts, b))).as_dict()
+        tried.append((b, start["total"]))
+        if np.isfinite(start["total"]) and start["total"] <= AUTO_START_RATIO * given["total"]:
+            break
+    if not np.isfinite(start["total"]):
+        raise InputValueError(
+            f"the start (the given law projected on spline_basis = {b} B-spline coefficients per entry) gives "
+            f"a non-finite cost (eta = {start['total']}) where the given law's is {given['total']:.6g}: the "
+            "projection loses the law's closed-loop behaviour; use spline_basis='auto' (more coefficients "
+            "until the start is within 1.5x of the law) or 'none' (the grid values)"
+        )
+    return StartChoice(b, given, start, tuple(tried))
+
+
 class Objective:
     """η, its gradient and normal equations for one problem, in the scaled variables z
     (module docstring). Counts its evaluations."""
@@ -113,6 +200,8 @@ class Objective:
         self.problem = problem
         T1 = int(problem.ts.shape[0])
         self.basis = jnp.eye(T1) if basis is None else jnp.asarray(basis, jnp.float64)
+        #: coefficients per entry (None: the grid values)
+        self.spline_basis = None if basis is None else int(np.shape(basis)[1])
         self._pinv = None
         self.segments = causal_segments(np.eye(T1) if basis is None else basis)
         self.num_basis = int(self.basis.shape[1])

@@ -17,7 +17,12 @@ from ._solution import GaussNewtonModel, IterationRecord, Solution
 from ._status import Status
 
 CHECKPOINT_VERSION = 2
-_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention", "bounds")
+_TERM_KEYS = ("total", "terminal", "state_attention", "time_attention", "bounds", "effort")
+
+
+#: Consecutive cut-short steps whose relative change met the tolerance before a solve is STALLED
+#: (one such step may be an accident of the damping; five are a stall).
+STALL_STRIKES = 5
 
 
 class Abandoned(Exception):
@@ -30,6 +35,21 @@ def search_failure(trials: int, nonfinite: int, what: str) -> tuple[Status, str]
     non-finite, else LINE_SEARCH_FAILED; ``what`` names the trials (e.g. "halvings (step …)")."""
     status = Status.NONFINITE if nonfinite == trials + 1 else Status.LINE_SEARCH_FAILED
     return status, f"no decrease of eta after {trials} {what} ({nonfinite} non-finite trial(s))"
+
+
+def stopping_rule(state, rel: float, tolerance: float, cut: str | None) -> tuple[Status, str] | None:
+    """The stop reason after an accepted step with relative change ``rel``, or None to go on.
+    ``state.stalls`` counts consecutive cut-short small changes (``cut``: why it was cut short)."""
+    if rel > tolerance:
+        state.stalls = 0
+        return None
+    if cut is None:
+        state.stalls = 0
+        return Status.CONVERGED, f"|d eta|/eta = {rel:.3e} <= tolerance {tolerance:g}"
+    state.stalls += 1
+    if state.stalls >= STALL_STRIKES:
+        return Status.STALLED, f"|d eta|/eta = {rel:.3e} <= tolerance {tolerance:g} on {state.stalls} steps in a row, each cut short: {cut}"
+    return None
 
 
 class Runner:
@@ -55,6 +75,7 @@ class Runner:
         self.result: Status | None = None
         self.detail = ""
         self.nonfinite = 0
+        self.stalls = 0  # consecutive small-change steps that were cut short (STALL_STRIKES)
         self.records: list[IterationRecord] = []
         eta, terms = self._initial_eval()
         if not np.isfinite(eta):
@@ -76,6 +97,7 @@ class Runner:
         rec = self.record_type(
             iteration=self.iteration, eta=eta, terminal=terms["terminal"],
             state_attention=terms["state_attention"], time_attention=terms["time_attention"],
+            effort=terms.get("effort", 0.0), bounds=terms.get("bounds", 0.0),
             accepted=accepted, nonfinite_trials=nonfinite, evaluations=self.obj.evaluations, **extra,
         )
         self.records.append(rec)
@@ -99,22 +121,28 @@ class Runner:
         self._record(self.eta, self.terms_hist[-1], False, nonfinite, **extra)
         return search_failure(trials, nonfinite, what)
 
+    def _cut_short(self) -> str | None:
+        """Why the step just accepted was cut short while the local model still predicts a
+        decrease (then a small change of η is no sign of a minimum), or None. Per solver."""
+        return None
+
     def _accept(self, z_new, eta_new, terms_new) -> tuple[Status, str] | None:
-        """Accept a step; return the stop reason if the stopping rule |Δη|/η ≤ tol holds."""
+        """Accept a step; return the stop reason if the stopping rule holds: |Δη|/η ≤ tol on a
+        step that was not cut short (:meth:`_cut_short`; :data:`STALL_STRIKES` cut-short ones in
+        a row are a stall)."""
         rel = abs(self.eta - eta_new) / max(abs(self.eta), 1e-300)
+        cut = self._cut_short() if rel <= self.tolerance else None
         self.z, self.eta = z_new, eta_new
         self.terms_hist.append(self._terms_dict(terms_new))
         self.iteration += 1
-        if rel <= self.tolerance:
-            return Status.CONVERGED, f"|d eta|/eta = {rel:.3e} <= tolerance {self.tolerance:g}"
-        return None
+        return stopping_rule(self, rel, self.tolerance, cut)
 
     # -- checkpoints
     def dump(self) -> dict[str, Any]:
         meta = {
             "version": CHECKPOINT_VERSION,
             "solver": self.solver.options(), "tolerance": self.tolerance, "iteration": self.iteration,
-            "eps": self.eps, "eta": self.eta, "nonfinite": self.nonfinite,
+            "eps": self.eps, "eta": self.eta, "nonfinite": self.nonfinite, "stalls": self.stalls,
             "result": None if self.result is None else self.result.name, "detail": self.detail,
             "evaluations": self.obj.evaluations, "terms_hist": self.terms_hist,
             "records": [dataclasses.asdict(r) for r in self.records],
@@ -148,6 +176,7 @@ class Runner:
         self.obj.scale = jnp.asarray(data["scale"])
         self.iteration, self.eps, self.eta = meta["iteration"], meta["eps"], meta["eta"]
         self.nonfinite = meta["nonfinite"]
+        self.stalls = meta.get("stalls", 0)
         self.result = None if meta["result"] is None else Status[meta["result"]]
         self.detail = meta["detail"]
         self.obj.evaluations = meta["evaluations"]
@@ -164,7 +193,7 @@ class Runner:
             law=AffineLaw(self.problem.ts, K, v), initial_law=initial_law, solver=self.solver,
             result=self.result, detail=self.detail, iterations=self.iteration,
             eta_history=np.array([t["total"] for t in self.terms_hist]),
-            terms_history={k: np.array([t[k] for t in self.terms_hist]) for k in _TERM_KEYS},
+            terms_history={k: np.array([t.get(k, 0.0) for t in self.terms_hist]) for k in _TERM_KEYS},
             records=tuple(self.records), initial_terms=dict(self.initial_terms),
             final_terms=dict(self.terms_hist[-1]), given_law_terms=dict(given_law_terms),
             evaluations=self.obj.evaluations, nonfinite_trials=self.nonfinite,

@@ -12,13 +12,14 @@ from .._threads import single_threaded_blas
 from ..law import AffineLaw
 from ._status import Status
 
-__all__ = ["IterationRecord", "GaussNewtonRecord", "LineSearchRecord", "Solution", "GaussNewtonModel"]
+__all__ = ["IterationRecord", "StartRecord", "GaussNewtonRecord", "LineSearchRecord", "Solution", "GaussNewtonModel"]
 
 
 @dataclass(frozen=True)
 class IterationRecord:
     """One outer iteration: the accepted (or, if ``accepted`` is False, the current) η and its
-    terms, how many trials were non-finite, and the evaluations so far."""
+    terms, how many trials were non-finite, and the evaluations so far (``effort``: 0 without a
+    ``control_weight``, then left out of :meth:`line`)."""
 
     iteration: int
     eta: float
@@ -28,16 +29,49 @@ class IterationRecord:
     accepted: bool
     nonfinite_trials: int
     evaluations: int
+    effort: float = 0.0
+    bounds: float = 0.0
+
+    #: the record's terms of η (AttentionTerms keys), as :meth:`terms` and :meth:`line` list them
+    TERM_FIELDS = ("terminal", "state_attention", "time_attention", "bounds", "effort")
+
+    def terms(self) -> dict[str, float]:
+        """Every term of η this record holds (the paper's three, ``bounds``, ``effort``)."""
+        return {k: float(getattr(self, k)) for k in self.TERM_FIELDS if hasattr(self, k)}
 
     def _extra(self) -> str:
         return ""
 
     def line(self) -> str:
+        """One progress line: η and every non-zero term beyond the paper's three (bounds,
+        effort), so the printed terms add up to η."""
+        from .._terms import format_terms
+
         flag = "" if self.accepted else "  (rejected)"
         return (
-            f"iter {self.iteration:4d}  eta {self.eta:.6e}  terminal {self.terminal:.4e}  "
-            f"attn_x {self.state_attention:.4e}  attn_t {self.time_attention:.4e}  {self._extra()}{flag}"
+            f"iter {self.iteration:4d}  eta {self.eta:.6e}  {format_terms(self.terms(), sep='  ')}  "
+            f"{self._extra()}{flag}"
         )
+
+
+@dataclass(frozen=True)
+class StartRecord(IterationRecord):
+    """The start of a solve, emitted to ``progress`` before the first iteration (``iteration``
+    0, ``accepted`` False): η of the start (``eta``, the given law projected on the solver's
+    parametrisation), ``given_eta`` of the given law itself, and ``spline_basis`` (coefficients
+    per entry; None: grid values) with every size ``"auto"`` tried (``tried``: ((b, η), ...))."""
+
+    given_eta: float = float("nan")
+    spline_basis: int | None = None
+    tried: tuple = ()
+
+    def line(self) -> str:
+        basis = "grid values" if self.spline_basis is None else f"spline_basis {self.spline_basis}"
+        ratio = self.eta / self.given_eta if self.given_eta else float("nan")
+        others = [f"{b}: {eta:.4e}" for b, eta in self.tried[:-1]]
+        tried = f"; rejected {', '.join(others)}" if others else ""
+        return (f"start  eta {self.eta:.6e} = {ratio:.3g} x the given law's {self.given_eta:.6e} "
+                f"({basis}{tried})")
 
 
 @dataclass(frozen=True)
@@ -87,6 +121,9 @@ class Solution:
         wall_time: seconds of the solve, compilation included.
         num_particles: N.
         model: the :class:`GaussNewtonModel` of a Gauss–Newton solve (for ``warm_start=``).
+        spline_basis: the coefficients per entry the solve used (``"auto"`` resolved; None:
+            grid values); start_tried: ((b, η of the projected start), ...) for every size
+            ``"auto"`` tried, the last one used.
     """
 
     law: AffineLaw
@@ -106,6 +143,8 @@ class Solution:
     wall_time: float
     num_particles: int
     model: "GaussNewtonModel | None" = None
+    spline_basis: int | None = None
+    start_tried: tuple = ()
 
     @property
     def converged(self) -> bool:

@@ -10,14 +10,19 @@ be written. The solve loop, stopping rule, checkpoints and signals are shared (`
 
 ``spline_basis``: an integer b optimises b clamped cubic B-spline coefficients per entry of K(t)
 and v(t) (C² laws, as in the paper's existence result; on Experiment 1 it reaches η ≈ 600 where
-the grid values stall near 1.2·10⁴); ``"auto"`` is b = min(16, T+1); ``None`` optimises every
-grid value. The start is the least-squares projection of the given law on the spline space.
+the grid values stall near 1.2·10⁴); ``"auto"`` (the default) takes the fewest of b = 16, 24, 36,
+… , T+1 whose projection of the given law has an η within ``AUTO_START_RATIO`` = 1.5 of the law's
+own (T+1 coefficients reproduce the law exactly), so the start keeps the given law's closed-loop
+behaviour; ``None`` (or ``"none"``) optimises every grid value. The start is the least-squares
+projection of the given law on the spline space; ``Solution.spline_basis`` is the size used.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Literal
+
+import numpy as np
 
 from .._checks import check_choice, check_positive
 from ..errors import InputValueError
@@ -26,20 +31,25 @@ __all__ = ["Solver", "GaussNewton", "LBFGS", "Descent", "PaperAlgorithm1"]
 
 
 def _check_spline_basis(value, allow_spline: bool = True):
+    """``value`` checked and normalised: ``"none"`` (the configuration files' spelling) is None,
+    the grid values, as in Python; ``"auto"``; an integer >= 4."""
+    if isinstance(value, str) and value == "none":
+        value = None
     if value is None or value == "auto" and allow_spline:
         return value
     if not allow_spline:
-        raise InputValueError(f"spline_basis = {value!r}: this solver updates grid values; use None")
-    if isinstance(value, bool) or not isinstance(value, int) or value < 4:
+        raise InputValueError(f"spline_basis = {value!r}: this solver updates grid values; use None (or 'none')")
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 4:
         raise InputValueError(
-            f"spline_basis must be 'auto', None or an integer >= 4 (B-spline coefficients), got {value!r}"
+            f"spline_basis must be 'auto', None (or 'none': the grid values) or an integer >= 4 "
+            f"(B-spline coefficients), got {value!r}"
         )
-    return value
+    return int(value)
 
 
 def _check_gradient_options(solver) -> None:
     """The options L-BFGS and descent share: basis, ε0, max halvings, rescale."""
-    _check_spline_basis(solver.spline_basis)
+    object.__setattr__(solver, "spline_basis", _check_spline_basis(solver.spline_basis))
     object.__setattr__(solver, "step_size", check_positive(solver.step_size, "step_size"))
     object.__setattr__(solver, "max_halvings", check_positive(solver.max_halvings, "max_halvings", integer=True, minimum=0))
     if not isinstance(solver.rescale, bool):
@@ -55,9 +65,11 @@ class Solver:
     spline_basis: int | str | None = None
 
     def resolved_basis(self, num_grid_points: int) -> int | None:
-        """The number of spline coefficients per entry for a grid of ``num_grid_points``."""
+        """The most spline coefficients per entry this solver may use on a grid of
+        ``num_grid_points`` (``"auto"``: T+1, its last candidate; for memory estimates: the solve
+        itself picks the size, ``Solution.spline_basis``)."""
         if self.spline_basis == "auto":
-            return min(16, int(num_grid_points))
+            return int(num_grid_points)
         return self.spline_basis
 
     def options(self) -> dict:
@@ -72,7 +84,7 @@ class GaussNewton(Solver):
     """Levenberg–Marquardt with the exact Gauss–Newton matrix JᵀJ of η's residuals.
 
     Args:
-        spline_basis: parametrisation (module docstring); default ``"auto"`` (16 B-splines).
+        spline_basis: parametrisation (module docstring); default ``"auto"`` (the fewest B-splines that keep the given law's η within 1.5×).
         jacobian: ``"sensitivity"`` (default: forward state sensitivities, fused into JᵀJ for
             the default η) or ``"autodiff"`` (plain ``jax.jacfwd`` through the rollout: the
             same matrix to rounding, slower; the reference the fast path is tested against).
@@ -88,7 +100,7 @@ class GaussNewton(Solver):
     name = "gauss_newton"
 
     def __post_init__(self) -> None:
-        _check_spline_basis(self.spline_basis)
+        object.__setattr__(self, "spline_basis", _check_spline_basis(self.spline_basis))
         check_choice(self.jacobian, "jacobian", ("sensitivity", "autodiff"))
         object.__setattr__(self, "initial_damping", check_positive(self.initial_damping, "initial_damping"))
         object.__setattr__(self, "max_halvings", check_positive(self.max_halvings, "max_halvings", integer=True, minimum=0))

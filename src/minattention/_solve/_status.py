@@ -14,8 +14,18 @@ class Status(enum.Enum):
     adds the numbers (the last relative change of η, the damping or step of a failed search).
     """
 
-    CONVERGED = "converged: the relative change of eta fell to the tolerance"
+    CONVERGED = (
+        "converged: the relative change of eta fell to the tolerance on a step that was not cut "
+        "short by damping or step halving"
+    )
     GRADIENT_ZERO = "converged: the gradient of eta is exactly zero (nothing left to improve)"
+    STALLED = (
+        "stalled: eta changed by less than the tolerance only because every step was cut short "
+        "(Gauss-Newton damping far above its start, or a line search halving many times) while the "
+        "local model still predicts a decrease: not a minimum. The law is the best found; try more "
+        "spline coefficients (spline_basis='auto' or larger), another solver (LBFGS()), a start "
+        "closer to the goal, or check the dynamics for non-smooth terms"
+    )
     MAX_ITERATIONS = (
         "stopped at max_iterations before the stopping rule held: raise max_iterations, loosen "
         "the tolerance, or resume from the checkpoint"
@@ -30,8 +40,8 @@ class Status(enum.Enum):
         "the step_size, check the dynamics, or start from a law that keeps the cloud bounded"
     )
     BOUNDS_NOT_MET = (
-        "the stopping rule held but the law still breaks the bounds on its own particles by more "
-        "than bound_tolerance: the bounds may not be reachable with this goal in this horizon; "
+        "the stopping rule held but the law still breaks the bounds on held-out particles by more "
+        "than bound_tolerance (a fraction of each bound's magnitude): the bounds may not be reachable with this goal in this horizon; "
         "widen the bounds, lengthen the horizon, move the goal, raise bound_weight, or use "
         "control_bound_method='saturation'"
     )

@@ -87,7 +87,8 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     Ẏ)), the same γ as η; for a system other than the arm, ``[initial_law] R`` is the control
     weight of both iLQR and TV-LQR.
     """
-    from .._initial_law_general import resolve_output
+    from .._initial_law_general import default_ilqr_iterations, resolve_output
+    from ..systems import scaled_terminal_matrix
     from ..density import SmoothedDelta
     from ..problem import AttentionProblem
     from ._config import system_of
@@ -99,9 +100,9 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     output, p = (None, 4) if arm else resolve_output(system)
     ts = cfg.ts
     lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
-    spacing = (hi - lo) / np.array(cfg.grid.cells, dtype=float)
-    density = SmoothedDelta(np.array(cfg.task.x_init), spacing, kernel=cfg.density.kernel,
-                            half_width=cfg.density.half_width)
+    d = cfg.density  # spread and half_width are resolved on load (spacing = spread / half-width)
+    spacing = np.array(d.spread, dtype=float) / d.half_width
+    density = SmoothedDelta(np.array(cfg.task.x_init), spacing, kernel=d.kernel, half_width=d.half_width)
     c = cfg.cost
     target = build_target(cfg)  # with a [target] density, η matches ψ instead of the goal
     problem = AttentionProblem(
@@ -115,14 +116,17 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
         control_lower=cfg.limits.control_lower, control_upper=cfg.limits.control_upper,
         state_limit_lower=cfg.limits.state_lower, state_limit_upper=cfg.limits.state_upper,
         bound_weight=cfg.limits.weight, control_bound_method=cfg.limits.method,
-        bound_tolerance=cfg.limits.tolerance,
+        bound_tolerance=cfg.limits.tolerance, control_weight=np.array(c.control_weight),
     )
     il = cfg.initial_law
     P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)
+    # iLQR's terminal weight is η's, γ W (W = diag(1/s²) from the output's scale; the arm's is I)
+    W = np.asarray(problem.terminal_matrix) if target is None else scaled_terminal_matrix(system, output, lo, hi)
+    iterations = default_ilqr_iterations(cfg.task.intervals) if il.max_iterations == "auto" else il.max_iterations
     initial_law_kwargs = dict(
         system=system, x_init=np.array(cfg.task.x_init), goal=np.array(cfg.task.goal), ts=ts,
-        P_f=P_f, R=np.array(il.R), terminal_weight=c.gamma * np.eye(p),
-        lqr_method=il.lqr_method, substeps=c.substeps, max_iterations=il.max_iterations,
+        P_f=P_f, R=np.array(il.R), terminal_weight=c.gamma * W,
+        lqr_method=il.lqr_method, substeps=c.substeps, max_iterations=iterations,
         tolerance=il.tolerance,
     )
     if problem.has_control_bounds:  # a start that respects the box on its nominal path
@@ -130,7 +134,9 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     if arm:
         initial_law_kwargs["elbow"] = cfg.task.elbow
     else:
-        initial_law_kwargs.update(output=output, control_weight=np.array(il.R))
+        # P_f = "output" is checked against the problem's cloud (lowered while particles escape)
+        initial_law_kwargs.update(output=output, control_weight=np.array(il.R), cloud=np.asarray(problem.particles),
+                                  state_box=(lo, hi))
     solve_kwargs = dict(solver=build_solver(cfg.solver), tolerance=cfg.solver.epsilon_tol,
                         max_iterations=cfg.solver.max_iterations)
     return BuiltExperiment(cfg, system, ts, density, problem, initial_law_kwargs, solve_kwargs)

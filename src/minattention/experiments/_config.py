@@ -19,11 +19,15 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
     [task]         x_init [4] (rad, rad/s; required), goal φ_f [4] (m, m/s; required),
                    horizon T (s, 0.5), intervals (40), elbow ("down" | "up")
     [grid]         state_lower [4], state_upper [4] (the box X), cells [4] (256 each)
-    [density]      kernel ("cosine" | "peskin4"), half_width (cells; 4), particles (256), seed (0)
+    [density]      kernel ("cosine" | "peskin4"), half_width (cells; 4), spread ([n], rho0's
+                   half-width in state units; default half_width cells when half_width is given,
+                   else 1/64 of the box width), particles (256), seed (0)
     [initial_law]  P_f ("position" | "printed" | "end_effector" | [[4x4]] | [4] diagonal),
-                   R ([[2x2]] | [2] diagonal), lqr_method, max_iterations, tolerance (iLQR)
+                   R ([[2x2]] | [2] diagonal), lqr_method, max_iterations ("auto" = max(200,
+                   25 intervals) | integer), tolerance (iLQR)
     [cost]         gamma (1e6), attention_domain, time_derivative, time_stencil,
-                   attention_weight, state_attention_weight, time_attention_weight, substeps
+                   attention_weight, state_attention_weight, time_attention_weight, substeps,
+                   control_weight (0 | [[m x m]] | [m] diagonal: R of the effort term of eta)
     [solver]       method ("gradient" | "paper"), optimizer, epsilon0 (2e-3), epsilon_tol
                    (5e-5), max_iterations (500), max_halvings, rescale, spline_basis ("auto" |
                    "none" = K, v at the grid points | integer), history_size,
@@ -60,7 +64,9 @@ from ..errors import ConfigError
 from ._build import BuiltExperiment, arm_params, build_experiment, build_solver
 from ._system import SystemConfig, load_system, parse_system, system_to_dict
 from ._schema import (
+    ALIASES,
     GENERAL_CELLS,
+    SPREAD_FRACTION,
     schema_for,
     _SCHEMA,
     _TOP_LEVEL,
@@ -142,10 +148,13 @@ def parse_config(data: Mapping[str, Any], source: str = "<dict>", *, default_nam
             raise ConfigError(
                 f"{source}: {table} = {_fmt(raw)}: expected a table [{table}] with keys {_keys(fields)}"
             )
+        raw, written = _unaliased(raw, table, fields, source)
         bad = [k for k in raw if k not in fields]
         if bad:
+            aliases = ALIASES.get(table, {})
+            also = f" (also: {', '.join(f'{a} = {k}' for a, k in aliases.items())})" if aliases else ""
             raise ConfigError(
-                f"{source}: unknown key {bad[0]!r} in [{table}]; accepted keys: {_keys(fields)}"
+                f"{source}: unknown key {bad[0]!r} in [{table}]; accepted keys: {_keys(fields)}{also}"
             )
         values = {}
         for f in dataclasses.fields(cls):
@@ -156,7 +165,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<dict>", *, default_nam
                 except _Bad as exc:
                     got = type(raw[f.name]).__name__
                     raise ConfigError(
-                        f"{source}: [{table}] {f.name} = {_fmt(raw[f.name])} ({got}): expected {exc}"
+                        f"{source}: [{table}] {written.get(f.name, f.name)} = {_fmt(raw[f.name])} ({got}): expected {exc}"
                     ) from None
             elif f.name in required.get(table, ()):
                 raise ConfigError(
@@ -172,10 +181,37 @@ def parse_config(data: Mapping[str, Any], source: str = "<dict>", *, default_nam
         sections[table] = cls(**values)
     cfg = ExperimentConfig(name=name, description=description, source=source, system=sc, **sections)
     _check_consistency(cfg)
-    if cfg.density.half_width is None:  # resolve the kernel's default half-width (cells)
-        w = 2.0 if cfg.density.kernel == "peskin4" else 4.0
-        cfg = dataclasses.replace(cfg, density=dataclasses.replace(cfg.density, half_width=w))
-    return cfg
+    return _resolve_density(cfg)
+
+
+def _resolve_density(cfg: ExperimentConfig) -> ExperimentConfig:
+    """ρ0's kernel half-width (cells; the kernel's default) and its ``spread`` (state units): as
+    given; else ``half_width`` cells of the grid when half_width is given; else
+    :data:`SPREAD_FRACTION` of the box width, independent of ``[grid] cells``."""
+    d = cfg.density
+    w = d.half_width if d.half_width is not None else (2.0 if d.kernel == "peskin4" else 4.0)
+    spread = d.spread
+    if spread is None:
+        lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
+        width = hi - lo
+        spread = w * width / np.array(cfg.grid.cells) if d.half_width is not None else SPREAD_FRACTION * width
+        spread = tuple(float(v) for v in spread)
+    return dataclasses.replace(cfg, density=dataclasses.replace(d, half_width=w, spread=spread))
+
+
+def _unaliased(raw: Mapping[str, Any], table: str, fields, source: str) -> tuple[dict, dict]:
+    """``raw`` with Python's spelling of a key (:data:`ALIASES`) replaced by the file's, and
+    {key: the spelling written} for the messages; both spellings at once are refused."""
+    aliases = {a: k for a, k in ALIASES.get(table, {}).items() if a not in fields and k in fields}
+    out, written = dict(raw), {}
+    for alias, key in aliases.items():
+        if alias in out:
+            if key in out:
+                raise ConfigError(f"{source}: [{table}] {alias} and {key} are one option (Python and file spellings); "
+                                  "give one of them")
+            out[key] = out.pop(alias)
+            written[key] = alias
+    return out, written
 
 
 def _general_schema(data: Mapping[str, Any], sc, source: str):
@@ -219,14 +255,13 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             f"{src}: [grid] state_upper = {list(cfg.grid.state_upper)} must exceed state_lower = "
             f"{list(cfg.grid.state_lower)} in every dimension"
         )
-    h = (hi - lo) / np.array(cfg.grid.cells)
     kernel, w = cfg.density.kernel, cfg.density.half_width
     if kernel == "peskin4" and w not in (None, 2.0):
         raise ConfigError(
             f"{src}: [density] half_width = {w!r}: the 'peskin4' kernel has the fixed half-width 2 "
             "(leave half_width out or set it to 2)"
         )
-    radius = (2.0 if kernel == "peskin4" else (4.0 if w is None else w)) * h
+    radius = np.array(_resolve_density(cfg).density.spread)
     x0 = np.array(cfg.task.x_init)
     if np.any(x0 - radius < lo) or np.any(x0 + radius > hi):
         raise ConfigError(
@@ -265,6 +300,11 @@ def _check_solver(cfg: ExperimentConfig) -> None:
             )
     _check_target(cfg, len(cfg.grid.state_lower))
     _check_limits(cfg)
+    if cfg.solver.method == "paper" and np.any(np.asarray(cfg.cost.control_weight) != 0):
+        raise ConfigError(
+            f"{src}: [cost] control_weight = {_fmt(_plain(cfg.cost.control_weight))}: the effort term cannot be "
+            "minimised by [solver] method = 'paper' (the paper's update has none); use method = 'gradient' or 0"
+        )
 
 
 def _check_limits(cfg: ExperimentConfig) -> None:
@@ -452,7 +492,8 @@ def with_overrides(cfg: ExperimentConfig, source: str = "command line", **change
     """A copy of ``cfg`` with some values replaced, validated like the file's values.
 
     Keys: ``x_init``, ``goal``, ``particles``, ``seed``, ``method``, ``max_iterations``, ``tolerance`` (ε_tol),
-    ``step_size`` (ε0), ``optimizer``, ``gravity``, ``elbow``; ``None`` values are ignored.
+    ``step_size`` (ε0), ``optimizer``, ``gravity``, ``elbow``; ``None`` values are ignored. ``method =
+    "paper"`` resets an integer ``spline_basis`` to ``"auto"`` (Algorithm 1 updates grid values).
     """
     data = config_to_dict(cfg)
     for key, value in changes.items():
@@ -468,6 +509,8 @@ def with_overrides(cfg: ExperimentConfig, source: str = "command line", **change
         except _Bad as exc:
             raise ConfigError(f"{source}: {key} = {_fmt(value)}: expected {exc}") from None
         data[table][field] = value
+    if changes.get("method") == "paper" and isinstance(data["solver"].get("spline_basis"), int):
+        data["solver"]["spline_basis"] = "auto"  # Algorithm 1 updates grid values: a basis size does not apply
     new = config_from_dict(data, cfg.source)
     return dataclasses.replace(new, name=cfg.name, description=cfg.description)
 

@@ -11,12 +11,13 @@ asks for an entry for every key.
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from typing import Any
 
-from ._schema import _SCHEMA, ExperimentConfig
+from ._schema import _SCHEMA, ALIASES, ExperimentConfig
 
-__all__ = ["KEY_DOCS", "config_template", "config_reference_markdown"]
+__all__ = ["KEY_DOCS", "config_template", "config_reference_markdown", "system_config_template", "parse_system_spec"]
 
 _E = "docs/paper-errata-and-choices.md"
 
@@ -44,7 +45,9 @@ KEY_DOCS: dict[str, dict[str, str]] = {
     },
     "density": {
         "kernel": "kernel of the smoothed Dirac delta ρ0 at x_init",
-        "half_width": "support half-width of ρ0 in grid cells (empty: the kernel's default, 4 cosine, 2 peskin4)",
+        "half_width": "support half-width of ρ0 in kernel cells (empty: the kernel's default, 4 cosine, 2 peskin4)",
+        "spread": "ρ0's support half-width per state, in state units (empty: half_width grid cells when "
+                  "half_width is given, else 1/64 of the box width; independent of cells)",
         "particles": "Monte Carlo particles N drawn from ρ0 (trackmax)",
         "seed": "seed of the particle draw (the same seed gives the same particles)",
     },
@@ -53,11 +56,13 @@ KEY_DOCS: dict[str, dict[str, str]] = {
                f"diag(1e5, 1, 1e5, 1), 'end_effector', or a matrix ({_E}#pf-ordering)",
         "R": "TV-LQR control weight (2x2 or its diagonal)",
         "lqr_method": "Riccati recursion of the TV-LQR law: 'discrete' (of the RK4 step) or 'continuous'",
-        "max_iterations": "iLQR iteration cap of the reference motion",
+        "max_iterations": "iLQR iteration cap of the reference motion (\"auto\": max(200, 25 intervals); iLQR "
+                          "stops earlier at its own convergence test, and the run says when the cap stopped it)",
         "tolerance": "iLQR stops when the predicted relative decrease falls below this",
     },
     "cost": {
-        "gamma": "terminal weight γ of E‖φ(x_T) − φ_f‖² in η",
+        "gamma": "terminal weight γ of E‖φ(x_T) − φ_f‖²_W in η, W = diag(1/s²) with s the output's scale "
+                 "(the arm: W = I); iLQR's terminal weight is γ W too",
         "attention_domain": f"'density': attention weighted by ρ (from the particles); 'box': ∫ over X, "
                             f"as printed ({_E}#attention-domain)",
         "time_derivative": f"'total': du/dt = K̇x + K f + v̇ along trajectories; 'partial': K̇x + v̇ "
@@ -68,6 +73,9 @@ KEY_DOCS: dict[str, dict[str, str]] = {
         "state_attention_weight": "weight of ∫∫ρ‖∂u/∂x‖²",
         "time_attention_weight": "weight of ∫∫ρ‖∂u/∂t‖²",
         "substeps": "RK4 steps per time interval",
+        "control_weight": "R of the optional effort term Σ_k Δt_k mean_i uᵀRu of η over the applied (for "
+                          "method = \"saturation\": saturated) controls, units of η per u² per s; a number r "
+                          "means r·I; 0: none, the paper's η",
     },
     "target": {
         "density": "the density ψ that ρ(x, T) is matched to: \"none\" (the goal φ_f instead), "
@@ -85,8 +93,9 @@ KEY_DOCS: dict[str, dict[str, str]] = {
         "method": "how control bounds are honoured: \"penalty\" (a smooth penalty on the particles) or "
                   "\"saturation\" (the plant applies sat(K x + v))",
         "weight": "weight w of the bound penalty w Σ_k Δt_k mean_i ‖violation‖² in η",
-        "tolerance": "a converged solve still breaking a bound by more than this fraction of the bound's "
-                     "width on its particles ends with status bounds_not_met",
+        "tolerance": "a converged solve whose law breaks a bound on N held-out particles (seed + 1) by more "
+                     "than this fraction of the bound's magnitude max(|lower|, |upper|) ends with status "
+                     "bounds_not_met (the detail gives the tolerance in the bound's units)",
         "presolve": "with method = \"saturation\": the first stage the bounded solve starts from: \"penalty\" "
                     "(the same bounds as a penalty), \"unbounded\" (no control bounds) or \"none\" (the initial law)",
     },
@@ -100,7 +109,7 @@ KEY_DOCS: dict[str, dict[str, str]] = {
         "max_halvings": "step halvings (damping increases for gauss_newton) before a line search fails",
         "rescale": "lbfgs, descent: scale the first step by the gradient norm",
         "spline_basis": f"'auto': 16 clamped cubic B-spline coefficients per entry of K(t), v(t); 'none': "
-                        f"every grid value; or a count ({_E}#parametrisation)",
+                        f"every grid value (in Python None or 'none', the same); or a count ({_E}#parametrisation)",
         "history_size": "lbfgs: number of stored correction pairs",
         "paper_update": f"method 'paper': 'printed' or 'corrected' sign of the update ({_E}#algorithm1-signs)",
         "line_search_exit": f"method 'paper': 'accepted' (η must fall) or 'printed' ({_E}#line-search-exit)",
@@ -214,4 +223,195 @@ def config_reference_markdown() -> str:
         for key, check in checkers.items():
             lines.append(f"| `{key}` | {_code(_default(cls, key))} | {_md(getattr(check, 'desc', ''))} | "
                          f"{_md(docs.get(key, ''))} |")
+        if ALIASES.get(table):
+            lines += ["", "Also accepted, Python's spelling of the same option: " + ", ".join(
+                f"`{alias}` for `{key}`" for alias, key in ALIASES[table].items()) + "."]
     return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------ a template for any system
+def parse_system_spec(spec: str):
+    """The :class:`SystemConfig` of ``minattention config --template --system SPEC``: a library
+    name (``pendulum``, ...), ``FILE.py:CLASS`` (a path, absolute or relative to the current
+    folder) or ``MODULE:CLASS``. A ConfigError line otherwise."""
+    from ..errors import ConfigError
+    from ._system import LIBRARY_NAMES, parse_system
+
+    spec = str(spec).strip()
+    if spec in LIBRARY_NAMES:
+        return parse_system({"name": spec}, "--system")
+    where, sep, cls = spec.rpartition(":")
+    if not sep or not where or not cls:
+        raise ConfigError(
+            f"--system {spec!r}: expected a library system ({', '.join(LIBRARY_NAMES)}), FILE.py:CLASS or MODULE:CLASS"
+        )
+    from pathlib import Path
+
+    key = "file" if where.endswith(".py") or Path(where).is_file() else "module"
+    return parse_system({key: where, "class": cls}, "command line")
+
+
+def _vector_text(values) -> str:
+    from ._config import _toml_value
+
+    return _toml_value([float(v) for v in values])
+
+
+def system_config_template(sc, source: str = "--system") -> str:
+    """A commented TOML configuration for the system of ``sc`` (a
+    :class:`~minattention.experiments.SystemConfig`; the arm: :func:`config_template`).
+
+    Every key of every table is listed with what it means and accepts, its vectors sized to the
+    system's n states, m controls and p outputs. Active lines: ``[system]``, ``[task] horizon``
+    and ``intervals`` (required for a system other than the arm) and the ``[grid]`` box when the
+    system has a ``state_box``. ``[task] x_init`` and ``goal`` are commented out, marked
+    REQUIRED (so is the box of a system without ``state_box``); every other key is commented out
+    with its default, so the loader's defaults for the system apply until it is uncommented.
+    Uncommenting x_init and goal gives a file that :func:`~minattention.experiments.load_config`
+    reads."""
+    from .._initial_law_general import resolve_output
+    from ..systems import variable_names
+    from ._config import _toml_value
+    from ._schema import GENERAL_CELLS, schema_for
+    from ._system import load_system, system_to_dict
+
+    if sc.is_arm:
+        return config_template()
+    system = load_system(sc, source)
+    kind = type(system).__name__
+    n, m = int(system.state_dim), int(system.control_dim)
+    output, p = resolve_output(system)
+    names = variable_names(system)
+
+    def labelled(kind_: str) -> str:
+        pairs = zip(names[f"{kind_}_names"], names[f"{kind_}_units"])
+        return ", ".join(f"{a} ({u})" if u else a for a, u in pairs)
+
+    states, controls = labelled("state"), labelled("control")
+    full = _is_full_state(output, n, p)
+    box = getattr(system, "state_box", None)
+    schema = schema_for(n, m, p, arm=False)
+    meanings = {
+        "task": {
+            "x_init": f"start state [{n}]: {states}",
+            "goal": (f"goal state φ_f [{p}]: {states}" if full else f"goal φ_f = output(x_T) [{p}] of {kind}.output"),
+            "horizon": "final time T (s); required for a system other than the arm",
+            "intervals": "number of time intervals of the grid (T+1 grid points); required for a system other than the arm",
+        },
+        "grid": {
+            "state_lower": f"lower corner of the state box X [{n}] ({states})",
+            "state_upper": f"upper corner of the state box X [{n}]",
+            "cells": f"grid cells per dimension [{n}] (the density's spacing h = box / cells; default {GENERAL_CELLS})",
+        },
+        "initial_law": {
+            "P_f": "TV-LQR terminal weight: 'output' (J_φᵀ W J_φ, the default) or an n x n matrix",
+            "R": f"control weight of iLQR and TV-LQR ({m}x{m} or its diagonal; default the identity)",
+        },
+        "limits": {
+            "control_lower": f"lower bound [{m}] on each control ({controls}) over the whole cloud (-inf: none)",
+            "control_upper": f"upper bound [{m}] on each control (inf: none)",
+            "state_lower": f"lower limit [{n}] on chosen states ({states}; -inf: none)",
+            "state_upper": f"upper limit [{n}] on chosen states (inf: none)",
+        },
+    }
+    samples = {  # what a commented-out key shows where its default is sized by the system
+        ("task", "x_init"): [0.0] * n, ("task", "goal"): [0.0] * p,
+        ("grid", "state_lower"): [-1.0] * n, ("grid", "state_upper"): [1.0] * n,
+        ("grid", "cells"): [GENERAL_CELLS] * n,
+        ("initial_law", "P_f"): "output", ("initial_law", "R"): [[float(i == j) for j in range(m)] for i in range(m)],
+        ("limits", "control_lower"): [-math.inf] * m, ("limits", "control_upper"): [math.inf] * m,
+        ("limits", "state_lower"): [-math.inf] * n, ("limits", "state_upper"): [math.inf] * n,
+    }
+    sysd = system_to_dict(sc)
+    params = sysd.pop("params", {})
+    if sc.name is not None:
+        label = sc.name
+    else:
+        from pathlib import Path
+
+        label = Path(sc.file).stem if sc.file else str(sc.module).rpartition(".")[2]
+    plural = lambda k, word: f"{k} {word}{'' if k == 1 else 's'}"
+    lines = [
+        f"# minattention experiment configuration for {sc.label}",
+        f"# ({plural(n, 'state')}: {states}; {plural(m, 'control')}: {controls}; the goal on {plural(p, 'output')}).",
+        "# Fill in the lines marked REQUIRED ([task] x_init and goal), then run it with",
+        "#     minattention solve THIS_FILE.toml --out DIR",
+        "# A commented-out key takes its default, shown (docs/config-reference.md); uncomment it to change it.",
+        "",
+        f"name = {_toml_value(label)}   # {_TOP_DOCS['name']}",
+        f"description = {_toml_value('')}",
+        "",
+        "# ---- which system: a library name, or file (absolute, or relative to this file) / module and class",
+        "[system]",
+    ]
+    lines += [f"{key} = {_toml_value(value)}" for key, value in sysd.items()]
+    lines += ["", f"[system.params]   # keyword arguments of {kind}(...); the defaults shown"]
+    lines += _param_lines(system, params)
+    for table, (cls, checkers) in schema.items():
+        if table == "arm":
+            continue
+        doc = "start state, goal φ_f, horizon T, grid intervals." if table == "task" else _table_doc(table)
+        lines += ["", f"# ---- {doc}", f"[{table}]"]
+        for key, check in checkers.items():
+            if table == "task" and key == "elbow":
+                continue
+            meaning = meanings.get(table, {}).get(key) or KEY_DOCS.get(table, {}).get(key, "")
+            accepted = getattr(check, "desc", "")
+            lines.append("# " + "; ".join(x for x in (meaning, f"accepted: {accepted}" if accepted else "") if x))
+            if table == "task" and key in ("x_init", "goal"):
+                lines.append(f"# {key} = {_toml_value(samples[(table, key)])}   # REQUIRED: uncomment and set it")
+            elif table == "task" and key in ("horizon", "intervals"):
+                lines.append(f"{key} = {_toml_value(2.0 if key == 'horizon' else 40)}")
+            elif table == "grid" and key in ("state_lower", "state_upper"):
+                if box is not None:
+                    lines.append(f"{key} = {_vector_text(box[0 if key == 'state_lower' else 1])}   # {kind}.state_box")
+                else:
+                    lines.append(f"# {key} = {_toml_value(samples[(table, key)])}   # REQUIRED: {kind} has no "
+                                 "state_box; uncomment and set the box")
+            elif (table, key) in samples:
+                lines.append(f"# {key} = {_toml_value(samples[(table, key)])}")
+            else:
+                value = _default(cls, key)
+                if value is None or value is dataclasses.MISSING:
+                    why = {"limits": "no bound", "target": "used with a target density only"}.get(table, "resolved on load")
+                    lines.append(f"# {key} = ...   (left out: {why})")
+                else:
+                    lines.append(f"# {key} = {_toml_value(_plain(value))}")
+    return "\n".join(lines) + "\n"
+
+
+def _is_full_state(output, n: int, p: int) -> bool:
+    """Whether φ(x) = x (the goal is a state), checked at one point."""
+    if p != n:
+        return False
+    import numpy as np
+
+    x = np.linspace(0.3, 0.7, n) * np.arange(1, n + 1)
+    try:
+        return bool(np.allclose(np.asarray(output(x)), x))
+    except Exception:
+        return False
+
+
+def _param_lines(system, given: dict) -> list[str]:
+    """Commented ``name = default`` lines of the system class's constructor parameters whose
+    defaults TOML can write (numbers, booleans, strings, lists of numbers)."""
+    import inspect
+
+    from ._config import _toml_value
+
+    out = []
+    try:
+        sig = inspect.signature(type(system))
+    except (TypeError, ValueError):
+        return out
+    for prm in sig.parameters.values():
+        if prm.kind not in (prm.POSITIONAL_OR_KEYWORD, prm.KEYWORD_ONLY):
+            continue
+        value = given.get(prm.name, prm.default)
+        try:
+            text = None if value is inspect.Parameter.empty or value is None else _toml_value(_plain(value))
+        except TypeError:
+            text = None
+        out.append(f"# {prm.name} = {text}" if text is not None else f"# {prm.name} = ...   (no default TOML can write)")
+    return out

@@ -126,6 +126,26 @@ def _matrix(n: int, *, semi: bool, allow_diagonal: bool = True) -> Callable:
     return check
 
 
+def _number_or_matrix(n: int) -> Callable:
+    """A number >= 0 (times the identity) or a symmetric PSD n×n matrix or its diagonal (an
+    effort weight R)."""
+    matrix = _matrix(n, semi=True)
+    desc = "a finite number >= 0 (times the identity) or " + matrix.desc
+
+    def check(x):
+        if _is_number(x):
+            if not math.isfinite(x) or x < 0:
+                raise _Bad(desc)
+            return float(x)
+        try:
+            return matrix(x)
+        except _Bad as exc:  # keeps the smallest eigenvalue of a matrix that is not PSD
+            raise _Bad("a finite number >= 0 (times the identity) or " + str(exc)) from None
+
+    check.desc = desc
+    return check
+
+
 def _named_or_matrix(n: int, names: tuple[str, ...], names_desc: str) -> Callable:
     """A reading's name from ``names`` or a symmetric PSD n×n matrix (a P_f)."""
     matrix = _matrix(n, semi=True)
@@ -157,6 +177,20 @@ def _spline() -> Callable:
         if isinstance(x, str) and x in ("auto", "none"):
             return x
         if isinstance(x, int) and not isinstance(x, bool) and x >= 4:
+            return int(x)
+        raise _Bad(desc)
+
+    check.desc = desc
+    return check
+
+
+def _int_or_auto(lo: int) -> Callable:
+    desc = f"'auto' or an integer >= {lo}"
+
+    def check(x):
+        if x == "auto":
+            return x
+        if isinstance(x, int) and not isinstance(x, bool) and x >= lo:
             return int(x)
         raise _Bad(desc)
 
@@ -268,6 +302,9 @@ class DensityConfig:
 
     kernel: str = "cosine"
     half_width: float | None = None  # None: the kernel's default (4 cosine, 2 peskin4), resolved on load
+    #: ρ0's half-width per state (state units); None: resolved on load to half_width cells when
+    #: half_width is given, else to 1/64 of the box width (the paper's 4 cells of 256)
+    spread: tuple | None = None
     particles: int = 256
     seed: int = 0
 
@@ -279,7 +316,7 @@ class InitialLawConfig:
     P_f: Any = "position"
     R: tuple = tuple(tuple(r) for r in paper.R.tolist())
     lqr_method: str = "discrete"
-    max_iterations: int = 100
+    max_iterations: Any = "auto"  # "auto": max(200, 25 * intervals)
     tolerance: float = 1e-10
 
 
@@ -295,6 +332,7 @@ class CostConfig:
     state_attention_weight: float = 1.0
     time_attention_weight: float = 1.0
     substeps: int = 1
+    control_weight: Any = 0.0
 
 
 @dataclass(frozen=True)
@@ -344,7 +382,7 @@ class LimitsConfig:
     state_upper: tuple | None = None
     method: str = "penalty"
     weight: float = 1e6
-    tolerance: float = 0.05
+    tolerance: float = 0.01  # of each bound's magnitude, judged on held-out particles
     presolve: str = "penalty"
 
     @property
@@ -395,12 +433,13 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
     }),
     "density": (DensityConfig, {
         "kernel": _choice("cosine", "peskin4"), "half_width": _optional(_float(1.0)),
+        "spread": _optional(_vector(4, _float(0.0, open_lo=True), "numbers > 0")),
         "particles": _int(1), "seed": _int(0, 2**63 - 1, "2**63 - 1"),
     }),
     "initial_law": (InitialLawConfig, {
         "P_f": _p_f(), "R": _matrix(2, semi=False),
         "lqr_method": _choice("discrete", "continuous"),
-        "max_iterations": _int(1), "tolerance": _float(0.0, open_lo=True),
+        "max_iterations": _int_or_auto(1), "tolerance": _float(0.0, open_lo=True),
     }),
     "cost": (CostConfig, {
         "gamma": _float(0.0, open_lo=True),
@@ -408,7 +447,7 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "time_derivative": _choice("total", "partial"),
         "time_stencil": _choice("difference", "centred"),
         "attention_weight": _float(0.0), "state_attention_weight": _float(0.0),
-        "time_attention_weight": _float(0.0), "substeps": _int(1),
+        "time_attention_weight": _float(0.0), "substeps": _int(1), "control_weight": _number_or_matrix(2),
     }),
     "solver": (SolverConfig, {
         "method": _choice("gradient", "paper"), "optimizer": _choice("gauss_newton", "lbfgs", "descent"),
@@ -431,10 +470,24 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
     }),
 }
 _TOP_LEVEL = ("name", "description", "system", *_SCHEMA)
+#: Python's spelling of a key, accepted in its table as well: table -> {alias: key}. An alias is
+#: the keyword of the same option in Python (AttentionProblem, the solver objects, solve); the
+#: file's spelling stays the one written back (config.json, config_to_toml).
+ALIASES: dict[str, dict[str, str]] = {
+    "grid": {"grid_cells": "cells"},
+    "density": {"num_particles": "particles"},
+    "cost": {"terminal_weight": "gamma"},
+    "solver": {"step_size": "epsilon0", "tolerance": "epsilon_tol", "history": "history_size",
+               "update": "paper_update", "density": "density_solver"},
+    "limits": {"state_limit_lower": "state_lower", "state_limit_upper": "state_upper",
+               "control_bound_method": "method", "bound_weight": "weight", "bound_tolerance": "tolerance"},
+}
 #: Tables and keys that only the arm has.
 ARM_ONLY = {"arm": None, "task": ("elbow",)}
 #: Cells per dimension of the default grid of a system other than the arm.
 GENERAL_CELLS = 64
+#: ρ0's default half-width as a fraction of the state box's width (the paper's 4 cells of 256).
+SPREAD_FRACTION = 1.0 / 64
 
 
 def _p_f_general(n: int) -> Callable:
@@ -450,6 +503,8 @@ def schema_for(n: int, m: int, p: int, arm: bool) -> dict[str, tuple[type, dict[
     out["task"][1].update(x_init=_vector(n), goal=_vector(p))
     out["grid"][1].update(state_lower=_vector(n), state_upper=_vector(n), cells=_vector(n, _int(1), "integers >= 1"))
     out["initial_law"][1].update(P_f=_p_f_general(n), R=_matrix(m, semi=False))
+    out["density"][1].update(spread=_optional(_vector(n, _float(0.0, open_lo=True), "numbers > 0")))
+    out["cost"][1].update(control_weight=_number_or_matrix(m))
     out["limits"][1].update(control_lower=_optional(_bound_vector(m, -math.inf)), control_upper=_optional(_bound_vector(m, math.inf)),
                             state_lower=_optional(_bound_vector(n, -math.inf)), state_upper=_optional(_bound_vector(n, math.inf)))
     return out

@@ -17,7 +17,9 @@ from ._protocol import (
     closed_loop_divergence,
     linearize,
     validate_system,
+    variable_names,
 )
+from ._scales import output_scale, scaled_terminal_matrix
 from ._vehicles import PlanarQuadrotor, Unicycle
 
 #: Configuration names of the library's systems (``[system] name = ...``); "arm" is the paper's.
@@ -38,6 +40,9 @@ __all__ = [
     "linearize",
     "closed_loop_divergence",
     "validate_system",
+    "variable_names",
+    "output_scale",
+    "scaled_terminal_matrix",
     "NotTraceableError",
     "ArmParams",
     "TwoLinkArm",

@@ -89,6 +89,12 @@ class TwoLinkArm:
     params: ArmParams = field(default_factory=ArmParams)
     state_dim: int = field(default=4, init=False)
     control_dim: int = field(default=2, init=False)
+    state_names = ("q1", "q2", "q̇1", "q̇2")
+    state_units = ("rad", "rad", "rad/s", "rad/s")
+    control_names = ("τ1", "τ2")
+    control_units = ("N·m", "N·m")
+    #: the hand output (X, Y, Ẋ, Ẏ) is weighted by the identity, as in the paper (γ I): unit scales
+    output_scale = (1.0, 1.0, 1.0, 1.0)
 
     def __init__(self, params: ArmParams | None = None, *, gravity: float | None = None) -> None:
         if params is None:

@@ -55,7 +55,21 @@ class DoubleIntegrator:
     @property
     def state_names(self) -> tuple[str, ...]:
         d = self.dimension
-        return tuple(f"q{i + 1} (m)" for i in range(d)) + tuple(f"q̇{i + 1} (m/s)" for i in range(d))
+        if d == 1:
+            return ("q", "q̇")
+        return tuple(f"q{i + 1}" for i in range(d)) + tuple(f"q̇{i + 1}" for i in range(d))
+
+    @property
+    def state_units(self) -> tuple[str, ...]:
+        return ("m",) * self.dimension + ("m/s",) * self.dimension
+
+    @property
+    def control_names(self) -> tuple[str, ...]:
+        return ("F",) if self.dimension == 1 else tuple(f"F{i + 1}" for i in range(self.dimension))
+
+    @property
+    def control_units(self) -> tuple[str, ...]:
+        return ("N",) * self.dimension
 
     @property
     def plot_coordinates(self) -> tuple[int, int]:
@@ -119,7 +133,10 @@ class Pendulum:
 
     state_dim = 2
     control_dim = 1
-    state_names = ("θ (rad)", "θ̇ (rad/s)")
+    state_names = ("θ", "θ̇")
+    state_units = ("rad", "rad/s")
+    control_names = ("τ",)
+    control_units = ("N·m",)
     plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
@@ -175,7 +192,10 @@ class CartPole:
 
     state_dim = 4
     control_dim = 1
-    state_names = ("p (m)", "θ (rad)", "ṗ (m/s)", "θ̇ (rad/s)")
+    state_names = ("p", "θ", "ṗ", "θ̇")
+    state_units = ("m", "rad", "m/s", "rad/s")
+    control_names = ("F",)
+    control_units = ("N",)
     plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
@@ -209,5 +229,6 @@ class CartPole:
 
     @property
     def state_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """p ∈ [−3, 3] m, θ ∈ [0, 2π] rad, ṗ ∈ [−10, 10] m/s, θ̇ ∈ [−20, 20] rad/s."""
-        return np.array([-3.0, 0.0, -10.0, -20.0]), np.array([3.0, 2 * np.pi, 10.0, 20.0])
+        """p ∈ [−3, 3] m, θ ∈ [−π/2, 3π/2] rad, ṗ ∈ [−10, 10] m/s, θ̇ ∈ [−20, 20] rad/s: both
+        hanging (θ = 0) and upright (θ = π) lie well inside, so either is a natural start."""
+        return np.array([-3.0, -np.pi / 2, -10.0, -20.0]), np.array([3.0, 1.5 * np.pi, 10.0, 20.0])

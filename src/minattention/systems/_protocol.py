@@ -6,6 +6,16 @@ A *system* is any object with
 * ``dynamics(x, u, t) -> xdot``: a pure function, jit- and vmap-able, with ``x`` of shape
   ``[n]``, ``u`` of shape ``[m]``, ``t`` a scalar (seconds) and ``xdot`` of shape ``[n]``.
 
+and optionally
+
+* ``output(x) -> y`` [p], the quantity the goal is set on (default: the full state),
+* ``state_box = (lower [n], upper [n])``, the default state box of a problem,
+* ``state_names`` / ``control_names``: n (resp. m) strings naming the states and controls, and
+  ``state_units`` / ``control_units``: n (resp. m) unit strings (``""``: none). Figures and
+  printed tables label the coordinates with them (``"θ (rad)"``); without them they read
+  x1..xn and u1..um (:func:`variable_names`),
+* ``plot_coordinates = (i, j)``, the two states of the cloud figure.
+
 Systems must be hashable: they are static arguments of the compiled rollouts (a plain class
 hashed by identity is fine; :class:`TwoLinkArm` hashes by its parameters, so equal arms share
 compiled code). The library's systems are also JAX pytrees. Jacobians and the divergence come from autodiff:
@@ -35,6 +45,7 @@ __all__ = [
     "linearize",
     "closed_loop_divergence",
     "validate_system",
+    "variable_names",
 ]
 
 
@@ -102,6 +113,7 @@ def validate_system(system: Any) -> None:
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
             raise ShapeError(f"system.{name} must be a positive integer, got {val!r}")
     name = type(system).__name__
+    _check_names(system, int(n), int(m))
     try:
         out = jax.eval_shape(
             system.dynamics,
@@ -134,6 +146,52 @@ def validate_system(system: Any) -> None:
         raise ShapeError(
             f"{type(system).__name__}.dynamics must return floats, got dtype {out.dtype}"
         )
+
+
+#: The optional naming attributes of a system: attribute -> (what it names, its dimension's attribute).
+NAME_ATTRIBUTES = {
+    "state_names": ("state", "state_dim"), "state_units": ("state", "state_dim"),
+    "control_names": ("control", "control_dim"), "control_units": ("control", "control_dim"),
+}
+
+
+def _check_names(system: Any, n: int, m: int) -> None:
+    """Each of ``state_names``, ``state_units``, ``control_names``, ``control_units`` that the
+    system has (and is not None) is a sequence of n (resp. m) strings; a ShapeError otherwise."""
+    sizes = {"state_dim": n, "control_dim": m}
+    for attr, (what, dim) in NAME_ATTRIBUTES.items():
+        val = getattr(system, attr, None)
+        if val is None:
+            continue
+        size = sizes[dim]
+        ok = not isinstance(val, (str, bytes)) and hasattr(val, "__len__") and hasattr(val, "__iter__")
+        if ok:
+            items = list(val)
+            ok = len(items) == size and all(isinstance(v, str) for v in items)
+        if not ok:
+            raise ShapeError(
+                f"{type(system).__name__}.{attr} must be a sequence of {size} strings (one per {what}, "
+                f"{dim} = {size}), got {val!r}"
+            )
+
+
+def variable_names(system: Any) -> dict[str, list[str]]:
+    """The names and units of a system's states and controls, as figures and tables use them:
+    ``state_names`` [n], ``state_units`` [n], ``control_names`` [m], ``control_units`` [m] (lists
+    of strings). Missing names are x1..xn and u1..um; missing units are ``""``."""
+    n, m = int(system.state_dim), int(system.control_dim)
+    _check_names(system, n, m)
+    out: dict[str, list[str]] = {}
+    for attr, (what, dim) in NAME_ATTRIBUTES.items():
+        size = n if dim == "state_dim" else m
+        val = getattr(system, attr, None)
+        if val is not None:
+            out[attr] = [str(v) for v in val]
+        elif attr.endswith("_names"):
+            out[attr] = [f"{'x' if what == 'state' else 'u'}{i + 1}" for i in range(size)]
+        else:
+            out[attr] = [""] * size
+    return out
 
 
 @jax.tree_util.register_pytree_node_class

@@ -35,7 +35,10 @@ class Unicycle:
 
     state_dim = 3
     control_dim = 2
-    state_names = ("x (m)", "y (m)", "θ (rad)")
+    state_names = ("x", "y", "θ")
+    state_units = ("m", "m", "rad")
+    control_names = ("v", "ω")
+    control_units = ("m/s", "rad/s")
     plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
@@ -83,7 +86,10 @@ class PlanarQuadrotor:
 
     state_dim = 6
     control_dim = 2
-    state_names = ("x (m)", "z (m)", "θ (rad)", "ẋ (m/s)", "ż (m/s)", "θ̇ (rad/s)")
+    state_names = ("x", "z", "θ", "ẋ", "ż", "θ̇")
+    state_units = ("m", "m", "rad", "m/s", "m/s", "rad/s")
+    control_names = ("u1", "u2")
+    control_units = ("N", "N")
     plot_coordinates = (0, 1)
 
     def __post_init__(self) -> None:
