@@ -410,7 +410,10 @@ def run_config(cfg, opts: RunOptions) -> dict:
     iterated = []  # a record was reported: the solve iterates, and the run keeps its files
 
     def progress(record):
-        iterated.append(True)
+        from ._solve import StartRecord
+
+        if not isinstance(record, StartRecord):  # the start line comes before any iteration
+            iterated.append(True)
         rep.line(f"[{name}] {record.line()}")
         if opts.pause_after is not None and record.accepted and record.iteration == opts.pause_after:
             _pause(opts.out)
