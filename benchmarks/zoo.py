@@ -37,7 +37,7 @@ def row(relative: str) -> dict:
             "eta_initial_law": res["cost_terms"]["initial_law"]["total"], "eta_start": res["cost_terms"]["start"]["total"],
             "start_ratio": res["start"]["eta_ratio_to_initial_law"], "spline_basis": res["start"]["spline_basis"],
             "eta_final": float(res["cost_history"][-1]), "terminal_error": error,
-            "ilqr_iterations": res["initial_law"]["ilqr_iterations"], "P_f_scale": res["initial_law"]["P_f_scale"],
+            "ilqr_iterations": res["initial_law"]["ilqr_iterations"], "P_f_scale": res["initial_law"].get("P_f_scale", 1.0),
             "seconds": wall}
 
 

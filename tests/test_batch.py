@@ -25,7 +25,7 @@ def batch(arm_problem, arm_initial):
     laws = [init.law, blown, init.law, init.law]
     records = []
     # 3 slots for 4 problems: the failed one frees its slot at once for the last goal
-    sols = ma.solve_batch(problems, laws, max_iterations=60, batch_size=3,
+    sols = ma.solve_batch(problems, laws, ma.GaussNewton(spline_basis=16), max_iterations=60, batch_size=3,
                           progress=lambda i, rec: records.append((i, rec)))
     return problems, laws, sols, records
 
@@ -34,7 +34,7 @@ def batch(arm_problem, arm_initial):
 def test_each_problem_equals_its_sequential_solve(batch):
     problems, laws, sols, records = batch
     for i in (0, 2, 3):
-        seq = ma.solve(problems[i], laws[i], max_iterations=60)
+        seq = ma.solve(problems[i], laws[i], ma.GaussNewton(spline_basis=16), max_iterations=60)
         got = sols[i]
         assert got.result == seq.result and got.detail == seq.detail
         assert got.iterations == seq.iterations and got.evaluations == seq.evaluations

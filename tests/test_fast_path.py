@@ -26,6 +26,10 @@ from conftest import GOAL, X_INIT, coefficients, count_compilations, law_of_coef
 SHIFT = np.array([0.01, 0.0, 0.0, 0.0])  # the re-solve's goal moves 1 cm along X
 
 
+#: the parametrisation these tests were written for (the default "auto" picks 24 on the arm)
+SIXTEEN = GaussNewton(spline_basis=16)
+
+
 @pytest.fixture(scope="module")
 def arm_setup(arm_initial, arm_problem):
     arm, init = arm_initial
@@ -35,7 +39,7 @@ def arm_setup(arm_initial, arm_problem):
 @pytest.fixture(scope="module")
 def fast_solution(arm_setup):
     _, init, problem = arm_setup
-    return ma.solve(problem, init.law)
+    return ma.solve(problem, init.law, SIXTEEN)
 
 
 def _profiles(arm, law):
@@ -67,7 +71,7 @@ def test_fused_normal_equations_equal_forward_mode_autodiff_on_the_arm(arm_setup
 
 def test_fast_jacobian_solve_matches_the_plain_autodiff_solve(arm_setup, fast_solution):
     arm, init, problem = arm_setup
-    plain = ma.solve(problem, init.law, GaussNewton(jacobian="autodiff"))
+    plain = ma.solve(problem, init.law, GaussNewton(jacobian="autodiff", spline_basis=16))
     fast = fast_solution
     assert fast.converged and plain.converged
     assert fast.iterations == plain.iterations and fast.evaluations == plain.evaluations
@@ -86,8 +90,8 @@ def test_fast_jacobian_solve_matches_the_plain_autodiff_solve(arm_setup, fast_so
 def test_warm_resolve_equals_the_cold_resolve_with_one_evaluation_less(arm_setup, fast_solution):
     arm, _, problem = arm_setup
     moved = problem.replace(goal=GOAL + SHIFT)
-    cold = ma.solve(moved, fast_solution.law)
-    warm = ma.solve(moved, fast_solution.law, warm_start=fast_solution)
+    cold = ma.solve(moved, fast_solution.law, SIXTEEN)
+    warm = ma.solve(moved, fast_solution.law, warm_start=fast_solution)  # "auto" takes the model's 16
     assert cold.converged and warm.converged
     assert warm.iterations == cold.iterations
     assert warm.evaluations == cold.evaluations - 1
@@ -145,7 +149,7 @@ def test_causal_segments_cover_every_step_and_every_column_that_has_acted():
 def test_a_prepared_model_leaves_nothing_to_compile_for_the_re_solve(arm_setup):
     _, init, problem = arm_setup
     problem = problem.replace(num_particles=12)  # shapes no other test compiled
-    solution = ma.solve(problem, init.law, max_iterations=3)
+    solution = ma.solve(problem, init.law, SIXTEEN, max_iterations=3)
     solution.model.prepare()
     moved = problem.replace(goal=GOAL + SHIFT)
     with count_compilations() as compiled:

@@ -67,7 +67,7 @@ def test_run_result_carries_the_trajectories_the_summary_is_made_from(runs):
 
 @pytest.mark.parametrize(
     "solver, iterations, eta",
-    [(ma.LBFGS(spline_basis=None), 49, 57_089.4), (ma.LBFGS(), 229, 50_515.0)],
+    [(ma.LBFGS(spline_basis=None), 49, 57_089.4), (ma.LBFGS(spline_basis=16), 229, 50_515.0)],
 )
 def test_optimiser_variants_reproduce_the_readme_table(arm_initial, arm_problem, solver, iterations, eta):
     """L-BFGS stops where rounding decides, and XLA compiles for the host's instruction set: the

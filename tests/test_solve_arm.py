@@ -19,7 +19,7 @@ def arm_setup(arm_initial, arm_problem):
 
 def test_gradient_method_decreases_eta_monotonically_and_reaches_goal(arm_setup):
     arm, init, problem = arm_setup
-    sol = ma.solve(problem, init.law, max_iterations=60)  # default: Gauss–Newton on 16 spline coefficients
+    sol = ma.solve(problem, init.law, ma.GaussNewton(spline_basis=16), max_iterations=60)  # Experiment 1's basis
     assert sol.converged and sol.iterations > 5
     assert np.all(np.diff(sol.eta_history) < 0)
     eta_lqr = float(ma.attention_terms(problem, init.law).total)

@@ -267,7 +267,7 @@ def initial_law(
     goal φ_f [p] on ``output`` φ, default the system's ``output`` method, else the full state;
     ``ts`` required; iLQR from ``reference``, default the straight state line with least-squares
     controls; ``R = control_weight`` (default I), ``P_f = J_φᵀ W J_φ`` with ``W =
-    terminal_weight`` (default 10⁶ I)). The arm (:func:`is_arm`, with ``output`` None) keeps
+    terminal_weight`` (default 10⁶ diag(1/s²), s the output's scale over the system's state box)). The arm (:func:`is_arm`, with ``output`` None) keeps
     its own specialisation, :func:`arm_initial_law` (module docstring): minimum-jerk start,
     the paper's R and the ``"position"`` reading of P_f, and the same numbers as before.
 

@@ -8,13 +8,15 @@ else the system's own ``output(x)`` method, else the full state (then the goal i
 
 1. *Reference motion*: :func:`~minattention.ilqr` minimises
    ``(φ(x_T) − φ_f)ᵀ W (φ(x_T) − φ_f) + Σ Δt_k u_kᵀ R u_k`` with ``W = terminal_weight``
-   (default 10⁶ I, the paper's γ) and ``R = control_weight`` (default I).
+   (default ``10⁶ diag(1/s²)``, the paper's γ on each output component's own scale s: see
+   :func:`general_initial_law`) and ``R = control_weight`` (default I).
 2. *Initial law*: :func:`~minattention.tvlqr` around (x*, u*) with ``R`` and
    ``P_f = J_φᵀ W J_φ`` (``"output"``, the default: the iLQR terminal cost's Hessian at x*_T,
    i.e. the same terminal cost as the attention problem's γ‖φ − φ_f‖², pulled back to the state
    through ``J_φ = ∂φ/∂x`` at x*_T) or a matrix [n, n]. Measured on the same tasks (500
    particles of a cosine smoothed delta, half-width 4 cells of the state box / 64; terminal
-   error ‖x_T − φ_f‖ mean / max under the TV-LQR law), against P_f scaled down:
+   error ‖x_T − φ_f‖ mean / max under the TV-LQR law; W = 10⁶ I, the default before the scaled
+   one), against P_f scaled down (which ``cloud=`` now does by itself, :func:`general_initial_law`):
 
    =================  =================  =================  =================
    task               P_f = J_φᵀWJ_φ      × 1e-3             × 1e-6
@@ -42,7 +44,8 @@ The start of iLQR (``reference``)
 * ``"zero"``: zero controls.
 * an array: controls [T, m], or states [T+1, n] (their least-squares controls, as above).
 
-Measured (the ``examples/systems`` tasks on ``linspace(0, 2, 41)``, W = 10⁶ I, R = I,
+Measured (the ``examples/systems`` tasks on ``linspace(0, 2, 41)``, W = 10⁶ I, the default
+before the scaled one, R = I,
 ``max_iterations=300``): iLQR iterations from each start; all three reach the same reference
 (cost equal to 7 digits, terminal error ≤ 3.3e-5):
 

@@ -148,12 +148,10 @@ class RunResult:
             "cost_terms": {"initial_law": dict(sol.given_law_terms), "start": dict(sol.initial_terms),
                            "final": dict(sol.final_terms)},
             "cost_terms_history": {k: np.asarray(v) for k, v in sol.terms_history.items()},
-            # the start of the solve against the law it came from, and how the initial law was made
+            # the start of the solve against the law it came from
             "start": {"spline_basis": sol.spline_basis,
                       "eta_ratio_to_initial_law": float(sol.initial_terms["total"] / sol.given_law_terms["total"]),
                       "tried": [[int(b), float(e)] for b, e in sol.start_tried]},
-            "initial_law": {"ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
-                            "ilqr_status": str(init.ilqr.status), "P_f_scale": float(getattr(init, "P_f_scale", 1.0))},
         }
         if self.is_arm:
             result["terminal_error_position_m"] = {
@@ -194,6 +192,7 @@ class RunResult:
                 "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
                 "ilqr_status": str(init.ilqr.status),
                 "reference_output_error": float(init.position_error), "P_f": np.asarray(init.P_f),
+                "P_f_scale": float(init.P_f_scale),
             }
             result["goal_state"] = xg
         if problem.has_bounds:
