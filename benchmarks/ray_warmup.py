@@ -44,7 +44,7 @@ def main() -> None:
 
     from minattention._sweep_ray import run_cases_ray
     from minattention.experiments import experiment_config
-    from minattention.sweep import draw_cases
+    from minattention.sweep import draw_cases, run_case
 
     cases = draw_cases(args.goals, 0)
     events = []
@@ -54,7 +54,7 @@ def main() -> None:
     try:
         t1 = time.perf_counter()
         rows = run_cases_ray(cases, experiment_config(1), args.particles, 150, "gradient", lambda r: None,
-                             workers=args.workers,
+                             run_case=run_case, workers=args.workers,
                              progress=lambda e: events.append({k: v for k, v in e.items() if k != "actor"}))
         ray_wall = time.perf_counter() - t1
     finally:

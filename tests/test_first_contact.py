@@ -236,3 +236,20 @@ def test_a_saturated_swing_up_that_stalls_is_not_called_converged():
     assert result["result"] in ("stalled", "max_iterations") and not result["converged"]
     if result["result"] == "stalled":
         assert "each cut short" in result["status"]
+
+
+def test_a_resumed_auto_solve_keeps_the_basis_it_was_started_on(tmp_path):
+    """A run whose second stage fixed the basis to its first stage's (a saturated plant) resumes
+    with "auto" on that basis, and ends where the uninterrupted solve ends."""
+    system = ma.LinearSystem([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
+    ts = np.linspace(0.0, 1.0, 11)
+    problem = ma.AttentionProblem(system, ts, ma.SmoothedDelta(np.zeros(2), np.array([0.02, 0.02])), [1.0, 0.0],
+                                  state_lower=[-5, -5], state_upper=[5, 5], num_particles=8)
+    law = ma.AffineLaw.constant(ts, jnp.array([[-4.0, -3.0]]), jnp.array([4.0]))
+    fixed = ma.GaussNewton(spline_basis=8)
+    ckpt = tmp_path / "ckpt.npz"
+    ma.solve(problem, law, fixed, checkpoint=ckpt, max_iterations=2, tolerance=1e-14)
+    resumed = ma.solve(problem, law, ma.GaussNewton(), resume=ckpt, max_iterations=5, tolerance=1e-14)
+    whole = ma.solve(problem, law, fixed, max_iterations=5, tolerance=1e-14)
+    assert resumed.spline_basis == 8 and resumed.iterations == whole.iterations == 5
+    np.testing.assert_allclose(resumed.eta_history, whole.eta_history, rtol=1e-12)

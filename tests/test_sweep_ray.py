@@ -38,7 +38,7 @@ def test_ray_rows_equal_in_process_and_a_dead_worker_loses_only_its_case(local_r
             ray.kill(event["actor"], no_restart=True)  # dies before it gets its next case
 
     rows = run_cases_ray(cases, base, SETTINGS["particles"], SETTINGS["max_iterations"], SETTINGS["method"],
-                         reported.append, workers=2, progress=progress)
+                         reported.append, run_case=_run_case, workers=2, progress=progress)
     assert ray.is_initialized()  # the test's Ray: left running for the fixture to shut down
     kinds = [e["event"] for e in events]
     assert kinds.count("done") == 3 and "worker_died" in kinds and "retry" in kinds and "gave_up" not in kinds

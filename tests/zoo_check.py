@@ -34,6 +34,7 @@ def check_zoo_case(relative: str, relative_error: float = 1e-2) -> dict:
     assert result["initial_law"]["ilqr_converged"], result["initial_law"]
     history = np.asarray(result["cost_history"])
     assert np.all(np.diff(history) < 0) and history[-1] < history[0]
+    assert history[-1] < result["cost_terms"]["initial_law"]["total"]  # better than the law it came from
     problem = run.built.problem
     scale = output_scale(problem.system, problem.output, problem.state_lower, problem.state_upper)
     x_T = np.asarray(run.final.nominal_states)[-1]

@@ -2,13 +2,17 @@
 :func:`~minattention.solve_batch`), ``sequential`` (one ``run_experiment`` after another, the
 baseline) and ``ray`` (cases on long-lived Ray actors, :mod:`minattention._sweep_ray`).
 
-Every backend returns the same rows (:func:`minattention.sweep._case_result`): a case's
+Every backend receives what it runs from its caller (it imports no study): ``run_case(case,
+base, particles, max_iterations, method) -> row`` (sequential, ray), or ``case_config`` (the
+same arguments -> the case's configuration) and ``case_result(case, run, warnings) -> row``
+(batch), e.g. :func:`minattention.sweep.run_case`. Every backend returns the same rows: a case's
 iterations, status and law are those of its sequential solve (η to rounding), whichever
 backend solved it. A case that raises is recorded with its error and the others go on.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from typing import Any, Callable
@@ -38,14 +42,12 @@ def _error_row(case: dict, exc: BaseException) -> dict[str, Any]:
 
 
 def run_cases_sequential(cases: list[dict], base, particles: int, max_iterations: int, method: str,
-                         report: Callable[[dict], None]) -> list[dict]:
-    """One case after another in this process (``run_experiment`` per case)."""
-    from .sweep import _run_case
-
+                         report: Callable[[dict], None], *, run_case: Callable[..., dict]) -> list[dict]:
+    """One case after another in this process (``run_case`` per case)."""
     rows = []
     for case in cases:
         try:
-            row = _run_case(case, base, particles, max_iterations, method)
+            row = run_case(case, base, particles, max_iterations, method)
         except KeyboardInterrupt:
             raise
         except Exception as exc:  # one failed case must not end the sweep: record it
@@ -56,15 +58,16 @@ def run_cases_sequential(cases: list[dict], base, particles: int, max_iterations
 
 
 def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int, method: str,
-                    report: Callable[[dict], None], batch_size: int | None = None) -> list[dict]:
+                    report: Callable[[dict], None], *, case_config: Callable[..., Any],
+                    case_result: Callable[..., dict], batch_size: int | None = None) -> list[dict]:
     """Initial laws per case, then every Gauss–Newton solve in one :func:`solve_batch`; the
     other solvers (``--method paper``, L-BFGS, descent) run one after another."""
     from . import initial_law
     from ._solve import GaussNewton, solve, solve_batch
+    from ._solve._objective import choose_start
     from .errors import InputValueError
     from .experiments import build_experiment
     from .run import RunResult, Trajectories
-    from .sweep import _case_config, _case_result
 
     rows: list[dict | None] = [None] * len(cases)
     ready = []  # (k, cfg, built, init, initial_law_s, warnings)
@@ -72,7 +75,7 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                cfg = _case_config(case, base, particles, max_iterations, method)
+                cfg = case_config(case, base, particles, max_iterations, method)
                 built = build_experiment(cfg)
                 t0 = time.perf_counter()
                 init = initial_law(**built.initial_law_kwargs)
@@ -93,14 +96,20 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
         final = Trajectories.of(built.problem, sol.law, x_init)
         start = Trajectories.of(built.problem, init.law, x_init)
         runtime = {"initial_law": t_il, "solve": solve_s, "rollouts": time.perf_counter() - t2}
-        return _case_result(cases[k], RunResult(cfg, built, init, sol, final, start, runtime), caught)
+        return case_result(cases[k], RunResult(cfg, built, init, sol, final, start, runtime), caught)
 
     batched = [it for it in ready if type(it[2].solve_kwargs["solver"]) is GaussNewton]
     others = [it for it in ready if type(it[2].solve_kwargs["solver"]) is not GaussNewton]
     groups: dict[tuple, list] = {}
-    for it in batched:  # one batch per (tolerance, max_iterations, solver options)
+    for it in batched:  # one batch per (tolerance, max_iterations, solver options, parametrisation)
         kw = it[2].solve_kwargs
-        groups.setdefault((kw["tolerance"], kw["max_iterations"], kw["solver"]), []).append(it)
+        solver = kw["solver"]
+        if solver.spline_basis == "auto":  # the basis the sequential solve would pick for this case:
+            # solve_batch would take the largest of the batch's, and a case with a smaller one would
+            # then differ from its sequential solve (seen on the pendulum: 16 vs 19 iterations)
+            num_basis = choose_start(it[2].problem, it[3].law, "auto").num_basis
+            solver = dataclasses.replace(solver, spline_basis="none" if num_basis is None else num_basis)
+        groups.setdefault((kw["tolerance"], kw["max_iterations"], solver), []).append(it)
     for (tol, max_it, solver), items in groups.items():
         try:
             with warnings.catch_warnings(record=True) as caught:

@@ -1,7 +1,8 @@
 """``sweep --backend ray``: the cases on long-lived Ray actors (``pip install "minattention[ray]"``).
 
-Each actor is one process that imports the library once and solves case after case with
-``run_experiment`` (the sequential path), so its compiled programs stay warm: only its first
+Each actor is one process that imports the library once and solves case after case with the
+case function it was given (``run_case``, a top-level function Ray pickles by reference, e.g.
+:func:`minattention.sweep.run_case`: the sequential path), so its compiled programs stay warm: only its first
 case pays for tracing and compilation (the persistent compilation cache, when the node has
 one, shortens even that). Without an ``address`` a local Ray is started here (and shut down
 at the end); with one (``HOST:PORT`` of a running cluster's head, or ``"auto"``) the actors run
@@ -36,20 +37,18 @@ def _ray():
 class _Worker:
     """One long-lived sweep worker (wrapped by ``ray.remote`` in :func:`run_cases_ray`)."""
 
-    def __init__(self, particles: int, max_iterations: int, method: str) -> None:
-        from .experiments import experiment_config
-
-        self.base = experiment_config(1)
+    def __init__(self, run_case: Callable[..., dict], base, particles: int, max_iterations: int, method: str) -> None:
+        self.run_case = run_case
+        self.base = base
         self.args = (particles, max_iterations, method)
         self.done = 0
 
     def run(self, case: dict) -> tuple[dict, dict]:
         from ._sweep_backends import _error_row
-        from .sweep import _run_case
 
         t0 = time.perf_counter()
         try:
-            row = _run_case(case, self.base, *self.args)
+            row = self.run_case(case, self.base, *self.args)
         except Exception as exc:  # recorded like the other backends; the worker lives on
             row = _error_row(case, exc)
         self.done += 1
@@ -57,11 +56,14 @@ class _Worker:
 
 
 def run_cases_ray(cases: list[dict], base, particles: int, max_iterations: int, method: str,
-                  report: Callable[[dict], None], *, address: str | None = None, workers: int | None = None,
+                  report: Callable[[dict], None], *, run_case: Callable[..., dict], address: str | None = None,
+                  workers: int | None = None,
                   progress: Callable[[dict], None] | None = None, max_attempts: int = 3) -> list[dict]:
     """Run ``cases`` on Ray actors; rows in the order of ``cases`` (module docstring).
 
-    ``base`` is not shipped (each worker loads Experiment 1's configuration itself); events to
+    ``run_case(case, base, particles, max_iterations, method) -> row`` runs one case on a
+    worker (picklable: a top-level function); ``base`` (the configuration) is shipped to each
+    worker once, in its constructor; events to
     ``progress``: ``{"event": "done" | "worker_died" | "retry" | "gave_up", "case", "worker",
     "actor", "attempt", ...}`` (``actor`` is the Ray actor handle).
     """
@@ -85,9 +87,10 @@ def run_cases_ray(cases: list[dict], base, particles: int, max_iterations: int, 
 
     actors: dict[int, Any] = {}
     try:
+        base_ref = ray.put(base)  # one copy in the object store for every (restarted) worker
         cpus = int(ray.cluster_resources().get("CPU", 1))
         n = max(1, min(workers or cpus, len(cases)))
-        actors = {w: Remote.remote(particles, max_iterations, method) for w in range(n)}
+        actors = {w: Remote.remote(run_case, base_ref, particles, max_iterations, method) for w in range(n)}
         pending = list(range(len(cases)))[::-1]
         attempts = [0] * len(cases)
         rows: list[dict | None] = [None] * len(cases)
@@ -109,7 +112,7 @@ def run_cases_ray(cases: list[dict], base, particles: int, max_iterations: int, 
             except ray.exceptions.RayActorError as exc:
                 say({"event": "worker_died", "case": k, "worker": w, "actor": actors[w], "attempt": attempts[k],
                      "error": type(exc).__name__})
-                actors[w] = Remote.remote(particles, max_iterations, method)  # a fresh worker takes its place
+                actors[w] = Remote.remote(run_case, base_ref, particles, max_iterations, method)  # a fresh worker takes its place
                 if attempts[k] < max_attempts:
                     pending.append(k)
                     say({"event": "retry", "case": k, "worker": w, "actor": actors[w], "attempt": attempts[k] + 1})

@@ -5,7 +5,7 @@
     minattention reproduce --experiment {1,2,all} --out DIR [run options]
     minattention solve CONFIG.toml --out DIR [run options]
     minattention plot DIR
-    minattention sweep --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
+    minattention sweep [CONFIG.toml] --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
                        [--backend auto|batch|sequential|ray] [--address HOST:PORT] [--workers W]
     minattention sweep CONFIG.toml --attention-weights LO:HI:COUNT --out DIR [--particles N]
                        [--max-iterations M] [--method gradient|paper] [--warm-start law|model|none]
@@ -141,9 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("sweep", help="solve many random reachable goals, or one configuration at many attention weights",
-                       description="--goals N: seeded random goals in the reachable annulus and random initial "
-                                   "states of Experiment 1's arm, alternating elbows; writes sweep.json, sweep.md and "
+    p = sub.add_parser("sweep", help="solve many random goals of a configuration, or one configuration at many "
+                                     "attention weights",
+                       description="[CONFIG.toml] --goals N: N seeded random goals; without CONFIG Experiment 1's "
+                                   "arm (goals in the reachable annulus, random initial states, alternating elbows); "
+                                   "with CONFIG its x_init and goals drawn uniformly in its [study] goal_lower .. "
+                                   "goal_upper box (output space), else from its system's sample_goals(rng, num) hook "
+                                   "(an arm CONFIG without [study]: the annulus pairs); writes sweep.json, sweep.md and "
                                    "sweep.png/pdf. CONFIG.toml --attention-weights LO:HI:COUNT: the attention-accuracy "
                                    "trade-off of CONFIG, both attention terms scaled by each weight s (s = 1: CONFIG "
                                    "itself, also solved from TV-LQR as 'solve' does), the weights from the largest "
@@ -152,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "attention_sweep.png/pdf. The two studies are separate: give --goals or "
                                    "--attention-weights, not both.")
     p.add_argument("config", nargs="?", default=None, metavar="CONFIG.toml",
-                   help="--attention-weights: the configuration to sweep (required); --goals takes none (Experiment 1)")
+                   help="the configuration to sweep (required with --attention-weights; --goals without it: Experiment 1)")
     study = p.add_mutually_exclusive_group(required=True)
     study.add_argument("--goals", type=int, metavar="N", help="the goal sweep: number of cases (>= 1)")
     study.add_argument("--attention-weights", metavar="SPEC",
@@ -160,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "included; 0 < LO < HI, COUNT >= 2) or a comma list of weights > 0, e.g. 1e-3:1e1:12")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--seed", type=int, default=None, metavar="S",
-                   help="--goals: seed of the random cases (default 0)")
+                   help="--goals: seed of the random cases (default 0; the same seed gives the same goals)")
     p.add_argument("--particles", type=int, default=None, metavar="N",
                    help="particles per solve (default: 64 for --goals, the configuration's for --attention-weights)")
     p.add_argument("--max-iterations", type=int, default=None, metavar="M",
@@ -603,9 +607,6 @@ def _cmd_sweep(args) -> int:
     if args.attention_weights is not None:
         return _cmd_attention_sweep(args)
     check_out_argument(args.out)
-    if args.config is not None:
-        raise UsageError(f"CONFIG {args.config!r} applies to --attention-weights; --goals sweeps random goals of "
-                         "Experiment 1's arm and takes no CONFIG")
     if args.warm_start is not None:
         raise UsageError("--warm-start applies to --attention-weights only")
     args.seed = 0 if args.seed is None else args.seed
@@ -624,11 +625,20 @@ def _cmd_sweep(args) -> int:
             raise UsageError(f"{flag} must be >= 1, got {value}")
     if args.address is not None and args.backend != "ray":
         raise UsageError(f"--address applies to --backend ray only, got --backend {args.backend}")
-    check_run_memory(args.particles, 40, keys=("--particles", "intervals"), reverse_mode=args.method == "paper")
+    config = None
+    if args.config is not None:  # its goal region is checked before --out is claimed
+        from .experiments import load_config
+        from .sweep import goal_cases
+
+        config = load_config(args.config)
+        goal_cases(config, 1, args.seed)
+    n, m = (4, 2) if config is None else (len(config.task.x_init), len(config.initial_law.R))
+    check_run_memory(args.particles, 40 if config is None else config.task.intervals, n, m,
+                     keys=("--particles", "intervals"), reverse_mode=args.method == "paper")
     summary = _sweep_folder(args, lambda out: run_sweep(
         args.goals, out, seed=args.seed, particles=args.particles, max_iterations=args.max_iterations,
         method=args.method, quiet=args.quiet, backend=args.backend, address=args.address, workers=args.workers,
-        batch_size=args.batch_size))
+        batch_size=args.batch_size, config=config))
     print(summary["markdown"], flush=True)
     from .sweep import not_converged_line
 

@@ -432,10 +432,16 @@ def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every
         start_law = presolve.law
         say(f"[{name}] first stage: {presolve.iterations} iterations, eta {presolve.eta_history[-1]:.6g} "
             f"({presolve.result.name.lower()}) in {runtime['presolve']:.1f} s")
+    solve_kwargs = built.solve_kwargs
+    if presolve is not None and presolve.spline_basis is not None and getattr(solver, "spline_basis", None) == "auto":
+        # the first stage's law lies in its own basis: the second keeps that basis (an exact start)
+        import dataclasses
+
+        solve_kwargs = dict(solve_kwargs, solver=dataclasses.replace(solver, spline_basis=presolve.spline_basis))
     t1 = time.perf_counter()
     solution = solve(built.problem, start_law, progress=progress, checkpoint=ckpt_arg,
                      checkpoint_every=max(checkpoint_every, 1), resume=ckpt if resume else None,
-                     **built.solve_kwargs)
+                     **solve_kwargs)
     runtime["solve"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     x_init = np.asarray(config.task.x_init)

@@ -2,7 +2,9 @@
 of one configured problem over the attention weight (:func:`run_attention_sweep`, implemented in
 :mod:`minattention._sweep_attention`; its docstring defines the weight s and the warm-start order).
 
-**Goal sweep** (robustness): many random reachable goals and initial states, how many converge.
+**Goal sweep** (robustness): many random goals, how many converge. ``run_sweep(..., config=CFG)``
+sweeps any configuration (:func:`goal_cases`: its x_init, goals uniform in its ``[study]``
+region or from its system's ``sample_goals`` hook); without one, Experiment 1 as below.
 
 Cases are drawn with ``numpy.random.default_rng(seed)``; case ``i`` uses the ``"down"`` elbow
 for even ``i`` and ``"up"`` for odd ``i``:
@@ -45,7 +47,7 @@ from ._sweep_attention import (
 )
 from .results import POSITION_THRESHOLD_MM, versions, write_json
 
-__all__ = ["draw_cases", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE",
+__all__ = ["draw_cases", "goal_cases", "run_case", "case_config", "case_result", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE",
            "run_attention_sweep", "parse_attention_weights", "scaled_attention_problem", "AttentionSweep",
            "AttentionPoint", "ATTENTION_WEIGHTS_FORM", "WARM_STARTS", "ATTENTION_SWEEP_FILE", "ATTENTION_SWEEP_CSV",
            "ATTENTION_SWEEP_TABLE", "ATTENTION_SWEEP_LAWS"]
@@ -89,34 +91,73 @@ def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[
     return cases
 
 
-def _case_config(case: dict, base, particles: int, max_iterations: int, method: str):
-    """Experiment 1's settings with the case's start, goal and elbow."""
+def goal_cases(cfg, num: int, seed: int) -> list[dict[str, Any]]:
+    """``num`` seeded cases ``{"case", "x_init", "goal"}`` of the configuration ``cfg``: its own
+    ``x_init``, the goal drawn with ``numpy.random.default_rng(seed)`` uniformly in its
+    ``[study]`` region, else from its system's ``sample_goals(rng, num) -> [num, p]`` hook. The
+    arm without ``[study]``: today's start/goal pairs (:func:`draw_cases`, the case's elbow too).
+
+    Raises:
+        InputValueError: no region (one line naming both ways to give one), or a hook whose
+            goals are not [num, p] finite numbers.
+    """
+    from .errors import InputValueError
+    from .experiments._config import system_of
+
+    study = cfg.study
+    if study.goal_lower is None and cfg.system.is_arm:
+        return draw_cases(num, seed, cfg.arm.L1, cfg.arm.L2)
+    p = len(cfg.task.goal)
+    rng = np.random.default_rng(seed)
+    if study.goal_lower is not None:
+        goals = rng.uniform(np.asarray(study.goal_lower), np.asarray(study.goal_upper), size=(num, p))
+    else:
+        system = system_of(cfg)
+        hook = getattr(system, "sample_goals", None)
+        if hook is None:
+            raise InputValueError(
+                f"{cfg.source}: sweep --goals needs a goal region: add a [study] table with goal_lower and goal_upper "
+                f"([{p}] bounds in output space) or give {type(system).__name__} a sample_goals(rng, num) -> [num, {p}] method")
+        goals = np.asarray(hook(rng, num), dtype=float)
+        if goals.shape != (num, p) or not np.all(np.isfinite(goals)):
+            raise InputValueError(f"{type(system).__name__}.sample_goals(rng, {num}) returned an array of shape "
+                                  f"{goals.shape}; expected [{num}, {p}] finite numbers")
+    x_init = [float(v) for v in cfg.task.x_init]
+    return [{"case": i, "x_init": list(x_init), "goal": [float(v) for v in g]} for i, g in enumerate(goals)]
+
+
+def case_config(case: dict, base, particles: int, max_iterations: int, method: str):
+    """``base`` with the case's start, goal (and elbow, the arm's pairs), particles, cap and method."""
     import dataclasses
 
     from .experiments import with_overrides
 
     cfg = with_overrides(base, f"sweep case {case['case']}", x_init=case["x_init"], goal=case["goal"],
-                         elbow=case["elbow"], particles=particles, max_iterations=max_iterations, method=method)
+                         elbow=case.get("elbow"), particles=particles, max_iterations=max_iterations, method=method)
     return dataclasses.replace(cfg, name=f"sweep{case['case']:03d}")
 
 
-def _run_case(case: dict, base, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
-    """Solve one case end to end with ``run_experiment`` (the sequential backend)."""
+def run_case(case: dict, base_config, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
+    """Solve one case of any configuration end to end (``run_experiment``, nothing written) and
+    return its row (:func:`case_result`): the case function every backend receives."""
     from .run import run_experiment
 
-    cfg = _case_config(case, base, particles, max_iterations, method)
+    cfg = case_config(case, base_config, particles, max_iterations, method)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        run = run_experiment(cfg)
-    return _case_result(case, run, [str(w.message) for w in caught])
+        run = run_experiment(cfg, None, figures=False)
+    return case_result(case, run, [str(w.message) for w in caught])
 
 
-def _case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
-    """The sweep's row of one case from its :class:`~minattention.run.RunResult`."""
+def case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
+    """The sweep's row of one case from its :class:`~minattention.run.RunResult`: status,
+    iterations, η, the nominal terminal output error (the arm: hand position and velocity errors)."""
     out = dict(case)
     out["initial_law_s"] = run.runtime_s["initial_law"]
     out["solve_s"] = run.runtime_s["solve"]
-    out["extra_turn"] = bool(run.initial.extra_turn)
+    arm = run.config.system.is_arm
+    if arm:
+        out["extra_turn"] = bool(run.initial.extra_turn)
     out["warnings"] = caught
     sol = run.solution
     err, err0 = run.terminal_errors("final"), run.terminal_errors("start")
@@ -125,15 +166,50 @@ def _case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
         converged=bool(sol.converged), result=sol.result.name.lower(), status=f"{sol.result.message} ({sol.detail})",
         iterations=int(sol.iterations), eta_initial=float(eta[0]), eta_final=float(eta[-1]),
         cost_fell_every_iteration=bool(np.all(np.diff(eta) < 0)) if eta.size > 1 else None,
-        position_error_mm=1e3 * err["position"], velocity_error_mps=err["velocity"],
-        particle_mean_position_error_mm=1e3 * float(err["cloud_position"].mean()),
-        initial_law_position_error_mm=1e3 * err0["position"], initial_law_velocity_error_mps=err0["velocity"],
-        within_threshold=bool(1e3 * err["position"] <= POSITION_THRESHOLD_MM),
     )
+    if arm:
+        out.update(
+            position_error_mm=1e3 * err["position"], velocity_error_mps=err["velocity"],
+            particle_mean_position_error_mm=1e3 * float(err["cloud_position"].mean()),
+            initial_law_position_error_mm=1e3 * err0["position"], initial_law_velocity_error_mps=err0["velocity"],
+            within_threshold=bool(1e3 * err["position"] <= POSITION_THRESHOLD_MM),
+        )
+    else:
+        out.update(output_error=err["output"], particle_mean_output_error=float(err["cloud_output"].mean()),
+                   initial_law_output_error=err0["output"])
     return out
 
 
-def _summary(cases: list[dict], settings: dict) -> dict[str, Any]:
+_run_case, _case_config, _case_result = run_case, case_config, case_result  # the former private names
+
+
+def _claim(cases: list[dict]) -> dict[str, Any]:
+    """The all_converged claim, from every case's status (a case that raised did not converge)."""
+    return {"holds": all(c.get("converged", False) for c in cases), "solves": len(cases),
+            "not_converged": [{"case": c["case"], "result": "error" if "error" in c else c["result"]}
+                              for c in cases if not c.get("converged", False)]}
+
+
+def _general_summary(cases: list[dict], settings: dict) -> dict[str, Any]:
+    """The summary of a goal sweep of a system other than the arm (output errors, no elbows)."""
+    ok = [c for c in cases if "error" not in c]
+    conv = [c for c in ok if c["converged"]]
+    err = np.array([c["output_error"] for c in ok])
+    err_conv = np.array([c["output_error"] for c in conv])
+    stat = lambda a, f: float(f(a)) if a.size else None
+    return {
+        "cases": len(cases), "failed_with_error": len(cases) - len(ok),
+        "converged": len(conv), "not_converged": len(ok) - len(conv),
+        "output_error_median": stat(err, np.median), "output_error_max": stat(err, np.max),
+        "output_error_median_converged": stat(err_conv, np.median), "output_error_max_converged": stat(err_conv, np.max),
+        "all_converged": _claim(cases),
+        **settings,
+    }
+
+
+def _summary(cases: list[dict], settings: dict, arm: bool = True) -> dict[str, Any]:
+    if not arm:
+        return _general_summary(cases, settings)
     ok = [c for c in cases if "error" not in c]
     conv = [c for c in ok if c["converged"]]
     err = np.array([c["position_error_mm"] for c in ok]) if ok else np.array([])
@@ -147,10 +223,7 @@ def _summary(cases: list[dict], settings: dict) -> dict[str, Any]:
         "position_error_mm_median_converged": stat(err_conv, np.median),
         "position_error_mm_max_converged": stat(err_conv, np.max),
         "extra_turns": int(sum(c.get("extra_turn", False) for c in ok)),
-        "all_converged": {  # the claim, from every case's status (a case that raised did not converge)
-            "holds": len(conv) == len(cases), "solves": len(cases),
-            "not_converged": [{"case": c["case"], "result": "error" if "error" in c else c["result"]}
-                              for c in cases if not c.get("converged", False)]},
+        "all_converged": _claim(cases),
         "by_elbow": {
             e: {"cases": sum(c["elbow"] == e for c in cases),
                 "converged": sum(c["elbow"] == e and c.get("converged", False) for c in cases)}
@@ -170,7 +243,43 @@ def not_converged_line(summary: dict[str, Any]) -> str | None:
     return f"{len(claim['not_converged'])} of {claim['solves']} cases did not converge: {names}"
 
 
-def _markdown(cases: list[dict], summary: dict) -> str:
+def _general_markdown(cases: list[dict], summary: dict) -> str:
+    s = summary
+    region = s["goal_region"]
+    where = (f"in [{', '.join(f'{v:g}' for v in region['lower'])}] .. [{', '.join(f'{v:g}' for v in region['upper'])}]"
+             if "lower" in region else f"from {region['sampler']}")
+    lines = [
+        f"# Sweep: {s['cases']} goals of {s['config']} {where} (seed {s['seed']}, {s['particles']} particles, "
+        f"max {s['max_iterations']} iterations, method {s['method']}, backend {s['backend']})",
+        "",
+        f"Converged: **{s['converged']} / {s['cases']}**; nominal terminal output error ‖φ(x_T) − φ_f‖ median "
+        f"{_g(s['output_error_median'])}, max {_g(s['output_error_max'])}; errors raised: {s['failed_with_error']}; "
+        f"wall time {s['wall_time_s']:.0f} s.",
+        "",
+        "| case | goal φ_f | converged | iterations | η start → final | output error (initial law) | "
+        "particle mean output error | time s |",
+        "|---:|:---:|:---:|---:|:---:|---:|---:|---:|",
+    ]
+    for c in cases:
+        head = f"| {c['case']} | ({', '.join(f'{v:+.3f}' for v in c['goal'])}) |"
+        if "error" in c:
+            lines.append(head + f" error: {c['error']} | | | | | |")
+            continue
+        lines.append(
+            head + f" {'yes' if c['converged'] else 'no'} | {c['iterations']} | {c['eta_initial']:.4g} → "
+            f"{c['eta_final']:.4g} | {c['output_error']:.4g} ({c['initial_law_output_error']:.4g}) | "
+            f"{c['particle_mean_output_error']:.4g} | {c['initial_law_s'] + c['solve_s']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _g(x) -> str:
+    return "n/a" if x is None else f"{x:.4g}"
+
+
+def _markdown(cases: list[dict], summary: dict, arm: bool = True) -> str:
+    if not arm:
+        return _general_markdown(cases, summary)
     s = summary
     lines = [
         f"# Sweep: {s['cases']} random reachable goals (seed {s['seed']}, {s['particles']} particles, "
@@ -251,18 +360,66 @@ def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path
     return _save(fig, out_dir, "sweep", dpi=130)  # atomic, like every figure
 
 
+def _general_figure(cases: list[dict], out_dir: Path) -> list[Path]:
+    """Goals (first two output coordinates; one: against the case) coloured by the terminal
+    output error, and the errors per case (initial law, after the solve)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11.0, 4.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, bx = fig.subplots(1, 2)
+    ok = [c for c in cases if "error" not in c]
+    bad = [c for c in cases if "error" in c]
+    two = bool(cases) and len(cases[0]["goal"]) >= 2
+    xy = lambda c: (c["goal"][0], c["goal"][1]) if two else (c["case"], c["goal"][0])
+    if ok:
+        errs = np.array([max(c["output_error"], 1e-12) for c in ok])
+        norm = LogNorm(vmin=errs.min(), vmax=max(errs.max(), errs.min() * 10))
+        sc = ax.scatter([xy(c)[0] for c in ok], [xy(c)[1] for c in ok], c=errs, norm=norm, cmap="viridis",
+                        marker="s", s=[60 if c["converged"] else 25 for c in ok],
+                        edgecolors=["k" if c["converged"] else "r" for c in ok], zorder=3)
+        fig.colorbar(sc, ax=ax, label="terminal output error", pad=0.01)
+    if bad:
+        ax.plot([xy(c)[0] for c in bad], [xy(c)[1] for c in bad], "rx", label="error raised")
+        ax.legend(fontsize=8)
+    ax.set_xlabel("goal φ_f[0]" if two else "case")
+    ax.set_ylabel("goal φ_f[1]" if two else "goal φ_f[0]")
+    ax.set_title("(a) goals (box; black edge: converged, red: not)", fontsize=9)
+    ax.grid(alpha=0.3)
+    idx = np.arange(len(ok))
+    if ok:
+        bx.semilogy(idx, [max(c["initial_law_output_error"], 1e-12) for c in ok], "o", color="#d62728",
+                    mfc="none", label="initial law")
+        bx.semilogy(idx, [max(c["output_error"], 1e-12) for c in ok], "s", color="#1f77b4", label="after solve")
+        bx.set_xticks(idx, [str(c["case"]) for c in ok], fontsize=6, rotation=90)
+        bx.legend(fontsize=8)
+    bx.set_xlabel("case")
+    bx.set_ylabel("nominal output error ‖φ(x_T) − φ_f‖")
+    bx.set_title("(b) terminal output error per case", fontsize=9)
+    bx.grid(alpha=0.3, which="both")
+    from .plots import _save
+
+    return _save(fig, out_dir, "sweep", dpi=130)  # atomic, like every figure
+
+
 def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: int = 64,
               max_iterations: int = 150, method: str = "gradient", quiet: bool = False,
               backend: str = "auto", address: str | None = None, workers: int | None = None,
-              batch_size: int | None = None, ray_progress=None) -> dict[str, Any]:
+              batch_size: int | None = None, ray_progress=None, config=None) -> dict[str, Any]:
     """Run the sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``.
 
-    ``backend``: ``"auto"`` (default: ``"batch"`` on an accelerator, ``"sequential"`` on a
+    ``config``: the :class:`~minattention.experiments.ExperimentConfig` whose goals are swept
+    (:func:`goal_cases`; None: Experiment 1, today's arm start/goal pairs). ``backend``:
+    ``"auto"`` (default: ``"batch"`` on an accelerator, ``"sequential"`` on a
     CPU, where the batch measured slower), ``"batch"`` (every Gauss–Newton solve in one batched program,
     :func:`~minattention.solve_batch`, ``batch_size`` slots at once), ``"sequential"`` (one
     case after another: the baseline) or ``"ray"`` (long-lived Ray actors, ``workers`` of
     them, on the cluster at ``address`` or a local Ray started here; ``ray_progress`` receives
-    its events). Every backend gives the same rows (iterations, status, law; η to rounding).
+    its events). Every backend gives the same rows (iterations, status, law; η to rounding);
+    each receives the case function (:func:`run_case`, or :func:`case_config` and
+    :func:`case_result` for the batch).
     """
     from ._checks import check_choice
     from ._sweep_backends import BACKENDS, resolve_backend, run_cases_batch, run_cases_sequential
@@ -270,43 +427,61 @@ def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: 
 
     backend = resolve_backend(check_choice(backend, "backend", BACKENDS))
     out_dir = Path(out_dir)
-    base = experiment_config(1)
-    L1, L2 = base.arm.L1, base.arm.L2
-    cases = draw_cases(num_goals, seed, L1, L2)
+    base = experiment_config(1) if config is None else config
+    arm = base.system.is_arm
+    cases = goal_cases(base, num_goals, seed)
     settings = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method, backend=backend)
+    if config is not None:
+        settings["config"] = base.name
+    if not arm:
+        settings["goal_region"] = ({"lower": list(base.study.goal_lower), "upper": list(base.study.goal_upper)}
+                                   if base.study.active else {"sampler": f"{type(_system(base)).__name__}.sample_goals"})
     results: list[dict] = []
     start = time.perf_counter()
 
     def report(res: dict) -> None:
         results.append(res)
         case = res
+        label = f"case {case['case']:3d}" + (f" ({case['elbow']:4s})" if "elbow" in case else "")
+        goal = ", ".join(f"{v:+.3f}" for v in (case["goal"][:2] if arm else case["goal"]))
         if "error" in res:
-            line = f"case {case['case']:3d} ({case['elbow']}): ERROR {res['error']}"
-        else:
-            line = (f"case {case['case']:3d} ({case['elbow']:4s}) goal ({case['goal'][0]:+.3f}, {case['goal'][1]:+.3f}): "
+            line = f"{label}: ERROR {res['error']}"
+        elif arm:
+            line = (f"{label} goal ({goal}): "
                     f"{'converged' if res['converged'] else 'NOT converged'} in {res['iterations']} it, hand error "
                     f"{res['position_error_mm']:.3f} mm (initial law {res['initial_law_position_error_mm']:.3f}), "
                     f"{res['initial_law_s'] + res['solve_s']:.1f} s")
+        else:
+            line = (f"{label} goal ({goal}): {'converged' if res['converged'] else 'NOT converged'} in "
+                    f"{res['iterations']} it, output error {res['output_error']:.4g} (initial law "
+                    f"{res['initial_law_output_error']:.4g}), {res['initial_law_s'] + res['solve_s']:.1f} s")
         done = sorted(results, key=lambda c: c["case"])
         print(f"[{len(done)}/{len(cases)}, {eta_text(len(done), len(cases), time.perf_counter() - start)}] {line}",
               file=sys.stderr, flush=True)
-        summary = _summary(done, {**settings, "wall_time_s": time.perf_counter() - start})
+        summary = _summary(done, {**settings, "wall_time_s": time.perf_counter() - start}, arm)
         write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": done, "versions": versions(),
                                           "complete": len(results) == len(cases)})
 
     args = (cases, base, particles, max_iterations, method, report)
     if backend == "sequential":
-        rows = run_cases_sequential(*args)
+        rows = run_cases_sequential(*args, run_case=run_case)
     elif backend == "batch":
-        rows = run_cases_batch(*args, batch_size=batch_size)
+        rows = run_cases_batch(*args, case_config=case_config, case_result=case_result, batch_size=batch_size)
     else:
         from ._sweep_ray import run_cases_ray
 
-        rows = run_cases_ray(*args, address=address, workers=workers, progress=ray_progress)
+        rows = run_cases_ray(*args, run_case=run_case, address=address, workers=workers, progress=ray_progress)
     results = sorted(rows, key=lambda c: c["case"])
-    summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start})
-    markdown = _markdown(results, summary)
+    summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start}, arm)
+    markdown = _markdown(results, summary, arm)
     (out_dir / SWEEP_TABLE).write_text(markdown)
-    files = [out_dir / SWEEP_FILE, out_dir / SWEEP_TABLE] + _figure(results, out_dir, L1, L2)
+    figure = _figure(results, out_dir, base.arm.L1, base.arm.L2) if arm else _general_figure(results, out_dir)
+    files = [out_dir / SWEEP_FILE, out_dir / SWEEP_TABLE] + figure
     write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(), "complete": True})
     return {"summary": summary, "cases": results, "markdown": markdown, "files": files}
+
+
+def _system(cfg):
+    from .experiments._config import system_of
+
+    return system_of(cfg)

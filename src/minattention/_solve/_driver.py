@@ -167,11 +167,15 @@ def solve(
     # the parametrisation: "auto" takes the fewest coefficients whose projection keeps the law's
     # closed-loop behaviour (a warm start keeps the basis of the solve it comes from)
     basis_option = solver.spline_basis if warm_model is None or solver.spline_basis != "auto" else warm_model.spline_basis
+    saved = None if resume is None else read_checkpoint(Path(resume))  # a bad file fails before any work
+    if saved is not None and basis_option == "auto" and "num_basis" in saved["meta"]:
+        basis_option = saved["meta"]["num_basis"]  # a resumed solve keeps the basis it was started on
+        if saved["meta"]["solver"].get("spline_basis") == basis_option:  # a run that fixed it (two stages)
+            solver = dataclasses.replace(solver, spline_basis=basis_option)
     start_choice = choose_start(problem, law, basis_option)
     num_basis = start_choice.num_basis
     basis = None if num_basis is None else spline_basis_matrix(problem.ts, num_basis)
 
-    saved = None if resume is None else read_checkpoint(Path(resume))  # a bad file fails before any work
     start = time.perf_counter()
     use_scale = getattr(solver, "rescale", False)  # Levenberg–Marquardt is scale-invariant
     scale = gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)

@@ -143,6 +143,7 @@ class Runner:
             "version": CHECKPOINT_VERSION,
             "solver": self.solver.options(), "tolerance": self.tolerance, "iteration": self.iteration,
             "eps": self.eps, "eta": self.eta, "nonfinite": self.nonfinite, "stalls": self.stalls,
+            "num_basis": self.obj.spline_basis,
             "result": None if self.result is None else self.result.name, "detail": self.detail,
             "evaluations": self.obj.evaluations, "terms_hist": self.terms_hist,
             "records": [dataclasses.asdict(r) for r in self.records],

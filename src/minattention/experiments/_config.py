@@ -78,6 +78,7 @@ from ._schema import (
     InitialLawConfig,
     SolverConfig,
     LimitsConfig,
+    StudyConfig,
     TargetConfig,
     TaskConfig,
     _Bad,
@@ -96,6 +97,7 @@ __all__ = [
     "SolverConfig",
     "TargetConfig",
     "LimitsConfig",
+    "StudyConfig",
     "BuiltExperiment",
     "SystemConfig",
     "system_of",
@@ -261,6 +263,7 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             f"{src}: [density] half_width = {w!r}: the 'peskin4' kernel has the fixed half-width 2 "
             "(leave half_width out or set it to 2)"
         )
+    _check_study(cfg)
     radius = np.array(_resolve_density(cfg).density.spread)
     x0 = np.array(cfg.task.x_init)
     if np.any(x0 - radius < lo) or np.any(x0 + radius > hi):
@@ -283,6 +286,22 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
         arm_params(cfg)
     except Exception as exc:  # InputValueError from ArmParams
         raise ConfigError(f"{src}: [arm] {exc}") from None
+
+
+def _check_study(cfg: ExperimentConfig) -> None:
+    """[study]: goal_lower and goal_upper together, lower <= upper in every component."""
+    src, st = cfg.source, cfg.study
+    if (st.goal_lower is None) != (st.goal_upper is None):
+        given, missing = ("goal_lower", "goal_upper") if st.goal_upper is None else ("goal_upper", "goal_lower")
+        raise ConfigError(f"{src}: [study] {given} needs {missing} too (the goal region is the box between them)")
+    if st.goal_lower is not None:
+        bad = [i for i, (a, b) in enumerate(zip(st.goal_lower, st.goal_upper)) if not a <= b]
+        if bad:
+            i = bad[0]
+            raise ConfigError(
+                f"{src}: [study] goal_lower[{i}] = {st.goal_lower[i]:g} must be <= goal_upper[{i}] = "
+                f"{st.goal_upper[i]:g} (goal_lower = {_fmt(list(st.goal_lower))}, goal_upper = {_fmt(list(st.goal_upper))})"
+            )
 
 
 def _check_solver(cfg: ExperimentConfig) -> None:
@@ -412,6 +431,8 @@ def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
             continue
         if table == "limits" and cfg.limits == LimitsConfig():
             continue  # no bounds: the dict (and config_hash) of an unbounded config as before [limits]
+        if table == "study" and cfg.study == StudyConfig():
+            continue  # no goal region: the dict (and config_hash) as before [study]
         section = getattr(cfg, table)
         out[table] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)
                       if not (general and table == "task" and f.name == "elbow")}

@@ -118,6 +118,12 @@ KEY_DOCS: dict[str, dict[str, str]] = {
     },
 }
 
+KEY_DOCS["study"] = {
+    "goal_lower": "sweep --goals: lower corner [p] of the goal region in output space (φ_f drawn uniformly "
+                  "between goal_lower and goal_upper; left out: the system's sample_goals hook)",
+    "goal_upper": "sweep --goals: upper corner [p] of the goal region (>= goal_lower in every component)",
+}
+
 _TOP_DOCS = {
     "name": "the experiment's name (output lines, result.json); default: the file's stem",
     "description": "free text, copied into result.json",
@@ -176,7 +182,8 @@ def config_template(cfg: ExperimentConfig | None = None) -> str:
             value = section.get(key)
             lines.append(f"# {comment}")
             if value is None:
-                lines.append(f"# {key} = ...   (left out: {'no bound' if table == 'limits' else 'resolved on load'})")
+                why = {"limits": "no bound", "study": "no goal region"}.get(table, "resolved on load")
+                lines.append(f"# {key} = ...   (left out: {why})")
             else:
                 lines.append(f"{key} = {_toml_value(value)}")
     return "\n".join(lines) + "\n"
@@ -373,7 +380,8 @@ def system_config_template(sc, source: str = "--system") -> str:
             else:
                 value = _default(cls, key)
                 if value is None or value is dataclasses.MISSING:
-                    why = {"limits": "no bound", "target": "used with a target density only"}.get(table, "resolved on load")
+                    why = {"limits": "no bound", "target": "used with a target density only",
+                           "study": "no goal region"}.get(table, "resolved on load")
                     lines.append(f"# {key} = ...   (left out: {why})")
                 else:
                     lines.append(f"# {key} = {_toml_value(_plain(value))}")

@@ -392,6 +392,21 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class StudyConfig:
+    """``[study]``: the goal region of ``minattention sweep CONFIG --goals N``: each case's goal
+    φ_f is drawn uniformly in the box [goal_lower, goal_upper] of output space ([p] each; a
+    component with lower = upper is fixed). Left out: the system's ``sample_goals`` hook."""
+
+    goal_lower: tuple | None = None
+    goal_upper: tuple | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether a goal region is given."""
+        return self.goal_lower is not None
+
+
+@dataclass(frozen=True)
 class ExperimentConfig:
     """A whole experiment (see the module docstring). ``source`` is the file it came from."""
 
@@ -408,6 +423,7 @@ class ExperimentConfig:
     limits: LimitsConfig = LimitsConfig()
     source: str = "<dict>"
     system: SystemConfig = SystemConfig()
+    study: StudyConfig = StudyConfig()
 
     @property
     def ts(self) -> np.ndarray:
@@ -468,6 +484,7 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "method": _choice("penalty", "saturation"), "weight": _float(0.0, open_lo=True),
         "tolerance": _float(0.0, open_lo=True), "presolve": _choice("penalty", "unbounded", "none"),
     }),
+    "study": (StudyConfig, {"goal_lower": _optional(_vector(4)), "goal_upper": _optional(_vector(4))}),
 }
 _TOP_LEVEL = ("name", "description", "system", *_SCHEMA)
 #: Python's spelling of a key, accepted in its table as well: table -> {alias: key}. An alias is
@@ -507,6 +524,7 @@ def schema_for(n: int, m: int, p: int, arm: bool) -> dict[str, tuple[type, dict[
     out["cost"][1].update(control_weight=_number_or_matrix(m))
     out["limits"][1].update(control_lower=_optional(_bound_vector(m, -math.inf)), control_upper=_optional(_bound_vector(m, math.inf)),
                             state_lower=_optional(_bound_vector(n, -math.inf)), state_upper=_optional(_bound_vector(n, math.inf)))
+    out["study"][1].update(goal_lower=_optional(_vector(p)), goal_upper=_optional(_vector(p)))
     return out
 
 
