@@ -330,7 +330,8 @@ def test_cli_goals_and_attention_weights_are_one_or_the_other(tmp_path, capsys, 
 
 @pytest.mark.parametrize("args, message", [
     (["--attention-weights", "0.1:1:3"], "--attention-weights needs the configuration to sweep"),
-    ([str(DOUBLE_INTEGRATOR), "--goals", "2"], "applies to --attention-weights; --goals sweeps random goals"),
+    # a configuration's goal sweep needs its goal region ([study] or the system's sample_goals hook)
+    ([str(DOUBLE_INTEGRATOR), "--goals", "2"], "sweep --goals needs a goal region"),
     (["--goals", "2", "--warm-start", "none"], "--warm-start applies to --attention-weights only"),
     ([str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1:1:3", "--backend", "batch"], "--backend batch applies to --goals only"),
     ([str(DOUBLE_INTEGRATOR), "--attention-weights", "0.1:1:3", "--seed", "3"], "--seed applies to --goals only"),
