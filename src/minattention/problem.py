@@ -141,8 +141,8 @@ class AttentionProblem:
             e.g. :class:`~minattention.density.GaussianDensity`. The terminal term is then
             ``γ ∫ (ρ(x, T) − ψ(x))² dx`` (1 / state volume; module docstring).
         output: φ, a pure function x [n] -> [p]; default the system's ``output`` method, else
-            its ``end_effector`` (the arm's hand state), else the full state (the goal is a state
-            [n]). With a density target it is optional
+            the full state (the goal is then a state [n]; the rule of
+            :func:`~minattention.initialization.resolve_output`). With a density target it is optional
             (kept for reporting only, None when the system has none).
         terminal_weight: γ > 0 (paper: 1e6). It multiplies either terminal term as it is:
             with a density target γ·∫ψ² is the cost of missing ψ entirely.
@@ -251,8 +251,8 @@ class AttentionProblem:
             )
         output = self.output
         if output is None:
-            name = next((k for k in ("output", "end_effector") if getattr(self.system, k, None)), None)
-            output = None if name is None else _SystemOutput(self.system, name)
+            # the rule of minattention.initialization.resolve_output: the system's output, else the state
+            output = _SystemOutput(self.system, "output") if getattr(self.system, "output", None) else None
             if output is None and target is None:
                 from .systems import full_state
 

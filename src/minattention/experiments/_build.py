@@ -83,9 +83,10 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
 
     The system is ``[system]``'s (the arm from ``[arm]`` by default). ρ0 is the smoothed delta at ``x_init`` with the spacing ``(state_upper − state_lower) /
     cells`` of ``[grid]`` (for the paper's grid: exactly :func:`~minattention.paper_arm_initial_density`).
-    The iLQR terminal weight of the initial law is ``gamma · I`` on the output (the arm: (X, Y, Ẋ,
-    Ẏ)), the same γ as η; for a system other than the arm, ``[initial_law] R`` is the control
-    weight of both iLQR and TV-LQR.
+    The iLQR terminal weight of the initial law is η's, ``gamma · W`` on the output (W = the
+    problem's terminal matrix, diag(1/s²) from the output's scale; the arm's is I); for a system
+    other than the arm, ``[initial_law] R`` is the control weight of both iLQR and TV-LQR, and
+    ``P_f = "output"`` is checked against the problem's cloud (docs/systems.md#defaults).
     """
     from .._initial_law_general import default_ilqr_iterations, resolve_output
     from ..systems import scaled_terminal_matrix
@@ -95,9 +96,9 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
 
     system = system_of(cfg)
     arm = cfg.system.is_arm
-    # The arm keeps its default output (end_effector); other systems pass the resolved one
-    # (their output method, else the full state).
-    output, p = (None, 4) if arm else resolve_output(system)
+    # φ is the problem's (the system's output method, else the full state: one rule,
+    # resolve_output); the problem wraps the method so that equal systems share compiled code
+    output = None
     ts = cfg.ts
     lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
     d = cfg.density  # spread and half_width are resolved on load (spacing = spread / half-width)
@@ -121,6 +122,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     il = cfg.initial_law
     P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)
     # iLQR's terminal weight is η's, γ W (W = diag(1/s²) from the output's scale; the arm's is I)
+    output = problem.output if target is None else resolve_output(system)[0]
     W = np.asarray(problem.terminal_matrix) if target is None else scaled_terminal_matrix(system, output, lo, hi)
     iterations = default_ilqr_iterations(cfg.task.intervals) if il.max_iterations == "auto" else il.max_iterations
     initial_law_kwargs = dict(

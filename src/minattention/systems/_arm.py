@@ -192,6 +192,11 @@ class TwoLinkArm:
         (:data:`minattention.paper.STATE_LOWER`, ``STATE_UPPER``)."""
         return paper.STATE_LOWER.copy(), paper.STATE_UPPER.copy()
 
+    def output(self, x: jax.Array) -> jax.Array:
+        """The system's output, the hand state :meth:`end_effector` (X, Y, Ẋ, Ẏ) (m, m/s): the goal
+        φ_f is set on it (the protocol's optional ``output`` hook)."""
+        return self.end_effector(x)
+
     def end_effector(self, x: jax.Array) -> jax.Array:
         """φ(x) = (X, Y, Ẋ, Ẏ) of the hand (m, m/s) for x [4] (or [..., 4])."""
         p = self.params
