@@ -123,7 +123,7 @@ def worker(cfg: dict) -> dict:
     def describe(sol, goal_):
         pos, vel = nominal_error_mm(sol.law, goal_)
         pos0, _ = nominal_error_mm(sol.initial_law, goal_)
-        basis = sol.solver.resolved_basis(int(sol.law.ts.shape[0]))
+        basis = sol.spline_basis  # the size the solve used ("auto" resolved)
         return {
             **describe_solution(sol),
             "spline_basis": basis,

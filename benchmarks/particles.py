@@ -39,6 +39,8 @@ from _common import (  # first: it turns minattention's compilation cache off
     write_json,
 )
 import minattention as ma
+
+SIXTEEN = ma.GaussNewton(spline_basis=16)  # the basis of the spline start measured here (Experiment 1's)
 EVAL_PARTICLES, EVAL_SEED = 4096, 10_000
 
 
@@ -69,9 +71,9 @@ def main() -> None:
             grads.append(np.concatenate([np.einsum("kb,kmn->bmn", basis, np.asarray(gK)).ravel(),
                                          (basis.T @ np.asarray(gv)).ravel()]))
             if seed == seeds[0]:
-                ma.solve(problem, init.law, max_iterations=1)  # compile for this N outside the timing
+                ma.solve(problem, init.law, SIXTEEN, max_iterations=1)  # compile for this N outside the timing
             t0 = time.perf_counter()
-            sol = ma.solve(problem, init.law)
+            sol = ma.solve(problem, init.law, SIXTEEN)
             wall = time.perf_counter() - t0
             end = ma.rollout(arm, sol.law, jnp.asarray(X_INIT)).states[0, -1]
             solves.append({

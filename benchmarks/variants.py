@@ -69,10 +69,10 @@ def main() -> None:
     # 2a. parametrisation and optimiser on the default η (density-weighted, total derivative)
     optimisers = {}
     for label, solver in (
-        ("spline16/gauss_newton (default)", ma.GaussNewton()),
+        ("spline16/gauss_newton (default)", ma.GaussNewton(spline_basis=16)),  # Experiment 1's basis
         ("grid/gauss_newton", ma.GaussNewton(spline_basis=None)),
         ("grid/lbfgs", ma.LBFGS(spline_basis=None)),
-        ("spline16/lbfgs", ma.LBFGS()),
+        ("spline16/lbfgs", ma.LBFGS(spline_basis=16)),
     ):
         t0 = time.perf_counter()
         sol = ma.solve(base, init.law, solver, max_iterations=150 if args.quick else 400)
@@ -89,7 +89,7 @@ def main() -> None:
     for domain, deriv in (("density", "total"), ("density", "partial"), ("box", "partial")):
         problem = base.replace(attention_domain=domain, time_derivative=deriv)
         t0 = time.perf_counter()
-        sol = ma.solve(problem, init.law, max_iterations=100 if args.quick else 300)
+        sol = ma.solve(problem, init.law, ma.GaussNewton(spline_basis=16), max_iterations=100 if args.quick else 300)
         variants[f"{domain}/{deriv}"] = {
             "iterations": sol.iterations, "converged": sol.converged, "wall_s": time.perf_counter() - t0,
             "initial_terms": sol.initial_terms, "final_terms": sol.final_terms,
