@@ -180,3 +180,18 @@ def reference_jacobian(problem, basis, z):
     m, n = problem.control_dim, problem.state_dim
     fn = lambda zz: evaluate_residuals(problem, *law_of_coefficients(basis, zz, m, n))
     return fn(z), jax.jacfwd(fn)(z)
+
+
+def assert_fused_normal_equations_match(problem, K, v, basis, z, *, eta_rel: float = 1e-12):
+    """The fused normal equations (η, Jᵀr, JᵀJ) at (K, v) = the law of ``z`` on ``basis`` equal
+    those of :func:`reference_jacobian` (η to ``eta_rel``, Jᵀr and JᵀJ to 1e-9 relative, 1e-12
+    of their largest entry absolute); returns (η, Jᵀr, JᵀJ) of the fused path."""
+    from minattention.linearization import causal_segments, normal_equations
+
+    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
+    r, J = reference_jacobian(problem, basis, z)
+    jtr_ref, jtj_ref = J.T @ r, J.T @ J
+    assert float(eta) == pytest.approx(float(jnp.sum(r**2)), rel=eta_rel)
+    np.testing.assert_allclose(jtr, jtr_ref, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(jtr_ref))))
+    np.testing.assert_allclose(jtj, jtj_ref, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(jtj_ref))))
+    return eta, jtr, jtj

@@ -103,9 +103,7 @@ def test_bad_bounds_are_clear_errors(kwargs, error, match):
                                     dict(control_lower=[-0.3], control_upper=[0.4], control_bound_method="saturation")],
                          ids=["penalty", "state", "saturation"])
 def test_fused_normal_equations_with_bounds_equal_forward_mode_autodiff(bounds):
-    from minattention.linearization import causal_segments, normal_equations
-
-    from conftest import coefficients, law_of_coefficients, reference_jacobian
+    from conftest import assert_fused_normal_equations_match, coefficients, law_of_coefficients
 
     problem = _problem(bound_weight=300.0, **bounds)
     basis = ma.spline_basis_matrix(problem.ts, 5)
@@ -118,11 +116,7 @@ def test_fused_normal_equations_with_bounds_equal_forward_mode_autodiff(bounds):
         assert 0.05 < bound_violations(problem, law)["saturated_fraction"] < 0.95
     else:
         assert float(attention_terms(problem, law).bounds) > 0  # active
-    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
-    r, J = reference_jacobian(problem, basis, z)
-    assert float(eta) == pytest.approx(float(jnp.sum(r**2)), rel=1e-12)
-    np.testing.assert_allclose(jtr, J.T @ r, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ r))))
-    np.testing.assert_allclose(jtj, J.T @ J, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ J))))
+    assert_fused_normal_equations_match(problem, K, v, basis, z)
 
 
 # ------------------------------------------------------------------------- the saturated plant

@@ -11,9 +11,8 @@ import minattention as ma
 from minattention import AttentionProblem, GaussNewton, attention_terms, exact_gradient
 from minattention.cost import evaluate_residuals
 from minattention.errors import ConfigError, InputValueError
-from minattention.linearization import causal_segments, normal_equations
 
-from conftest import Gaussian, coefficients, law_of_coefficients, reference_jacobian
+from conftest import Gaussian, assert_fused_normal_equations_match, coefficients, law_of_coefficients
 
 R_MATRIX = [[2.0, 0.5], [0.5, 1.0]]
 
@@ -139,11 +138,7 @@ def test_residuals_sum_to_eta_and_fused_normal_equations_equal_autodiff(case):
     r = evaluate_residuals(problem, K, v)
     assert float(jnp.sum(r**2)) == pytest.approx(float(terms.total), rel=1e-12)
     # the fused (sensitivity) path against plain jax.jacfwd through the rollout
-    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
-    r_ref, J = reference_jacobian(problem, basis, z)
-    assert float(eta) == pytest.approx(float(jnp.sum(r_ref**2)), rel=1e-12)
-    np.testing.assert_allclose(jtr, J.T @ r_ref, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ r_ref))))
-    np.testing.assert_allclose(jtj, J.T @ J, rtol=1e-9, atol=1e-12 * float(np.max(np.abs(J.T @ J))))
+    assert_fused_normal_equations_match(problem, K, v, basis, z)
 
 
 def test_solver_normal_equations_agree_on_both_jacobian_paths():

@@ -21,7 +21,7 @@ from minattention import GaussNewton, LBFGS, PaperAlgorithm1, spline_basis_matri
 from minattention.cost import evaluate
 from minattention.linearization import causal_segments, normal_equations
 
-from conftest import GOAL, X_INIT, coefficients, count_compilations, law_of_coefficients, reference_jacobian
+from conftest import GOAL, X_INIT, assert_fused_normal_equations_match, coefficients, count_compilations, law_of_coefficients
 
 SHIFT = np.array([0.01, 0.0, 0.0, 0.0])  # the re-solve's goal moves 1 cm along X
 
@@ -60,12 +60,7 @@ def test_fused_normal_equations_equal_forward_mode_autodiff_on_the_arm(arm_setup
     z = coefficients(basis, init.law.K, init.law.v)
     z = z + 0.01 * rng.normal(size=z.shape) * jnp.abs(z)
     K, v = law_of_coefficients(basis, z, 2, 4)
-    eta, jtr, jtj = normal_equations(problem, K, v, jnp.asarray(basis), causal_segments(basis))
-    r_ref, J_ref = reference_jacobian(problem, basis, z)
-    eta_ref, jtr_ref, jtj_ref = float(jnp.sum(r_ref**2)), J_ref.T @ r_ref, J_ref.T @ J_ref
-    assert float(eta) == pytest.approx(eta_ref, rel=1e-13)
-    np.testing.assert_allclose(jtr, jtr_ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(jtr_ref)))
-    np.testing.assert_allclose(jtj, jtj_ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(jtj_ref)))
+    eta, _, _ = assert_fused_normal_equations_match(problem, K, v, basis, z, eta_rel=1e-13)
     assert float(eta) == pytest.approx(float(evaluate(problem, K, v)[0].total), rel=1e-13)
 
 

@@ -9,7 +9,7 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from minattention.experiments import experiment_config  # noqa: E402
-from minattention.sweep import _run_case, draw_cases  # noqa: E402
+from minattention.sweep import draw_cases, run_case  # noqa: E402
 from minattention._sweep_ray import run_cases_ray  # noqa: E402
 
 SETTINGS = dict(particles=8, max_iterations=3, method="gradient")
@@ -38,7 +38,7 @@ def test_ray_rows_equal_in_process_and_a_dead_worker_loses_only_its_case(local_r
             ray.kill(event["actor"], no_restart=True)  # dies before it gets its next case
 
     rows = run_cases_ray(cases, base, SETTINGS["particles"], SETTINGS["max_iterations"], SETTINGS["method"],
-                         reported.append, run_case=_run_case, workers=2, progress=progress)
+                         reported.append, run_case=run_case, workers=2, progress=progress)
     assert ray.is_initialized()  # the test's Ray: left running for the fixture to shut down
     kinds = [e["event"] for e in events]
     assert kinds.count("done") == 3 and "worker_died" in kinds and "retry" in kinds and "gave_up" not in kinds
@@ -49,7 +49,7 @@ def test_ray_rows_equal_in_process_and_a_dead_worker_loses_only_its_case(local_r
     assert sorted(r["case"] for r in reported) == [0, 1, 2]
     for case, row in zip(cases, rows):
         assert "error" not in row, row.get("error")
-        local = _run_case(case, base, **SETTINGS)
+        local = run_case(case, base, **SETTINGS)
         assert {k: row[k] for k in KEYS[:4]} == {k: local[k] for k in KEYS[:4]}
         for k in KEYS[4:]:
             assert row[k] == pytest.approx(local[k], rel=1e-9)

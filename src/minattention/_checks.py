@@ -101,6 +101,13 @@ def check_spd(matrix: Any, name: str, *, semi: bool = False) -> np.ndarray:
     return arr
 
 
+def psd_sqrt(matrix: Any) -> np.ndarray:
+    """The symmetric square root M^{1/2} [k, k] of a symmetric positive semi-definite matrix
+    (eigenvalues below 0 from rounding clipped to 0): M^{1/2} M^{1/2} = M."""
+    eigval, eigvec = np.linalg.eigh(np.asarray(matrix, dtype=float))
+    return (eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T
+
+
 def check_positive(value: Any, name: str, *, integer: bool = False, minimum: float | None = None) -> Any:
     """Check a positive scalar (or integer >= ``minimum``)."""
     if integer:

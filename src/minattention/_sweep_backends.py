@@ -12,7 +12,6 @@ backend solved it. A case that raises is recorded with its error and the others 
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 from typing import Any, Callable
@@ -64,7 +63,6 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
     other solvers (``--method paper``, L-BFGS, descent) run one after another."""
     from . import initial_law
     from ._solve import GaussNewton, solve, solve_batch
-    from ._solve._objective import choose_start
     from .errors import InputValueError
     from .experiments import build_experiment
     from .run import RunResult, Trajectories
@@ -101,15 +99,9 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
     batched = [it for it in ready if type(it[2].solve_kwargs["solver"]) is GaussNewton]
     others = [it for it in ready if type(it[2].solve_kwargs["solver"]) is not GaussNewton]
     groups: dict[tuple, list] = {}
-    for it in batched:  # one batch per (tolerance, max_iterations, solver options, parametrisation)
+    for it in batched:  # one batch per (tolerance, max_iterations, solver options)
         kw = it[2].solve_kwargs
-        solver = kw["solver"]
-        if solver.spline_basis == "auto":  # the basis the sequential solve would pick for this case:
-            # solve_batch would take the largest of the batch's, and a case with a smaller one would
-            # then differ from its sequential solve (seen on the pendulum: 16 vs 19 iterations)
-            num_basis = choose_start(it[2].problem, it[3].law, "auto").num_basis
-            solver = dataclasses.replace(solver, spline_basis="none" if num_basis is None else num_basis)
-        groups.setdefault((kw["tolerance"], kw["max_iterations"], solver), []).append(it)
+        groups.setdefault((kw["tolerance"], kw["max_iterations"], kw["solver"]), []).append(it)
     for (tol, max_it, solver), items in groups.items():
         try:
             with warnings.catch_warnings(record=True) as caught:

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._checks import as_float_array, check_choice, check_positive, check_seed, check_shape
+from ._checks import as_float_array, check_choice, check_positive, check_seed, check_shape, psd_sqrt
 from ._resources import check_run_memory
 from .errors import InputValueError, ShapeError
 from .law import check_time_grid
@@ -258,7 +258,9 @@ class AttentionProblem:
 
                 output = full_state  # no output map: the goal is a state [n]
         set_("output", output)
-        self._box()  # validated before the goal: the default terminal matrix reads it
+        lower, upper = self._box()  # before the goal: the default terminal matrix reads it
+        set_("state_lower", lower)
+        set_("state_upper", upper)
         if target is None:
             self._check_goal(output, n)
         else:
@@ -270,9 +272,6 @@ class AttentionProblem:
             set_("_terminal_matrix_sqrt", None)
             set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
             _check_target(target, n)
-        lower, upper = self._box()
-        set_("state_lower", lower)
-        set_("state_upper", upper)
         cells = np.broadcast_to(np.asarray(self.grid_cells), (n,)) if np.ndim(self.grid_cells) == 0 else np.asarray(self.grid_cells)
         if cells.shape != (n,) or not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1 for c in cells.tolist()):
             raise InputValueError(f"grid_cells must be an integer >= 1 or [n] = [{n}] such integers, got {self.grid_cells!r}")
@@ -302,7 +301,8 @@ class AttentionProblem:
             set_("_initial_log_density", _initial_log_density(self.initial_density, self.particles))
 
     def _box(self):
-        """The validated state box (lower [n], upper [n]): the given one, else the system's."""
+        """The validated state box (lower [n], upper [n]): the given one, else the system's
+        (called once, by ``__post_init__``)."""
         n = self.system.state_dim
         lower, upper = self.state_lower, self.state_upper
         if lower is None or upper is None:
@@ -334,16 +334,14 @@ class AttentionProblem:
         if self.terminal_matrix is None:  # the default fits the system: diag(1/s²), s the output's scale
             from .systems import scaled_terminal_matrix
 
-            lower, upper = self._box()
-            W = jnp.asarray(scaled_terminal_matrix(self.system, output, lower, upper))
+            W = jnp.asarray(scaled_terminal_matrix(self.system, output, self.state_lower, self.state_upper))
         else:
             W = as_float_array(self.terminal_matrix, "terminal_matrix", (p, p))
         Wn = np.asarray(W)
         if not np.allclose(Wn, Wn.T) or np.min(np.linalg.eigvalsh(Wn)) < -1e-12:
             raise InputValueError("terminal_matrix must be symmetric positive semi-definite")
         set_("terminal_matrix", W)
-        eigval, eigvec = np.linalg.eigh(Wn)
-        set_("_terminal_matrix_sqrt", jnp.asarray((eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T))
+        set_("_terminal_matrix_sqrt", jnp.asarray(psd_sqrt(Wn)))
 
     def _check_bounds(self, set_) -> None:
         """Validate the control and state bounds; absent ones become ±inf arrays."""
@@ -541,8 +539,7 @@ def _check_control_weight(value: Any, m: int) -> tuple[np.ndarray, np.ndarray]:
         shown = R.tolist() if R is not None else value
         raise InputValueError(f"control_weight must be {accepted}; got {shown!r}")
     R = (R + R.T) / 2
-    eigval, eigvec = np.linalg.eigh(R)
-    return R, (eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T
+    return R, psd_sqrt(R)
 
 
 def _is_pytree(obj: Any) -> bool:

@@ -180,9 +180,6 @@ def case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
     return out
 
 
-_run_case, _case_config, _case_result = run_case, case_config, case_result  # the former private names
-
-
 def _claim(cases: list[dict]) -> dict[str, Any]:
     """The all_converged claim, from every case's status (a case that raised did not converge)."""
     return {"holds": all(c.get("converged", False) for c in cases), "solves": len(cases),

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import _is_tracer, as_float_array, check_positive, check_spd
+from ._checks import _is_tracer, as_float_array, check_positive, check_spd, psd_sqrt
 from .errors import InputValueError, ShapeError
 from .density._grid import StateGrid
 from .density._monte_carlo import MonteCarloDensity
@@ -254,8 +254,7 @@ def expected_terminal_cost(
         w = check_spd(weight, "weight", semi=True)
         if w.shape != (p, p):
             raise ShapeError(f"weight must have shape ({p}, {p}), got shape {w.shape}")
-        eigval, eigvec = np.linalg.eigh(w)
-        weight = jnp.asarray((eigvec * np.sqrt(np.clip(eigval, 0.0, None))) @ eigvec.T)
+        weight = jnp.asarray(psd_sqrt(w))
     elif weight is not None:  # traced: W^{1/2} by eigh in jax
         eigval, eigvec = jnp.linalg.eigh(weight)
         weight = (eigvec * jnp.sqrt(jnp.clip(eigval, 0.0, None))) @ eigvec.T

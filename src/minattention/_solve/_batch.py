@@ -18,6 +18,7 @@ slots idle. Shapes: B slots, Z variables per problem.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from functools import partial
 from typing import Callable, Sequence
@@ -163,18 +164,17 @@ def _make_emitter(progress):
     return emit
 
 
-def _batch_basis(problems, laws, solver) -> int | None:
-    """One parametrisation for the batch: ``"auto"`` resolved per problem (:func:`choose_start`;
-    a problem whose law blows up is left to the NONFINITE stop), the largest size taken."""
-    if solver.spline_basis != "auto":
-        return solver.spline_basis
-    sizes = []
+def _auto_bases(problems, laws) -> list[int]:
+    """The basis ``"auto"`` picks for each problem (:func:`choose_start`, as its sequential solve
+    does); a problem whose law blows up gets the first size (it stops NONFINITE in any basis)."""
+    first = auto_basis_sizes(int(problems[0].ts.shape[0]))[0]
+    bases = []
     for p, law in zip(problems, laws):
         try:
-            sizes.append(choose_start(p, law, "auto").num_basis)
+            bases.append(choose_start(p, law, "auto").num_basis)
         except InputValueError:
-            continue
-    return max(sizes) if sizes else auto_basis_sizes(int(problems[0].ts.shape[0]))[0]
+            bases.append(first)
+    return bases
 
 
 def solve_batch(
@@ -190,7 +190,9 @@ def solve_batch(
     """Solve ``problems[i]`` from ``laws[i]`` for every i, in one compiled batched program.
 
     Each result equals ``solve(problems[i], laws[i], solver, tolerance=..., max_iterations=...)``:
-    the same iterations, decisions and status, η to rounding (module docstring).
+    the same iterations, decisions and status, η to rounding (module docstring). With
+    ``spline_basis="auto"`` the problems are batched by the basis it picks for each (one
+    compiled program per basis), as each sequential solve would pick it.
 
     Args:
         problems: :class:`~minattention.AttentionProblem` s with equal static parts and sizes
@@ -229,11 +231,25 @@ def solve_batch(
         check_law(p, law)
         if not (np.all(np.isfinite(np.asarray(law.K))) and np.all(np.isfinite(np.asarray(law.v)))):
             raise InputValueError(f"laws[{i}] contains NaN/inf in K or v; start from a finite law")
+    emit = _make_emitter(progress)
+    if solver.spline_basis == "auto":
+        # one compiled program has one basis: the problems are batched by the basis "auto" picks
+        # for each, so that each still equals its sequential solve
+        bases = _auto_bases(problems, laws)
+        solutions: list[Solution | None] = [None] * len(problems)
+        for b in dict.fromkeys(bases):
+            idx = [i for i, bi in enumerate(bases) if bi == b]
+            part = solve_batch([problems[i] for i in idx], [laws[i] for i in idx],
+                               dataclasses.replace(solver, spline_basis=b), tolerance=tolerance,
+                               max_iterations=max_iterations, batch_size=batch_size,
+                               progress=lambda j, rec, idx=idx: emit(idx[j], rec))
+            for i, sol in zip(idx, part):
+                solutions[i] = dataclasses.replace(sol, solver=solver)
+        return solutions
     B = len(problems) if batch_size is None else check_positive(batch_size, "batch_size", integer=True)
     B = min(B, len(problems), 64 if batch_size is None else B)
-    emit = _make_emitter(progress)
 
-    num_basis = _batch_basis(problems, laws, solver)
+    num_basis = solver.spline_basis
     basis_np = None if num_basis is None else spline_basis_matrix(ts0, num_basis)
     scale = np.ones(problems[0].state_dim)
     template = Objective(problems[0], scale, basis_np)

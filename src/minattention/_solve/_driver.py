@@ -294,7 +294,6 @@ def _judge_bounds(problem: AttentionProblem, solution):
     if not solution.result.converged or not (problem.has_control_penalty or problem.has_state_bounds):
         return solution
     fresh = bound_violations(problem, solution.law, held_out_particles(problem))
-    own = bound_violations(problem, solution.law)
     worst = []
     for kind, lower, upper in (("control", problem.control_lower, problem.control_upper),
                                ("state", problem.state_limit_lower, problem.state_limit_upper)):
@@ -302,10 +301,11 @@ def _judge_bounds(problem: AttentionProblem, solution):
         excess = np.asarray(fresh[f"{kind}_max"]) / allowed
         i = int(np.argmax(excess))
         worst.append((float(excess[i]), kind, i, float(fresh[f"{kind}_max"][i]), float(allowed[i]),
-                      fresh[f"{kind}_fraction"], own[f"{kind}_fraction"]))
-    ratio, kind, i, amount, allowed, fraction, own_fraction = max(worst)
+                      fresh[f"{kind}_fraction"]))
+    ratio, kind, i, amount, allowed, fraction = max(worst)
     if ratio <= 1.0:
         return solution
+    own_fraction = bound_violations(problem, solution.law)[f"{kind}_fraction"]  # for the message only
     detail = (f"{solution.detail}; but on {problem.num_particles} held-out particles {kind} {i} exceeds its bound "
               f"by {amount:.4g} (tolerance {allowed:.4g} in the bound's units, {ratio:.3g} x the tolerance); "
               f"{100 * fraction:.3g} % of held-out particle-times violate ({100 * own_fraction:.3g} % of the "

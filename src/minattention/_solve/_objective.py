@@ -153,7 +153,7 @@ def _blow_up_text(problem: AttentionProblem, law: AffineLaw) -> str:
     return f"{bad} of {states.shape[0]} particles blow up under it (largest gain |K| {float(np.abs(np.asarray(law.K)).max()):.3g})"
 
 
-def choose_start(problem: AttentionProblem, law: AffineLaw, spline_basis, given_terms: dict | None = None) -> StartChoice:
+def choose_start(problem: AttentionProblem, law: AffineLaw, spline_basis) -> StartChoice:
     """The parametrisation and start of a solve from ``law`` (module ``_solvers``: spline_basis).
 
     ``"auto"`` tries :func:`auto_basis_sizes` until the projection's η is finite and at most
@@ -165,7 +165,7 @@ def choose_start(problem: AttentionProblem, law: AffineLaw, spline_basis, given_
     """
     from ..cost import attention_terms
 
-    given = attention_terms(problem, law).as_dict() if given_terms is None else dict(given_terms)
+    given = attention_terms(problem, law).as_dict()
     if not np.isfinite(given["total"]):
         raise InputValueError(
             f"the initial law gives a non-finite cost (eta = {given['total']}) as given to solve, before any "

@@ -81,8 +81,10 @@ def build_target(cfg: ExperimentConfig):
 def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     """Build (system, ρ0, AttentionProblem, initial-law and solve arguments) from a config.
 
-    The system is ``[system]``'s (the arm from ``[arm]`` by default). ρ0 is the smoothed delta at ``x_init`` with the spacing ``(state_upper − state_lower) /
-    cells`` of ``[grid]`` (for the paper's grid: exactly :func:`~minattention.paper_arm_initial_density`).
+    The system is ``[system]``'s (the arm from ``[arm]`` by default). ρ0 is the smoothed delta at
+    ``x_init`` whose support reaches ``[density] spread`` (resolved on load) from it, the kernel's
+    spacing being ``spread / half_width`` (for the paper's box and grid: exactly
+    :func:`~minattention.paper_arm_initial_density`).
     The iLQR terminal weight of the initial law is η's, ``gamma · W`` on the output (W = the
     problem's terminal matrix, diag(1/s²) from the output's scale; the arm's is I); for a system
     other than the arm, ``[initial_law] R`` is the control weight of both iLQR and TV-LQR, and
@@ -96,9 +98,6 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
 
     system = system_of(cfg)
     arm = cfg.system.is_arm
-    # φ is the problem's (the system's output method, else the full state: one rule,
-    # resolve_output); the problem wraps the method so that equal systems share compiled code
-    output = None
     ts = cfg.ts
     lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
     d = cfg.density  # spread and half_width are resolved on load (spacing = spread / half-width)
@@ -107,7 +106,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     c = cfg.cost
     target = build_target(cfg)  # with a [target] density, η matches ψ instead of the goal
     problem = AttentionProblem(
-        system, ts, density, None if target is not None else np.array(cfg.task.goal), output=output,
+        system, ts, density, None if target is not None else np.array(cfg.task.goal),
         target_density=target,
         terminal_weight=c.gamma, state_lower=lo, state_upper=hi, grid_cells=tuple(cfg.grid.cells),
         attention_weight=c.attention_weight, state_attention_weight=c.state_attention_weight,
@@ -121,7 +120,9 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     )
     il = cfg.initial_law
     P_f = il.P_f if isinstance(il.P_f, str) else np.array(il.P_f)
-    # iLQR's terminal weight is η's, γ W (W = diag(1/s²) from the output's scale; the arm's is I)
+    # iLQR's terminal weight is η's, γ W (W = diag(1/s²) from the output's scale; the arm's is I).
+    # φ is the problem's: the system's output method, else the full state (resolve_output's rule;
+    # the problem wraps the method so that equal systems share compiled code)
     output = problem.output if target is None else resolve_output(system)[0]
     W = np.asarray(problem.terminal_matrix) if target is None else scaled_terminal_matrix(system, output, lo, hi)
     iterations = default_ilqr_iterations(cfg.task.intervals) if il.max_iterations == "auto" else il.max_iterations

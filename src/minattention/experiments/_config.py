@@ -181,9 +181,9 @@ def parse_config(data: Mapping[str, Any], source: str = "<dict>", *, default_nam
                     f"{source}: missing required key {f.name!r} in [{table}]; expected {check.desc}"
                 )
         sections[table] = cls(**values)
-    cfg = ExperimentConfig(name=name, description=description, source=source, system=sc, **sections)
+    cfg = _resolve_density(ExperimentConfig(name=name, description=description, source=source, system=sc, **sections))
     _check_consistency(cfg)
-    return _resolve_density(cfg)
+    return cfg
 
 
 def _resolve_density(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -249,7 +249,8 @@ def system_of(cfg: ExperimentConfig):
 
 
 def _check_consistency(cfg: ExperimentConfig) -> None:
-    """Checks across keys: box, x_init inside it, kernel half-width, reachable goal, mass matrix."""
+    """Checks across keys (of a configuration whose density is resolved): box, x_init inside it,
+    kernel half-width, reachable goal, mass matrix."""
     src = cfg.source
     lo, hi = np.array(cfg.grid.state_lower), np.array(cfg.grid.state_upper)
     if np.any(hi <= lo):
@@ -264,7 +265,7 @@ def _check_consistency(cfg: ExperimentConfig) -> None:
             "(leave half_width out or set it to 2)"
         )
     _check_study(cfg)
-    radius = np.array(_resolve_density(cfg).density.spread)
+    radius = np.array(cfg.density.spread)  # resolved (_resolve_density)
     x0 = np.array(cfg.task.x_init)
     if np.any(x0 - radius < lo) or np.any(x0 + radius > hi):
         raise ConfigError(
