@@ -29,7 +29,8 @@ from jax.tree_util import Partial
 
 import minattention as ma
 from minattention import _ilqr, lqr, paper
-from minattention.initialization import hand_error_cost, ilqr, inverse_dynamics_controls
+from minattention.initialization import ilqr
+from minattention.paper import hand_error_cost, inverse_dynamics_controls
 from minattention.simulate import held_step
 from minattention.systems import validate_system
 

@@ -23,13 +23,8 @@ from jax.tree_util import Partial
 import _common  # noqa: F401  (first: it turns minattention's persistent compilation cache off)
 import minattention as ma
 from minattention import paper
-from minattention.initialization import (
-    P_F_READINGS,
-    hand_error_cost,
-    ilqr,
-    initial_law,
-    inverse_dynamics_controls,
-)
+from minattention.initialization import ilqr, initial_law
+from minattention.paper import P_F_READINGS, hand_error_cost, inverse_dynamics_controls
 from minattention.lqr import tvlqr
 
 DEFAULT_TS = paper.time_grid()  # the paper's 40 intervals of 12.5 ms

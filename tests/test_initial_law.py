@@ -8,15 +8,8 @@ from jax.tree_util import Partial
 import minattention as ma
 from minattention.errors import InputValueError, ShapeError, UnreachableGoalError
 from minattention import paper
-from minattention.initialization import (
-    hand_error_cost,
-    ilqr,
-    open_loop_rollout,
-    initial_law,
-    inverse_dynamics_controls,
-    joint_excursion,
-    minimum_jerk,
-)
+from minattention.initialization import ilqr, initial_law, open_loop_rollout
+from minattention.paper import hand_error_cost, inverse_dynamics_controls, joint_excursion, minimum_jerk
 
 DEFAULT_TS = paper.time_grid()
 DEFAULT_TERMINAL_WEIGHT = paper.TERMINAL_WEIGHT * np.eye(4)
@@ -165,8 +158,8 @@ def test_bad_inputs_raise(arms, kwargs, error, match):
 
 
 def test_non_arm_system_needs_a_time_grid():
-    # Any system now has an initial law (tests/test_initial_law_general.py); only the arm has a default grid.
-    with pytest.raises(InputValueError, match=r"initial_law needs ts .* for LinearSystem: only the arm has a default horizon"):
+    # Any system now has an initial law (tests/test_initial_law.py); only the arm's specialisation has a default grid.
+    with pytest.raises(InputValueError, match=r"initial_law needs ts .* for LinearSystem: a general system has no default horizon"):
         initial_law(ma.LinearSystem(np.eye(4), np.ones((4, 2))), np.zeros(4), [-0.26, 0.4, 0.0, 0.0])
 
 

@@ -103,7 +103,7 @@ def test_least_squares_controls_recover_the_controls_of_a_trajectory():
 @pytest.mark.parametrize("kwargs, error, match", [
     (dict(ts=None), InputValueError, r"initial_law needs ts \(the time grid \[T\+1\], s\) for Pendulum"),
     (dict(goal=[1.0, 2.0, 3.0]), ShapeError, r"goal"),
-    (dict(elbow="up"), InputValueError, r"'elbow' applies to the arm only, not to Pendulum"),
+    (dict(elbow="up"), InputValueError, r"'elbow' is not an option for Pendulum, which has no specialisation"),
     (dict(reference="straight"), InputValueError, r"reference must be one of \('hold', 'interpolate', 'zero'\)"),
     (dict(reference=np.zeros((3, 3))), ShapeError, r"reference must be controls \[T, m\] = \(20, 1\) or states \[T\+1, n\] = \(21, 2\)"),
     (dict(P_f="position"), InputValueError, r"P_f must be an \[n, n\] = \[2, 2\] matrix or 'output' for Pendulum"),

@@ -36,7 +36,7 @@ from .density import (
     monte_carlo_density,
 )
 from ._ilqr import ILQRResult, ilqr
-from ._initial_law import InitialLawResult, initial_law
+from ._initial_law import InitialLawResult, initial_law, register_initial_law
 from .law import AffineLaw, time_derivative
 from .lqr import TVLQRResult, tvlqr
 from .paper import paper_arm_initial_density
@@ -116,6 +116,7 @@ __all__ = [
     "tvlqr",
     "TVLQRResult",
     "initial_law",
+    "register_initial_law",
     "InitialLawResult",
     "InitialDensity",
     "SmoothedDelta",

@@ -1,133 +1,144 @@
-"""The initial law (K0, v0) of Algorithm 1: iLQR reference motion, then TV-LQR around it.
+"""The initial law (K0, v0) for any system of the protocol: iLQR to the goal, then TV-LQR.
 
 Problem contract
 ----------------
-Shapes: ``T`` intervals on ``ts`` [T+1] (s, default ``linspace(0, 0.5, 41)``: the paper's 40
-intervals of 12.5 ms); the arm has ``n = 4`` states x = (q1, q2, q̇1, q̇2) and ``m = 2`` torques.
-The goal is an end-effector state φ_f = (X, Y, Ẋ, Ẏ) (m, m/s) at ``t_T``.
+Shapes: ``T`` intervals on ``ts`` [T+1] (s, required: there is no default horizon for a general
+system); ``n`` states, ``m`` controls, ``p`` outputs. The output φ: x [n] → [p] is ``output``,
+else the system's own ``output(x)`` method, else the full state (then the goal is a state).
 
-1. *Reference motion* (paper, Section III: "e.g. the [iLQR] method of Li"): :func:`~minattention
-   .ilqr.ilqr` minimises ``(φ(x_T) − φ_f)ᵀ W (φ(x_T) − φ_f) + Σ Δt_k u_kᵀ R_ilqr u_k`` with
-   ``W = terminal_weight`` (default γ I, γ = 10⁶ as the paper's terminal weight). It starts from
-   a minimum-jerk joint path from ``x_init`` to the inverse-kinematics solution of the chosen
-   ``elbow`` (controls by inverse dynamics u = M(q) q̈ + b(q, q̇) at interval midpoints), not from
-   zero torque: from zero torque iLQR can converge to a motion in which the forearm makes an extra
-   full turn (docs/paper-errata-and-choices.md#ilqr-reference). The result's joint excursion is checked.
-2. *Initial law*: :func:`~minattention.lqr.tvlqr` around (x*, u*) with the paper's P_f and R:
-   ``K0 = −R⁻¹BᵀP`` (discrete analogue), ``v0 = u* − K0 x*``.
+1. *Reference motion*: :func:`~minattention.ilqr` minimises
+   ``(φ(x_T) − φ_f)ᵀ W (φ(x_T) − φ_f) + Σ Δt_k u_kᵀ R u_k`` with ``W = terminal_weight``
+   (default ``10⁶ diag(1/s²)``, the paper's γ on each output component's own scale s: see
+   :func:`general_initial_law`) and ``R = control_weight`` (default I).
+2. *Initial law*: :func:`~minattention.tvlqr` around (x*, u*) with ``R`` and
+   ``P_f = J_φᵀ W J_φ`` (``"output"``, the default: the iLQR terminal cost's Hessian at x*_T,
+   i.e. the same terminal cost as the attention problem's γ‖φ − φ_f‖², pulled back to the state
+   through ``J_φ = ∂φ/∂x`` at x*_T) or a matrix [n, n]. Measured on the same tasks (500
+   particles of a cosine smoothed delta, half-width 4 cells of the state box / 64; terminal
+   error ‖x_T − φ_f‖ mean / max under the TV-LQR law; W = 10⁶ I, the default before the scaled
+   one), against P_f scaled down (which ``cloud=`` now does by itself, :func:`general_initial_law`):
 
-P_f reading (docs/paper-errata-and-choices.md#pf-ordering)
--------------------------------------
-``P_f`` accepts a matrix [4, 4] (used as given) or a name:
+   =================  =================  =================  =================
+   task               P_f = J_φᵀWJ_φ      × 1e-3             × 1e-6
+   =================  =================  =================  =================
+   double integrator  2.2e-6 / 5.6e-6    1.0e-3 / 3.4e-3    0.30 / 0.90
+   pendulum           3.0e-5 / 3.5e-5    2.5e-3 / 1.2e-2    0.15 / 0.79
+   cart-pole          4.8e-4 / 2.2e-3    1.7e-2 / 6.3e-2    0.80 / 2.9
+   unicycle           5.1e-4 / 9.1e-3    2.0e-3 / 2.1e-2    0.19 / 0.52
+   planar quadrotor   0.14 / 25          9.4e-3 / 0.19      0.13 / 1.3
+   =================  =================  =================  =================
 
-* ``"printed"``: diag(1e5, 1, 1e5, 1) in state order (q1, q2, q̇1, q̇2), literally as printed: it
-  weights q1 and q̇1 and leaves q2 and q̇2 almost free.
-* ``"position"``: diag(1e5, 1e5, 1, 1) in state order: joint positions 1e5, velocities 1.
-* ``"end_effector"``: the printed order applied to (X, Ẋ, Y, Ẏ), i.e. hand positions 1e5 and hand
-  velocities 1, pulled back to the state: ``J_φᵀ diag(1e5, 1e5, 1, 1) J_φ`` with
-  ``J_φ = ∂φ/∂x`` at x*_T.
+   The consistent weight is best but for the quadrotor, where this wide cloud (±0.39 rad,
+   ±2.5 rad/s) meets its fast roll dynamics and a few particles diverge under the high gains; its
+   example narrows the initial density instead (the attention solve then lowers the gains).
 
-**Default: ``"position"``.** Measured (``benchmarks/initial_law.py``) by closed-loop rollouts of
-2000 particles drawn from the paper's initial density around x_init (cosine kernel, half-width
-4 cells: ±0.156 rad, ±9.4 rad/s), discrete TV-LQR, elbow down; terminal hand-position error
-mean / 95th percentile / max in mm:
+The start of iLQR (``reference``)
+---------------------------------
+* ``None`` / ``"hold"`` (default): the constant least-squares controls that hold x_init,
+  ``u = argmin_u ‖S_0(x_init, u) − x_init‖`` (Gauss–Newton on the held-control RK4 step S_0):
+  zero for a system at rest at an equilibrium of u = 0, the hover thrust for the quadrotor.
+* ``"interpolate"``: the straight line in state space from x_init to a goal state x_f (x_f = φ_f
+  when φ is the identity, else the state nearest x_init with φ(x_f) = φ_f, by
+  Levenberg–Marquardt: :func:`goal_state`), with per-interval least-squares controls
+  ``u_k = argmin_u ‖S_k(x_k, u) − x_{k+1}‖`` (:func:`least_squares_controls`).
+* ``"zero"``: zero controls.
+* an array: controls [T, m], or states [T+1, n] (their least-squares controls, as above).
 
-=============  ====================  ===================  ===================
-reading        Exp 1, g = 0          Exp 2, g = 0         Exp 1, g = 9.81
-=============  ====================  ===================  ===================
-printed        69 / 328 / 668        73 / 410 / 663       121 / 625 / 668
-position       0.068 / 0.27 / 3.8    0.044 / 0.17 / 1.2   0.33 / 1.1 / 30
-end_effector   0.31 / 1.3 / 9.4      0.23 / 0.91 / 3.9    1.0 / 5.2 / 49
-=============  ====================  ===================  ===================
+Measured (the ``examples/systems`` tasks on ``linspace(0, 2, 41)``, W = 10⁶ I, the default
+before the scaled one, R = I,
+``max_iterations=300``): iLQR iterations from each start; all three reach the same reference
+(cost equal to 7 digits, terminal error ≤ 3.3e-5):
 
-(hand-velocity error, Exp 1, g = 0, mean: 68, 33 and 303 mm/s). The printed matrix leaves q2
-almost free, so the forearm's spread goes straight into the hand position; the terminal cost of
-the attention problem is on the hand, so the reading that brings the whole cloud to φ_f is the
-default. With a cloud ten times narrower the ranking of the position error is the same
-(0.75 mm mean printed vs 0.005 mm position), while "printed" has a slightly smaller mean velocity
-error (1.1 vs 1.9 mm/s) since it weights q̇1 by 1e5. :func:`~minattention.lqr.tvlqr` on its own
-keeps the printed matrix as its default, to reproduce the paper literally.
+==================  ====  ====  ===========
+task                hold  zero  interpolate
+==================  ====  ====  ===========
+double integrator   1     1     1
+pendulum swing-up   24    24    32
+cart-pole move      4     4     4
+unicycle pose       8     8     7
+planar quadrotor    244   251   298
+==================  ====  ====  ===========
+
+The straight state line is no help for mechanical systems (positions move while the
+interpolated velocities stay near zero, so its controls fight the line itself); holding
+x_init costs nothing where zero controls already hold it and starts the quadrotor hovering
+instead of in free fall (initial cost 2.0e6 against 8.1e8).
+
+Specialisations
+---------------
+:func:`initial_law` is this general pipeline unless a system type has registered its own with
+:func:`register_initial_law` (dispatch on the system's class, as :func:`functools.singledispatch`):
+the paper's arm registers its minimum-jerk start in :mod:`minattention.paper`, so this module
+knows no system by name. A specialisation is called as ``f(system, x_init, goal, ts, **options)``
+and returns an :class:`InitialLawResult`; it may hand back to :func:`general_initial_law`.
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal, NamedTuple
-import warnings
+import functools
+import inspect
+from functools import partial
+from typing import Any, Callable, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.tree_util import Partial
 
-from ._checks import as_float_array, check_positive, check_shape, check_spd
+from ._checks import as_float_array, check_positive, check_spd
+from ._ilqr import ilqr
 from ._threads import single_threaded_blas
-from .errors import InputValueError
-from ._ilqr import ILQRResult, _SystemBox, ilqr
-from .law import AffineLaw, check_time_grid
-from . import paper
-from .lqr import TVLQRResult, tvlqr
+from .errors import InputValueError, ShapeError
+from .law import check_time_grid
+from .lqr import tvlqr
+from .simulate import held_step
+from .systems import full_state, validate_system
+from .systems._protocol import NotTraceableError
 
 __all__ = [
     "InitialLawResult",
     "initial_law",
-    "arm_initial_law",
-    "is_arm",
-    "minimum_jerk",
-    "inverse_dynamics_controls",
-    "joint_excursion",
-    "hand_error_cost",
-    "P_F_READINGS",
+    "register_initial_law",
+    "general_initial_law",
+    "resolve_output",
+    "goal_state",
+    "least_squares_controls",
+    "output_error_cost",
 ]
-
-#: Names accepted for ``P_f``.
-P_F_READINGS = ("printed", "position", "end_effector")
 
 
 class InitialLawResult(NamedTuple):
-    """Output of :func:`initial_law`.
+    """Output of :func:`initial_law`. Shapes: T intervals, n states, m controls, p outputs.
 
     Attributes:
         law: the initial :class:`~minattention.law.AffineLaw` (K0, v0) on ``ts``.
-        states: reference x* [T+1, 4]; controls: u* [T, 2] (held per interval).
-        ilqr: the :class:`~minattention.ilqr.ILQRResult`.
-        lqr: the :class:`~minattention.lqr.TVLQRResult`.
-        goal: φ_f [4]; joint_goal: inverse-kinematics state [4] of the chosen elbow (q1 taken
-            within π of x_init's q1).
-        terminal_error: φ(x*_T) − φ_f [4] (m, m/s).
-        position_error: ‖(X, Y) error‖ (m); velocity_error: ‖(Ẋ, Ẏ) error‖ (m/s).
-        joint_goal_error: x*_T − joint_goal [4]: ≈ 0 when iLQR reached the chosen elbow's
-            configuration (not the other branch or a turn further).
-        joint_excursion: [2] max_k |q*_k − straight joint line from x_init to joint_goal| (rad).
-        joint_travel: [2] Σ_k |q*_{k+1} − q*_k| per joint (rad).
-        extra_turn: True when a joint excursion exceeds π (a detour such as a full forearm
-            turn, or the end on another branch); a ``RuntimeWarning`` is emitted too.
-        P_f: the terminal weight [4, 4] used by TV-LQR.
-        initial_states, initial_controls: the minimum-jerk warm start [T+1, 4], [T, 2].
-        goal_state: the state x_f [n] the start heads for (the arm: ``joint_goal``).
-        output: φ, the output function the goal is set on (the arm: ``end_effector``).
-        P_f_scale: the factor the cloud check put on P_f (1: none; general systems with
-            ``cloud=``, see :func:`~minattention.initialization.general_initial_law`).
-
-    For a system other than the arm (:func:`~minattention.initialization.general_initial_law`)
-    ``goal`` is φ_f [p], ``terminal_error`` = φ(x*_T) − φ_f [p], ``position_error`` its norm
-    (the whole output), ``P_f`` is [n, n], ``initial_states``/``initial_controls`` the start of
-    iLQR, and the arm-only ``joint_goal``, ``joint_goal_error``, ``velocity_error``,
-    ``joint_excursion``, ``joint_travel`` are None (``extra_turn`` False).
+        states: reference x* [T+1, n]; controls: u* [T, m] (held per interval).
+        ilqr: the :class:`~minattention.ILQRResult`; lqr: the :class:`~minattention.TVLQRResult`.
+        goal: φ_f [p]; terminal_error: φ(x*_T) − φ_f [p]; position_error: its norm (a
+            specialisation may take a part of the output, e.g. a position).
+        P_f: the terminal weight [n, n] TV-LQR used; P_f_scale: the factor the cloud check put
+            on it (1: none; :func:`general_initial_law` with ``cloud=``).
+        initial_states, initial_controls: the start of iLQR [T+1, n], [T, m].
+        goal_state: the state x_f [n] the start heads for; output: φ, the output the goal is on.
+        joint_goal, joint_goal_error, velocity_error, joint_excursion, joint_travel,
+            extra_turn: the checks of a specialisation that knows joint coordinates (the
+            paper's arm: :func:`minattention.paper.arm_initial_law`); None (``extra_turn``
+            False) from the general pipeline.
     """
 
-    law: AffineLaw
+    law: Any
     states: jax.Array
     controls: jax.Array
-    ilqr: ILQRResult
-    lqr: TVLQRResult
+    ilqr: Any
+    lqr: Any
     goal: np.ndarray
-    joint_goal: np.ndarray
+    joint_goal: np.ndarray | None
     terminal_error: np.ndarray
-    joint_goal_error: np.ndarray
+    joint_goal_error: np.ndarray | None
     position_error: float
-    velocity_error: float
-    joint_excursion: np.ndarray
-    joint_travel: np.ndarray
+    velocity_error: float | None
+    joint_excursion: np.ndarray | None
+    joint_travel: np.ndarray | None
     extra_turn: bool
     P_f: np.ndarray
     initial_states: np.ndarray
@@ -137,307 +148,343 @@ class InitialLawResult(NamedTuple):
     P_f_scale: float = 1.0
 
 
-# ----------------------------------------------------------------------------- pieces
-def minimum_jerk(ts: Any, x_start: Any, x_end: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quintic joint path with given end positions/velocities and zero end accelerations.
+@functools.singledispatch
+def _specialisation(system: Any) -> Callable | None:
+    return None  # no specialisation registered for this class: the general pipeline
+
+
+def register_initial_law(system_type: type, function: Callable[..., "InitialLawResult"]) -> None:
+    """Make ``function(system, x_init, goal, ts, **options)`` the :func:`initial_law` of
+    ``system_type`` and its subclasses (the module docstring's *Specialisations*)."""
+    if not isinstance(system_type, type):
+        raise TypeError(f"register_initial_law: system_type must be a class, got {system_type!r}")
+    if not callable(function):
+        raise TypeError(f"register_initial_law: function must be callable, got {type(function).__name__}")
+    _specialisation.register(system_type, lambda system: function)
+
+
+def initial_law(system: Any, x_init: Any, goal: Any, ts: Any = None, **options: Any) -> "InitialLawResult":
+    """The initial law (K0, v0) of Algorithm 1: iLQR reference to the goal, then TV-LQR.
+
+    The system's registered specialisation if it has one (:func:`register_initial_law`; the
+    paper's arm: :func:`minattention.paper.arm_initial_law`, minimum-jerk start, the paper's R
+    and the ``"position"`` reading of P_f), else :func:`general_initial_law` (the goal φ_f [p]
+    on ``output`` φ, default the system's ``output`` method, else the full state; ``ts``
+    required; P_f default ``"output"``).
 
     Args:
-        ts: times [K] (s); the path runs from ``ts[0]`` to ``ts[-1]``.
-        x_start, x_end: joint states (q, q̇) [2p] at the two ends.
-    Returns:
-        (q, q̇, q̈) each [K, p] (rad, rad/s, rad/s²). With zero end velocities this is the
-        minimum-jerk profile q0 + (qf − q0)(10τ³ − 15τ⁴ + 6τ⁵).
+        system: a system of the protocol.
+        x_init: the start state [n]; goal: φ_f [p], the goal on the output.
+        ts: the time grid [T+1] (s).
+        **options: the keywords of :func:`general_initial_law` (``output``, ``reference``,
+            ``control_weight``, ``terminal_weight``, ``P_f``, ``R``, ``Q``, ``lqr_method``,
+            ``substeps``, ``max_iterations``, ``tolerance``, ``control_lower``/``upper``,
+            ``throw``, ``cloud``, ``state_box``) or of the specialisation.
     """
-    ts = np.asarray(ts, dtype=float)
-    x_start, x_end = np.asarray(x_start, float), np.asarray(x_end, float)
-    p = x_start.shape[0] // 2
-    q0, v0, qf, vf = x_start[:p], x_start[p:], x_end[:p], x_end[p:]
-    D = ts[-1] - ts[0]
-    # Coefficients of q(s) = Σ a_j s^j for s in [0, D], with q''(0) = q''(D) = 0.
-    a3 = (20 * (qf - q0) - (8 * vf + 12 * v0) * D) / (2 * D**3)
-    a4 = (30 * (q0 - qf) + (14 * vf + 16 * v0) * D) / (2 * D**4)
-    a5 = (12 * (qf - q0) - 6 * (vf + v0) * D) / (2 * D**5)
-    s = (ts - ts[0])[:, None]
-    q = q0 + v0 * s + a3 * s**3 + a4 * s**4 + a5 * s**5
-    dq = v0 + 3 * a3 * s**2 + 4 * a4 * s**3 + 5 * a5 * s**4
-    ddq = 6 * a3 * s + 12 * a4 * s**2 + 20 * a5 * s**3
-    return q, dq, ddq
+    special = _specialisation(system)
+    if special is not None:
+        return special(system, x_init, goal, ts, **options)
+    unknown = sorted(set(options) - _GENERAL_OPTIONS)
+    if unknown:
+        raise InputValueError(
+            f"initial_law: {unknown[0]!r} is not an option for {type(system).__name__}, which has no "
+            f"specialisation; the general initial law takes {', '.join(sorted(_GENERAL_OPTIONS))}"
+        )
+    if options.get("P_f") is None:
+        options["P_f"] = "output"
+    return general_initial_law(system, x_init, goal, ts, **options)
+
+START_CHOICES = ("hold", "interpolate", "zero")
 
 
-def inverse_dynamics_controls(system: Any, ts: Any, x_start: Any, x_end: Any) -> np.ndarray:
-    """Held torques [T, 2] u_k = M(q) q̈ + b(q, q̇) of the minimum-jerk path at interval midpoints."""
-    ts = np.asarray(ts, dtype=float)
-    mids = 0.5 * (ts[1:] + ts[:-1])
-    q, dq, ddq = minimum_jerk(np.concatenate([[ts[0]], mids, [ts[-1]]]), x_start, x_end)
-    q, dq, ddq = q[1:-1], dq[1:-1], ddq[1:-1]
-    # eager on purpose: jitted, XLA fuses M q̈ + b differently (last-bit changes that move the
-    # iLQR reference and every law after it at the 1e-12 level)
-    tau = jax.vmap(lambda a, b, c: system.mass_matrix(a) @ c + system.bias(a, b))(q, dq, ddq)
-    return np.asarray(tau)
+@jax.tree_util.register_pytree_node_class
+class _Static:
+    """A hashable value (an output function) carried as static aux data through jit."""
+
+    __slots__ = ("value",)
+
+    def __init__(self, value):
+        self.value = value
+
+    def tree_flatten(self):
+        return (), self.value
+
+    @classmethod
+    def tree_unflatten(cls, value, children):
+        return cls(value)
 
 
-# One program instead of ~10 eagerly dispatched operations, each lowered and compiled (or loaded
-# from the cache) on its own in every fresh process.
-@jax.jit
-def _end_effector(box, x):
-    return box.system.end_effector(x)
+def resolve_output(system: Any, output: Callable | None = None) -> tuple[Callable, int]:
+    """φ and p: ``output``, else ``system.output``, else :func:`~minattention.systems.full_state`.
 
-
-def joint_excursion(states: Any, joint_goal: Any = None) -> tuple[np.ndarray, np.ndarray]:
-    """Joint-space detour of a trajectory: (excursion [p], travel [p]) in rad.
-
-    Args:
-        states: trajectory [T+1, 2p] (q, q̇) on a uniform grid.
-        joint_goal: the intended final joint state [2p] (e.g. the inverse-kinematics goal);
-            default ``states[-1]``.
-    Returns:
-        ``excursion`` = max_k |q_k − (q_0 + (q_goal − q_0) k / T)| (deviation from the straight
-        joint line to the goal; > π flags an extra turn or a final state on another branch, such
-        as q2 = 2π − 1.43 instead of 1.43) and ``travel`` = Σ_k |q_{k+1} − q_k|.
+    Raises :class:`ShapeError` unless φ maps x [n] to a vector [p], and
+    :class:`~minattention.systems.NotTraceableError` when JAX cannot trace it.
     """
-    X = np.asarray(states)
-    p = X.shape[1] // 2
-    q = X[:, :p]
-    q_goal = q[-1] if joint_goal is None else np.asarray(joint_goal, float)[:p]
-    frac = np.linspace(0.0, 1.0, q.shape[0])[:, None]
-    line = q[0] + (q_goal - q[0]) * frac
-    return np.max(np.abs(q - line), axis=0), np.sum(np.abs(np.diff(q, axis=0)), axis=0)
+    if output is None:
+        output = getattr(system, "output", None) or full_state
+    if not callable(output):
+        raise TypeError(f"output must be a function x [n] -> [p], got {type(output).__name__}")
+    n = system.state_dim
+    try:
+        out = jax.eval_shape(output, jax.ShapeDtypeStruct((n,), jnp.float64))
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError) as exc:
+        raise NotTraceableError(
+            f"output is not traceable by JAX ({type(exc).__name__}); write it with jax.numpy"
+        ) from None
+    if len(getattr(out, "shape", ())) != 1:
+        raise ShapeError(f"output(x) must return a vector [p] for x [{n}], got shape {getattr(out, 'shape', None)}")
+    return output, int(out.shape[0])
 
 
-def hand_error_cost(system: Any, goal: jax.Array, weight: jax.Array, x: jax.Array) -> jax.Array:
-    """(φ(x) − φ_f)ᵀ W (φ(x) − φ_f): the iLQR terminal cost. Bind with ``Partial(hand_error_cost,
-    system, goal, weight)`` so the goal and weight are traced (no recompile per goal)."""
-    e = system.end_effector(x) - goal
+def _is_identity(output: Callable, n: int, p: int, x: np.ndarray) -> bool:
+    if output is full_state:
+        return True
+    if p != n:
+        return False
+    probe = x + np.linspace(0.31, 0.77, n)
+    return bool(np.allclose(np.asarray(output(jnp.asarray(probe))), probe, rtol=0, atol=1e-12)
+                and np.allclose(np.asarray(jax.jacfwd(output)(jnp.asarray(probe))), np.eye(n), rtol=0, atol=1e-12))
+
+
+def goal_state(output: Callable, goal: Any, x_init: Any, *, iterations: int = 100, regularization: float = 1e-6) -> np.ndarray:
+    """A state x_f [n] with φ(x_f) ≈ φ_f, the nearest to x_init: Levenberg–Marquardt on
+    ``‖φ(x) − φ_f‖² + regularization ‖x − x_init‖²`` from x_init (φ_f itself when φ = identity)."""
+    x_init = np.asarray(x_init, float)
+    goal = np.asarray(goal, float)
+    n = x_init.shape[0]
+    if _is_identity(output, n, goal.shape[0], x_init):
+        return goal.copy()
+    fn = jax.jit(lambda x: (output(x), jax.jacfwd(output)(x)))
+    x, lam = x_init.copy(), 1e-3
+    for _ in range(iterations):
+        y, J = (np.asarray(a) for a in fn(jnp.asarray(x)))
+        r = np.concatenate([y - goal, np.sqrt(regularization) * (x - x_init)])
+        Jr = np.concatenate([J, np.sqrt(regularization) * np.eye(n)])
+        H = Jr.T @ Jr
+        dx = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), Jr.T @ r)
+        y_new = np.asarray(fn(jnp.asarray(x + dx))[0])
+        r_new = np.concatenate([y_new - goal, np.sqrt(regularization) * (x + dx - x_init)])
+        if r_new @ r_new < r @ r:
+            x, lam = x + dx, max(lam / 10, 1e-12)
+        else:
+            lam *= 10
+        if np.linalg.norm(dx) <= 1e-12 * (1 + np.linalg.norm(x)):
+            break
+    return x
+
+
+@partial(jax.jit, static_argnames=("substeps", "iterations"))
+def _ls_controls(box, ts, X, substeps, iterations):
+    system = box.value
+    m = system.control_dim
+
+    def one(x, x_next, t, dt):
+        stepped = lambda u: held_step(system, x, u, t, dt, substeps)
+
+        def gn(u, _):
+            r = stepped(u) - x_next
+            J = jax.jacfwd(stepped)(u)
+            H = J.T @ J
+            lam = 1e-10 * (jnp.trace(H) / m + 1e-30)
+            return u - jnp.linalg.solve(H + lam * jnp.eye(m), J.T @ r), None
+
+        u, _ = jax.lax.scan(gn, jnp.zeros(m, X.dtype), None, length=iterations)
+        return u
+
+    return jax.vmap(one)(X[:-1], X[1:], ts[:-1], jnp.diff(ts))
+
+
+def least_squares_controls(system: Any, ts: Any, states: Any, *, substeps: int = 1, iterations: int = 5) -> np.ndarray:
+    """Held controls [T, m] whose RK4 step best maps ``states[k]`` to ``states[k+1]`` [T+1, n]
+    (Gauss–Newton, ``iterations`` steps from u = 0 per interval; exact for a control-affine
+    system whose step can reach the next state)."""
+    ts = check_time_grid(ts)
+    X = as_float_array(states, "states", (ts.shape[0], system.state_dim))
+    return np.asarray(_ls_controls(_Static(system), ts, X, substeps, iterations))
+
+
+def output_error_cost(output_box: _Static, goal: jax.Array, weight: jax.Array, x: jax.Array) -> jax.Array:
+    """(φ(x) − φ_f)ᵀ W (φ(x) − φ_f): iLQR's terminal cost; bind with ``Partial`` (goal, W traced)."""
+    e = output_box.value(x) - goal
     return e @ weight @ e
 
 
-def _boxed_hand_error_cost(box: _SystemBox, goal, weight, x):
-    return hand_error_cost(box.system, goal, weight, x)
+def _start(system, ts, x_init, x_goal, reference, substeps):
+    """(initial states [T+1, n], initial controls [T, m]) of iLQR from ``reference``."""
+    T1, n, m = ts.shape[0], system.state_dim, system.control_dim
+    if reference is None or (isinstance(reference, str) and reference == "hold"):
+        X = np.tile(x_init, (2, 1))
+        u = least_squares_controls(system, ts[:2], X, substeps=substeps)
+        return None, np.tile(u, (T1 - 1, 1))
+    if isinstance(reference, str) and reference == "interpolate":
+        frac = np.linspace(0.0, 1.0, T1)[:, None]
+        X = x_init + (x_goal - x_init) * frac
+        return X, least_squares_controls(system, ts, X, substeps=substeps)
+    if isinstance(reference, str):
+        if reference == "zero":
+            return None, np.zeros((T1 - 1, m))
+        raise InputValueError(f"reference must be one of {START_CHOICES}, controls [T, m] or states [T+1, n]; got {reference!r}")
+    ref = np.asarray(as_float_array(reference, "reference"))
+    if ref.shape == (T1 - 1, m):
+        return None, ref
+    if ref.shape == (T1, n):
+        return ref, least_squares_controls(system, ts, ref, substeps=substeps)
+    raise ShapeError(
+        f"reference must be controls [T, m] = ({T1 - 1}, {m}) or states [T+1, n] = ({T1}, {n}), "
+        f"got shape {ref.shape}"
+    )
 
 
-def _resolve_P_f(P_f: Any, system: Any, x_T: jax.Array) -> np.ndarray:
-    if isinstance(P_f, str):
-        if P_f == "printed":
-            return paper.P_F_PRINTED
-        if P_f == "position":
-            return paper.P_F_POSITION
-        if P_f == "end_effector":
-            J = np.asarray(jax.jacfwd(system.end_effector)(x_T))
-            Pm = J.T @ paper.END_EFFECTOR_WEIGHT @ J
-            return 0.5 * (Pm + Pm.T)
-        raise InputValueError(f"P_f must be a [4, 4] matrix or one of {P_F_READINGS}, got {P_f!r}")
-    arr = as_float_array(P_f, "P_f")
-    check_shape(arr, "P_f", (4, 4))
-    return check_spd(arr, "P_f", semi=True)
-
-
-def _check_arm(system: Any) -> None:
-    for attr in ("end_effector", "inverse_kinematics", "mass_matrix", "bias"):
-        if not hasattr(system, attr):
-            raise TypeError(
-                f"initial_law needs an arm-like system with end_effector, inverse_kinematics, "
-                f"mass_matrix and bias (e.g. TwoLinkArm); {type(system).__name__} lacks {attr!r}"
-            )
-
-
-def is_arm(system: Any) -> bool:
-    """Whether ``system`` takes the arm's path of :func:`initial_law` (it has ``end_effector``,
-    ``inverse_kinematics``, ``mass_matrix`` and ``bias``, as :class:`~minattention.TwoLinkArm`)."""
-    return all(hasattr(system, a) for a in ("end_effector", "inverse_kinematics", "mass_matrix", "bias"))
-
-
-# ----------------------------------------------------------------------------- public API
-def initial_law(
+def general_initial_law(
     system: Any,
     x_init: Any,
     goal: Any,
     ts: Any = None,
     *,
-    output: Any = None,
+    output: Callable | None = None,
     reference: Any = None,
     control_weight: Any = None,
     terminal_weight: Any = None,
-    P_f: Any = None,
+    P_f: Any = "output",
     R: Any = None,
-    **options: Any,
-) -> InitialLawResult:
-    """The initial law (K0, v0) of Algorithm 1: iLQR reference to the goal, then TV-LQR.
-
-    Any system of the protocol (:func:`~minattention.initialization.general_initial_law`: the
-    goal φ_f [p] on ``output`` φ, default the system's ``output`` method, else the full state;
-    ``ts`` required; iLQR from ``reference``, default the straight state line with least-squares
-    controls; ``R = control_weight`` (default I), ``P_f = J_φᵀ W J_φ`` with ``W =
-    terminal_weight`` (default 10⁶ diag(1/s²), s the output's scale over the system's state box)). The arm (:func:`is_arm`, with ``output`` None) keeps
-    its own specialisation, :func:`arm_initial_law` (module docstring): minimum-jerk start,
-    the paper's R and the ``"position"`` reading of P_f, and the same numbers as before.
-
-    Args:
-        system: a system of the protocol (the arm: :class:`~minattention.TwoLinkArm`).
-        x_init: the start state [n].
-        goal: φ_f [p], the goal on the output.
-        ts: the time grid [T+1] (s); required for a system other than the arm.
-        output: φ, x [n] -> [p] (general systems).
-        reference: iLQR's start: controls [T, m], states [T+1, n] (general systems), or
-            ``"interpolate"`` / ``"zero"``; the arm takes controls only (``reference_controls``).
-        control_weight: R [m, m] of iLQR and TV-LQR (for the arm: where ``R`` /
-            ``control_cost_weight`` are not given).
-        terminal_weight: W [p, p] of iLQR's terminal cost.
-        P_f: TV-LQR terminal weight [n, n] or a reading name (defaults as above).
-        R: TV-LQR control weight [m, m] (default as above).
-        **options: the remaining keywords of :func:`arm_initial_law` or
-            :func:`~minattention.initialization.general_initial_law` (``Q``, ``lqr_method``,
-            ``substeps``, ``max_iterations``, ``tolerance``, ``throw``; the arm: ``elbow``,
-            ``control_cost_weight``, ``reference_controls``).
-    """
-    if output is None and is_arm(system):
-        kw = dict(options)
-        if P_f is not None:
-            kw["P_f"] = P_f
-        if R is not None:
-            kw["R"] = R
-        elif control_weight is not None:
-            kw["R"] = control_weight
-        if control_weight is not None:
-            kw.setdefault("control_cost_weight", control_weight)
-        if reference is not None:
-            if "reference_controls" in kw:
-                raise InputValueError("pass reference or reference_controls, not both")
-            kw["reference_controls"] = reference
-        return arm_initial_law(system, x_init, goal, ts, terminal_weight=terminal_weight, **kw)
-    from ._initial_law_general import general_initial_law
-
-    bad = sorted(set(options) & {"elbow", "reference_controls"})
-    if bad:
-        raise InputValueError(f"initial_law: {bad[0]!r} applies to the arm only, not to {type(system).__name__}")
-    return general_initial_law(
-        system, x_init, goal, ts, output=output, reference=reference, control_weight=control_weight,
-        terminal_weight=terminal_weight, P_f="output" if P_f is None else P_f, R=R, **options,
-    )
-
-
-def arm_initial_law(
-    system: Any,
-    x_init: Any,
-    goal: Any,
-    ts: Any = None,
-    *,
-    elbow: Literal["down", "up"] = "down",
-    P_f: Any = "position",
-    R: Any = paper.R,
     Q: Any = None,
-    terminal_weight: Any = None,
     control_cost_weight: Any = None,
     lqr_method: Literal["discrete", "continuous"] = "discrete",
     substeps: int = 1,
-    max_iterations: int = 100,
+    max_iterations: int | None = None,
     tolerance: float = 1e-10,
-    reference_controls: Any = None,
     control_lower: Any = None,
     control_upper: Any = None,
     throw: bool = False,
-) -> InitialLawResult:
-    """iLQR reference (x*, u*) to an end-effector goal, then TV-LQR: the initial law (K0, v0).
+    cloud: Any = None,
+    state_box: Any = None,
+):
+    """iLQR reference to φ_f, then TV-LQR, for any system (module docstring); returns an
+    :class:`InitialLawResult` with the specialisation-only fields ``joint_goal``,
+    ``joint_goal_error``, ``joint_excursion``, ``joint_travel`` and ``velocity_error`` None.
 
-    Args:
-        system: the arm (:class:`~minattention.systems.TwoLinkArm`, any gravity).
-        x_init: initial state (q1, q2, q̇1, q̇2) [4] (rad, rad/s).
-        goal: φ_f = (X, Y, Ẋ, Ẏ) [4] (m, m/s). Raises
-            :class:`~minattention.errors.UnreachableGoalError` outside the workspace.
-        ts: grid [T+1] (s); default ``linspace(0, 0.5, 41)``.
-        elbow: inverse-kinematics branch of the warm start: ``"down"`` (q2 > 0) or ``"up"``.
-        P_f: TV-LQR terminal weight: a [4, 4] matrix or ``"printed"``, ``"position"``
-            (default), ``"end_effector"`` (module docstring: the measured choice).
-        R: TV-LQR control weight [2, 2] (default the paper's diag(0.4, 1.3565)).
-        Q: TV-LQR state weight [4, 4] per second (default 0, as in the paper).
-        terminal_weight: W [4, 4] of the iLQR hand-error cost (default 1e6 I).
-        control_cost_weight: iLQR's R [2, 2]; default ``R``.
-        lqr_method: ``"discrete"`` (default; exact for the sampled-data rollout) or
-            ``"continuous"``.
-        substeps: RK4 steps per interval, for iLQR, TV-LQR and any rollout of the law.
-        max_iterations: iLQR iteration cap (:func:`~minattention.ilqr`).
-        tolerance: iLQR tolerance on the predicted relative decrease.
-        reference_controls: iLQR's starting controls u [T, 2] (N·m); default (None) the
-            inverse dynamics of the minimum-jerk joint path to the chosen elbow's goal. Zero torque,
-            for one, can end a full forearm turn further (flagged by ``extra_turn``).
-        control_lower: optional lower torque bounds [2] (N·m; −inf: none).
-        control_upper: optional upper torque bounds [2] (N·m; +inf: none). With either, iLQR is
-            box-constrained (:func:`~minattention.ilqr`), so the reference torques, and hence the
-            law's torques on its nominal path (``K x* + v = u*``), respect it.
-        throw: raise :class:`~minattention.errors.SolveError` if iLQR does not converge.
+    ``control_lower``/``control_upper`` [m] (units of u; ±inf: none) make iLQR box-constrained
+    (:func:`~minattention.ilqr`): the reference controls, hence the law's controls on its
+    nominal path, respect the box.
 
-    Returns:
-        :class:`InitialLawResult` (law, reference, both solver results, terminal error and the
-        joint-excursion check).
+    Defaults that fit the system (docs/systems.md#defaults):
+
+    * ``terminal_weight`` None: ``10⁶ · diag(1/s²)`` with s [p] the output's scale over the state
+      box (``state_box`` = (lower [n], upper [n]), else the system's ``state_box``;
+      :func:`~minattention.systems.output_scale`), the identity times 10⁶ without a box.
+    * ``max_iterations`` None: ``max(200, 25 T)`` iLQR iterations, a cap for its own convergence
+      test (``result.ilqr.converged`` says whether it held).
+    * ``cloud`` (initial states [N, n], e.g. ``problem.particles``) with ``P_f="output"``: the
+      TV-LQR law is rolled out from the cloud, and while a particle leaves the finite numbers or
+      the state box, P_f is divided by 10 (at most 10⁻⁶ of J_φᵀWJ_φ): high terminal gains are
+      exact for the nominal path and can throw a wide cloud of a non-linear system away.
+      ``P_f_scale`` of the result is the factor kept.
     """
-    _check_arm(system)
-    ts = check_time_grid(paper.time_grid() if ts is None else ts)
-    x_init = np.asarray(as_float_array(x_init, "x_init", (4,)))
-    goal = np.asarray(as_float_array(goal, "goal", (4,)))
-    if elbow not in ("down", "up"):
-        raise InputValueError(f"elbow must be 'down' or 'up', got {elbow!r}")
+    validate_system(system)
+    n, m = system.state_dim, system.control_dim
+    if ts is None:
+        raise InputValueError(
+            f"initial_law needs ts (the time grid [T+1], s) for {type(system).__name__}: a general "
+            "system has no default horizon"
+        )
+    ts = check_time_grid(ts)
+    phi, p = resolve_output(system, output)
+    x_init = np.asarray(as_float_array(x_init, "x_init", (n,)))
+    goal = np.asarray(as_float_array(goal, "goal", (p,)))
+    box = state_box if state_box is not None else getattr(system, "state_box", None)
+    if box is not None:
+        box = (np.asarray(as_float_array(box[0], "state_box lower", (n,))),
+               np.asarray(as_float_array(box[1], "state_box upper", (n,))))
     if terminal_weight is None:
-        terminal_weight = paper.TERMINAL_WEIGHT * np.eye(4)
-    W = as_float_array(terminal_weight, "terminal_weight", (4, 4))
-    W = jnp.asarray(check_spd(W, "terminal_weight", semi=True))
-    R = jnp.asarray(check_spd(as_float_array(R, "R", (2, 2)), "R"))
-    R_ilqr = R if control_cost_weight is None else control_cost_weight  # ilqr checks it
-    substeps = check_positive(substeps, "substeps", integer=True)
+        from .systems import scaled_terminal_matrix
 
-    # Joint goal of the chosen elbow (raises UnreachableGoalError); q1 within π of the start, so
-    # the warm start does not sweep an extra turn of the shoulder. q2 keeps its branch's sign.
-    x_goal = np.asarray(system.inverse_kinematics(goal, elbow=elbow), dtype=float)
-    x_goal[0] = x_init[0] + np.remainder(x_goal[0] - x_init[0] + np.pi, 2 * np.pi) - np.pi
-
-    ts_np = np.asarray(ts)
-    if reference_controls is None:
-        u_init = inverse_dynamics_controls(system, ts_np, x_init, x_goal)
+        W = DEFAULT_TERMINAL_WEIGHT * (np.eye(p) if box is None else scaled_terminal_matrix(system, phi, *box))
     else:
-        u_init = np.asarray(as_float_array(reference_controls, "reference_controls", (ts_np.shape[0] - 1, 2)))
-    q_mj, dq_mj, _ = minimum_jerk(ts_np, x_init, x_goal)
+        W = terminal_weight
+    W = jnp.asarray(check_spd(as_float_array(W, "terminal_weight", (p, p)), "terminal_weight", semi=True))
+    Rw = np.eye(m) if control_weight is None else control_weight
+    Rw = check_spd(as_float_array(Rw, "control_weight", (m, m)), "control_weight")
+    R_lqr = jnp.asarray(Rw if R is None else check_spd(as_float_array(R, "R", (m, m)), "R"))
+    R_ilqr = Rw if control_cost_weight is None else control_cost_weight
+    substeps = check_positive(substeps, "substeps", integer=True)
+    if max_iterations is None:
+        max_iterations = default_ilqr_iterations(int(ts.shape[0]) - 1)
 
-    # The system rides in a _SystemBox: a pytree arm is traced, a plain (hashable) class static.
-    terminal = Partial(_boxed_hand_error_cost, _SystemBox(system), jnp.asarray(goal), W)
-    with single_threaded_blas():  # small LAPACK solves inside XLA: see minattention._threads
-        ref = ilqr(
-            system, ts, x_init,
-            terminal_cost=terminal, control_cost_weight=R_ilqr, controls_init=u_init,
-            max_iterations=max_iterations, tolerance=tolerance, substeps=substeps,
-            control_lower=control_lower, control_upper=control_upper, throw=throw,
-        )
+    x_goal = goal_state(phi, goal, x_init)
+    X_start, u_init = _start(system, ts, x_init, x_goal, reference, substeps)
+    out_box = _Static(phi)
+    terminal = Partial(output_error_cost, out_box, jnp.asarray(goal), W)
+    with single_threaded_blas():
+        ref = ilqr(system, ts, x_init, terminal_cost=terminal, control_cost_weight=R_ilqr,
+                   controls_init=u_init, max_iterations=max_iterations, tolerance=tolerance,
+                   substeps=substeps, control_lower=control_lower, control_upper=control_upper,
+                   throw=throw)
         X, U = ref.states, ref.controls
-        P_f_mat = _resolve_P_f(P_f, system, X[-1])
-        lqr = tvlqr(system, ts, X, U, P_f=P_f_mat, R=R, Q=Q, method=lqr_method, substeps=substeps)
+        if isinstance(P_f, str):
+            if P_f != "output":
+                raise InputValueError(f"P_f must be an [n, n] = [{n}, {n}] matrix or 'output' for "
+                                      f"{type(system).__name__}, got {P_f!r}")
+            J = np.asarray(jax.jacfwd(phi)(X[-1]))
+            P_mat = J.T @ np.asarray(W) @ J
+            P_mat = 0.5 * (P_mat + P_mat.T)
+        else:
+            P_mat = check_spd(as_float_array(P_f, "P_f", (n, n)), "P_f", semi=True)
+        lqr = tvlqr(system, ts, X, U, P_f=P_mat, R=R_lqr, Q=Q, method=lqr_method, substeps=substeps)
+        P_f_scale = 1.0
+        if cloud is not None and isinstance(P_f, str):
+            lqr, P_f_scale = _cloud_safe_lqr(system, ts, X, U, P_mat, R_lqr, Q, lqr_method, substeps, cloud, box, lqr)
+            P_mat = P_f_scale * P_mat
 
-    err = np.asarray(_end_effector(_SystemBox(system), X[-1])) - goal
-    excursion, travel = joint_excursion(X, x_goal)
-    joint_goal_error = np.asarray(X[-1]) - x_goal
-    extra_turn = bool(np.any(excursion > np.pi))
-    if extra_turn:
-        warnings.warn(
-            f"initial_law: the iLQR reference deviates {excursion.max():.3g} rad from the straight "
-            f"joint path to the {elbow}-elbow goal (final joint error {joint_goal_error[:2]} rad: "
-            "an extra turn or the other branch); try the other elbow or another warm start",
-            RuntimeWarning,
-            stacklevel=2,
-        )
+    err = np.asarray(phi(X[-1])) - goal
+    if X_start is None:
+        from ._ilqr import open_loop_rollout
+
+        X_start = np.asarray(open_loop_rollout(system, ts, x_init, u_init, substeps=substeps))
     return InitialLawResult(
-        law=lqr.law,
-        states=X,
-        controls=U,
-        ilqr=ref,
-        lqr=lqr,
-        goal=goal,
-        joint_goal=x_goal,
-        terminal_error=err,
-        position_error=float(np.linalg.norm(err[:2])),
-        velocity_error=float(np.linalg.norm(err[2:])),
-        joint_goal_error=joint_goal_error,
-        joint_excursion=excursion,
-        joint_travel=travel,
-        extra_turn=extra_turn,
-        P_f=np.asarray(P_f_mat),
-        initial_states=np.concatenate([q_mj, dq_mj], axis=1),
-        initial_controls=u_init,
-        goal_state=x_goal,
-        output=system.end_effector,
+        law=lqr.law, states=X, controls=U, ilqr=ref, lqr=lqr, goal=goal, joint_goal=None,
+        terminal_error=err, joint_goal_error=None, position_error=float(np.linalg.norm(err)),
+        velocity_error=None, joint_excursion=None, joint_travel=None, extra_turn=False,
+        P_f=np.asarray(P_mat), initial_states=np.asarray(X_start), initial_controls=np.asarray(u_init),
+        goal_state=np.asarray(x_goal), output=phi, P_f_scale=P_f_scale,
     )
+
+
+_GENERAL_OPTIONS = frozenset(inspect.signature(general_initial_law).parameters) - {"system", "x_init", "goal", "ts"}
+
+#: The iLQR terminal weight's factor when none is given (the paper's γ).
+DEFAULT_TERMINAL_WEIGHT = 1e6
+#: The smallest factor the cloud check may put on P_f = J_φᵀWJ_φ.
+MIN_P_F_SCALE = 1e-6
+
+
+def default_ilqr_iterations(num_intervals: int) -> int:
+    """The default cap on iLQR iterations for T intervals: ``max(200, 25 T)``."""
+    return max(200, 25 * int(num_intervals))
+
+
+def _cloud_escapes(system, law, cloud, box, substeps) -> int:
+    """How many particles of ``cloud`` [N, n] leave the finite numbers (or the box) under ``law``."""
+    from .simulate import rollout
+
+    states = np.asarray(rollout(system, law, cloud, substeps=substeps).states)
+    bad = ~np.all(np.isfinite(states), axis=(1, 2))
+    if box is not None:
+        with np.errstate(invalid="ignore"):
+            bad |= np.any((states < box[0]) | (states > box[1]), axis=(1, 2))
+    return int(np.sum(bad))
+
+
+def _cloud_safe_lqr(system, ts, X, U, P_mat, R, Q, method, substeps, cloud, box, lqr):
+    """(TV-LQR result, factor on P_f): the largest of 1, 0.1, ... ≥ MIN_P_F_SCALE whose law
+    keeps every particle of ``cloud`` finite and inside ``box``; if none does, the one that
+    loses the fewest (the solve then says that the start blows up)."""
+    cloud = np.asarray(as_float_array(cloud, "cloud"))
+    best = (_cloud_escapes(system, lqr.law, cloud, box, substeps), 1.0, lqr)
+    scale = 1.0
+    while best[0] > 0 and scale / 10 >= MIN_P_F_SCALE * (1 - 1e-9):
+        scale /= 10
+        trial = tvlqr(system, ts, X, U, P_f=scale * P_mat, R=R, Q=Q, method=method, substeps=substeps)
+        lost = _cloud_escapes(system, trial.law, cloud, box, substeps)
+        if lost < best[0]:
+            best = (lost, scale, trial)
+    return best[2], best[1]

@@ -90,7 +90,7 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     other than the arm, ``[initial_law] R`` is the control weight of both iLQR and TV-LQR, and
     ``P_f = "output"`` is checked against the problem's cloud (docs/systems.md#defaults).
     """
-    from .._initial_law_general import default_ilqr_iterations, resolve_output
+    from .._initial_law import default_ilqr_iterations, resolve_output
     from ..systems import scaled_terminal_matrix
     from ..density import SmoothedDelta
     from ..problem import AttentionProblem

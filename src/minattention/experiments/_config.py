@@ -220,7 +220,7 @@ def _general_schema(data: Mapping[str, Any], sc, source: str):
     """(schema, defaults, required) of a system other than the arm: vector lengths from its n,
     m, p; the box from its ``state_box``; cells 64; P_f "output", R = I; horizon and intervals
     required; the arm-only [arm] and [task] elbow refused."""
-    from .._initial_law_general import resolve_output
+    from .._initial_law import resolve_output
 
     if "arm" in data:
         raise ConfigError(f"{source}: [arm] applies to the arm only, not to system {sc.label}; "
@@ -504,7 +504,7 @@ _OVERRIDES = {
 def _schema_of(cfg: ExperimentConfig):
     if cfg.system.is_arm:
         return _SCHEMA
-    from .._initial_law_general import resolve_output
+    from .._initial_law import resolve_output
 
     system = system_of(cfg)
     return schema_for(system.state_dim, system.control_dim, resolve_output(system)[1], arm=False)

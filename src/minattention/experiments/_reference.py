@@ -276,7 +276,7 @@ def system_config_template(sc, source: str = "--system") -> str:
     with its default, so the loader's defaults for the system apply until it is uncommented.
     Uncommenting x_init and goal gives a file that :func:`~minattention.experiments.load_config`
     reads."""
-    from .._initial_law_general import resolve_output
+    from .._initial_law import resolve_output
     from ..systems import variable_names
     from ._config import _toml_value
     from ._schema import GENERAL_CELLS, schema_for

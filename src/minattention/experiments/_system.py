@@ -212,7 +212,7 @@ def load_system(sc: SystemConfig, source: str, arm_params=None):
     except TypeError:
         raise ConfigError(f"{source}: {where}: {label} is not hashable (systems are static arguments of compiled "
                           "code); use @dataclass(frozen=True) or a plain class") from None
-    from .._initial_law_general import resolve_output
+    from .._initial_law import resolve_output
 
     try:
         resolve_output(obj)

@@ -22,13 +22,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import paper
-
 from .._checks import as_float_array, check_shape
 from ..fastmath import cos, sincos
 from ..errors import InputValueError, UnreachableGoalError
 
-__all__ = ["ArmParams", "TwoLinkArm"]
+__all__ = ["ArmParams", "TwoLinkArm", "ARM_PARAMETERS", "ARM_VISCOSITY", "ARM_STATE_LOWER", "ARM_STATE_UPPER"]
+
+#: Li & Todorov's (2004) two-link arm, the values the paper's experiments use (it prints none;
+#: docs/paper-errata-and-choices.md#arm-parameters): masses (kg), lengths and joint-to-centre
+#: distances (m), inertias about the joints (kg m²).
+ARM_PARAMETERS = dict(M1=1.4, M2=1.0, L1=0.30, L2=0.33, S1=0.11, S2=0.16, I1=0.025, I2=0.045)
+#: Joint viscosity B (N m s / rad).
+ARM_VISCOSITY = ((0.05, 0.025), (0.025, 0.05))
+#: The arm's state box X = [−5, 5]² × [−300, 300]² of (q1, q2, q̇1, q̇2) (rad, rad/s).
+ARM_STATE_LOWER = (-5.0, -5.0, -300.0, -300.0)
+ARM_STATE_UPPER = (5.0, 5.0, 300.0, 300.0)
 
 
 @dataclass(frozen=True)
@@ -42,15 +50,15 @@ class ArmParams:
         gravity: g (m/s²), acting along +X.
     """
 
-    M1: float = paper.ARM_PARAMETERS["M1"]
-    M2: float = paper.ARM_PARAMETERS["M2"]
-    L1: float = paper.ARM_PARAMETERS["L1"]
-    L2: float = paper.ARM_PARAMETERS["L2"]
-    S1: float = paper.ARM_PARAMETERS["S1"]
-    S2: float = paper.ARM_PARAMETERS["S2"]
-    I1: float = paper.ARM_PARAMETERS["I1"]
-    I2: float = paper.ARM_PARAMETERS["I2"]
-    viscosity: tuple[tuple[float, float], tuple[float, float]] = paper.ARM_VISCOSITY
+    M1: float = ARM_PARAMETERS["M1"]
+    M2: float = ARM_PARAMETERS["M2"]
+    L1: float = ARM_PARAMETERS["L1"]
+    L2: float = ARM_PARAMETERS["L2"]
+    S1: float = ARM_PARAMETERS["S1"]
+    S2: float = ARM_PARAMETERS["S2"]
+    I1: float = ARM_PARAMETERS["I1"]
+    I2: float = ARM_PARAMETERS["I2"]
+    viscosity: tuple[tuple[float, float], tuple[float, float]] = ARM_VISCOSITY
     gravity: float = 0.0
 
     def __post_init__(self) -> None:
@@ -188,9 +196,9 @@ class TwoLinkArm:
     # -- kinematics (Appendix B, erratum 4 fixed)
     @property
     def state_box(self) -> tuple[np.ndarray, np.ndarray]:
-        """The paper's state box X (lower [4], upper [4]): q ∈ [−5, 5]² rad, q̇ ∈ [−300, 300]² rad/s
-        (:data:`minattention.paper.STATE_LOWER`, ``STATE_UPPER``)."""
-        return paper.STATE_LOWER.copy(), paper.STATE_UPPER.copy()
+        """The arm's state box X (lower [4], upper [4]): q ∈ [−5, 5]² rad, q̇ ∈ [−300, 300]² rad/s
+        (:data:`ARM_STATE_LOWER`, :data:`ARM_STATE_UPPER`; the paper's box)."""
+        return np.array(ARM_STATE_LOWER), np.array(ARM_STATE_UPPER)
 
     def output(self, x: jax.Array) -> jax.Array:
         """The system's output, the hand state :meth:`end_effector` (X, Y, Ẋ, Ẏ) (m, m/s): the goal

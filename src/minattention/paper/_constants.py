@@ -4,8 +4,9 @@ Lee & Park, *On the Existence and Computation of Minimum Attention Optimal Contr
 (arXiv:1911.10135, IEEE Transactions on Automatic Control), Section IV and Appendix A. Values
 the paper does not print, or prints wrongly, are the library's readings (see
 ``docs/paper-errata-and-choices.md``). The general core (systems, laws, rollouts, densities,
-costs, solvers) knows none of these numbers: the arm experiments, the shipped TOML files and
-:meth:`~minattention.TwoLinkArm.state_box` take them from here.
+costs, solvers) knows none of these numbers: the arm experiments and the shipped TOML files
+take them from here. :class:`~minattention.TwoLinkArm` owns the arm's own values (parameters,
+box), which are re-exported here.
 
 Units: angles rad, angular velocities rad/s, torques N·m, time s.
 """
@@ -15,6 +16,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from .._checks import as_float_array
+from ..density import SmoothedDelta, StateGrid
+from ..errors import InputValueError, ShapeError
+from ..systems._arm import ARM_PARAMETERS as _ARM_PARAMETERS, ARM_STATE_LOWER, ARM_STATE_UPPER, ARM_VISCOSITY as _ARM_VISCOSITY
 
 __all__ = [
     "ARM_PARAMETERS",
@@ -44,12 +50,13 @@ __all__ = [
 
 #: The two-link arm of Appendix A with Li & Todorov's (2004) values (the paper prints none):
 #: masses (kg), lengths and joint-to-centre distances (m), inertias about the joints (kg m²).
-ARM_PARAMETERS = dict(M1=1.4, M2=1.0, L1=0.30, L2=0.33, S1=0.11, S2=0.16, I1=0.025, I2=0.045)
+#: The arm owns them (:mod:`minattention.systems`); the paper's setting is its default arm.
+ARM_PARAMETERS = dict(_ARM_PARAMETERS)
 #: Joint viscosity B (N m s / rad).
-ARM_VISCOSITY = ((0.05, 0.025), (0.025, 0.05))
+ARM_VISCOSITY = _ARM_VISCOSITY
 #: The state box X = [−5, 5]² × [−300, 300]² of (q1, q2, q̇1, q̇2) (rad, rad/s).
-STATE_LOWER = np.array([-5.0, -5.0, -300.0, -300.0])
-STATE_UPPER = np.array([5.0, 5.0, 300.0, 300.0])
+STATE_LOWER = np.array(ARM_STATE_LOWER)
+STATE_UPPER = np.array(ARM_STATE_UPPER)
 #: Cells per state dimension of the density grid (spacing 10/256 rad and 600/256 rad/s).
 GRID_CELLS = (256, 256, 256, 256)
 #: ρ0: a smoothed Dirac delta with the cosine kernel, "compact support over eight grids"
@@ -90,8 +97,6 @@ def time_grid(horizon: float = HORIZON, intervals: int = INTERVALS) -> np.ndarra
 def paper_arm_grid():
     """The paper's :class:`~minattention.density.StateGrid` for the arm: X with 256 cells per
     dimension (256⁴ ≈ 4.3·10⁹ cells)."""
-    from .density import StateGrid
-
     return StateGrid(STATE_LOWER, STATE_UPPER, GRID_CELLS)
 
 
@@ -100,10 +105,6 @@ def paper_arm_initial_density(x_init: Any = EXPERIMENT1_X_INIT, kernel: str = KE
     """The paper's arm ρ0: a :class:`~minattention.density.SmoothedDelta` at ``x_init`` [4] with
     the spacing of :func:`paper_arm_grid` (default cosine kernel of half-width 4 cells: ±0.156 rad,
     ±9.4 rad/s)."""
-    from ._checks import as_float_array
-    from .density import SmoothedDelta
-    from .errors import InputValueError, ShapeError
-
     grid = paper_arm_grid()
     x_init = np.asarray(as_float_array(x_init, "x_init"), dtype=float)
     if x_init.shape != (4,):
