@@ -215,6 +215,9 @@ def solve_batch(
     if len(problems) != len(laws):
         raise InputValueError(f"got {len(problems)} problems and {len(laws)} laws; pass one law per problem")
     solver = GaussNewton() if solver is None else solver
+    # the built-in GaussNewton only: the batched Levenberg–Marquardt below is its runner's
+    # algorithm, which a subclass (its own runner_type) may change; any other solver is solved
+    # one problem at a time with solve() (as the sweep's batch backend does)
     if type(solver) is not GaussNewton:
         raise InputValueError(
             f"solve_batch runs solver=GaussNewton() only, got {type(solver).__name__}; solve the others with solve()"

@@ -28,20 +28,31 @@ from ..errors import InputValueError, SolveError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
 from ._checkpoint import read_checkpoint, write_checkpoint
-from ._gauss_newton import GaussNewtonRunner
-from ._line_search import GradientRunner
 from ._objective import Objective, auto_basis_sizes, check_law, choose_start, gain_scale, spline_basis_matrix
-from ._paper import PaperRunner
-from ._runner import Abandoned
+from ._runner import Abandoned, Runner
 from ._solution import GaussNewtonModel, IterationRecord, Solution, StartRecord
-from ._solvers import LBFGS, Descent, GaussNewton, PaperAlgorithm1, Solver
+from ._solvers import LBFGS, GaussNewton, Solver
 from ._status import SolveInterrupted, Status
 
 __all__ = ["solve"]
 
 logger = logging.getLogger("minattention.solve")
 
-_RUNNERS = {GaussNewton: GaussNewtonRunner, LBFGS: GradientRunner, Descent: GradientRunner, PaperAlgorithm1: PaperRunner}
+
+def _runner_type(solver) -> type[Runner]:
+    """The runner class ``solver`` names (``Solver.runner_type``), or today's TypeError for an
+    object that is not a solver and a clear one for a Solver subclass that names none."""
+    if not isinstance(solver, Solver):
+        raise TypeError(
+            f"solver must be GaussNewton(), LBFGS(), Descent() or PaperAlgorithm1(), got {solver!r}"
+        )
+    runner = type(solver).runner_type
+    if not (isinstance(runner, type) and issubclass(runner, Runner)):
+        raise TypeError(
+            f"{type(solver).__name__}.runner_type must be a minattention.Runner subclass (the class that "
+            f"iterates the solver), got {runner!r}"
+        )
+    return runner
 
 
 def _check_warm_start(warm_start, problem: AttentionProblem, solver: Solver) -> GaussNewtonModel:
@@ -57,7 +68,7 @@ def _check_warm_start(warm_start, problem: AttentionProblem, solver: Solver) -> 
         model = warm_start
     else:
         raise TypeError(f"warm_start must be a Solution, a GaussNewtonModel or None, got {type(warm_start).__name__}")
-    if not isinstance(solver, GaussNewton):
+    if not solver.supports_warm_start:
         raise InputValueError(f"warm_start applies to solver=GaussNewton() only, got {type(solver).__name__}")
     shape = (int(problem.ts.shape[0]), problem.control_dim, problem.state_dim)
     basis = solver.spline_basis
@@ -70,6 +81,10 @@ def _check_warm_start(warm_start, problem: AttentionProblem, solver: Solver) -> 
             "warm-start only from a solve on the same grid and parametrisation"
         )
     return model
+
+
+def _has_field(solver, name: str) -> bool:
+    return dataclasses.is_dataclass(solver) and name in {f.name for f in dataclasses.fields(solver)}
 
 
 def _make_emitter(progress):
@@ -107,8 +122,10 @@ def solve(
         law: the starting :class:`~minattention.AffineLaw` on ``problem.ts``.
         solver: :class:`~minattention.GaussNewton` (default), :class:`~minattention.LBFGS`,
             :class:`~minattention.Descent` or :class:`~minattention.PaperAlgorithm1`, with its
-            own options. For a problem with a density target (``target_density``) the default
-            is ``LBFGS()``, and only LBFGS and Descent apply: its η is not a sum of squares.
+            own options, or an instance of any other :class:`~minattention.Solver` subclass
+            (a user solver: see :class:`~minattention.Solver`). For a problem with a density
+            target (``target_density``) the default is ``LBFGS()``, and only solvers with
+            ``supports_density_target`` apply (LBFGS, Descent): its η is not a sum of squares.
         tolerance: ε_tol of the stopping rule |Δη|/η ≤ ε_tol on an accepted step (the paper's
             5e-5).
         max_iterations: cap on outer iterations (0: evaluate the start only).
@@ -137,26 +154,8 @@ def solve(
     check_law(problem, law)
     if solver is None:
         solver = LBFGS() if problem.has_target_density else GaussNewton()
-    if type(solver) not in _RUNNERS:
-        raise TypeError(
-            f"solver must be GaussNewton(), LBFGS(), Descent() or PaperAlgorithm1(), got {solver!r}"
-        )
-    if problem.has_target_density and isinstance(solver, (GaussNewton, PaperAlgorithm1)):
-        raise InputValueError(
-            f"solver={type(solver).__name__}() cannot solve a density target: its terminal term "
-            "gamma * integral (rho_T - psi)^2 is not a sum of squares (Gauss-Newton) nor a goal "
-            "(Algorithm 1); use solver=LBFGS() (the default for a density target) or Descent()"
-        )
-    if isinstance(solver, PaperAlgorithm1) and problem.has_bounds:
-        raise InputValueError(
-            "solver=PaperAlgorithm1() cannot honour control or state bounds: the paper's update has no "
-            "bound term; use solver=GaussNewton() (the default), LBFGS() or Descent()"
-        )
-    if isinstance(solver, PaperAlgorithm1) and problem.has_effort:
-        raise InputValueError(
-            "solver=PaperAlgorithm1() cannot minimise the effort term (control_weight): the paper's update "
-            "has none; use solver=GaussNewton() (the default), LBFGS() or Descent(), or control_weight = 0"
-        )
+    runner_type = _runner_type(solver)
+    solver.check_problem(problem)  # its supports_* (density target, bounds, effort)
     tolerance = check_positive(tolerance, "tolerance")
     max_iterations = check_positive(max_iterations, "max_iterations", integer=True, minimum=0)
     checkpoint_every = check_positive(checkpoint_every, "checkpoint_every", integer=True)
@@ -170,8 +169,8 @@ def solve(
     saved = None if resume is None else read_checkpoint(Path(resume))  # a bad file fails before any work
     if saved is not None and basis_option == "auto" and "num_basis" in saved["meta"]:
         basis_option = saved["meta"]["num_basis"]  # a resumed solve keeps the basis it was started on
-        if saved["meta"]["solver"].get("spline_basis") == basis_option:  # a run that fixed it (two stages)
-            solver = dataclasses.replace(solver, spline_basis=basis_option)
+        if saved["meta"]["solver"].get("spline_basis") == basis_option and _has_field(solver, "spline_basis"):
+            solver = dataclasses.replace(solver, spline_basis=basis_option)  # a run that fixed it (two stages)
     start_choice = choose_start(problem, law, basis_option)
     num_basis = start_choice.num_basis
     basis = None if num_basis is None else spline_basis_matrix(problem.ts, num_basis)
@@ -180,7 +179,7 @@ def solve(
     use_scale = getattr(solver, "rescale", False)  # Levenberg–Marquardt is scale-invariant
     scale = gain_scale(problem, law) if use_scale else np.ones(problem.state_dim)
     obj = Objective(problem, scale, basis)
-    state = _RUNNERS[type(solver)](problem, law, obj, solver, tolerance, emit, warm_model)
+    state = runner_type(problem, law, obj, solver, tolerance, emit, warm_model)
     emit(StartRecord(iteration=0, eta=state.initial_terms["total"], terminal=state.initial_terms["terminal"],
                      state_attention=state.initial_terms["state_attention"],
                      time_attention=state.initial_terms["time_attention"], accepted=False, nonfinite_trials=0,

@@ -92,9 +92,12 @@ def _damped_step(gn, grad_half, damping_diag, mu):
 
 
 class GaussNewtonRunner(Runner):
-    record_type = GaussNewtonRecord
+    """The runner of :class:`~minattention.GaussNewton` (module docstring)."""
 
-    def _initial_eval(self):
+    record_type = GaussNewtonRecord
+    trial_attributes = ("mu",)  # the damping grows during the trials of an iteration
+
+    def initial_evaluation(self):
         model = self.warm_model
         self.mu = self.solver.initial_damping  # as a cold start (the final μ of the last solve, ~1e-6, overshoots)
         if model is not None:
@@ -123,9 +126,9 @@ class GaussNewtonRunner(Runner):
         increases = nonfinite = 0
         if not np.any(np.asarray(self.grad_half) != 0):  # on the host: no eager program to compile
             return Status.GRADIENT_ZERO, "the gradient is zero"
-        self._begin()
+        self.begin_trials()
         while True:
-            self._trial_point()
+            self.trial_point()
             delta = _damped_step(self.gn, self.grad_half, self.damping_diag, self.mu)
             z_new = self.z + jnp.asarray(delta)
             eta_new, terms_new = self.obj.value(z_new)
@@ -134,7 +137,7 @@ class GaussNewtonRunner(Runner):
             if finite and eta_new < self.eta:
                 break
             if increases >= self.solver.max_halvings:
-                return self._fail(increases, nonfinite, damping_failure_text(self.mu),
+                return self.fail(increases, nonfinite, damping_failure_text(self.mu),
                                   damping=self.mu, damping_increases=increases)
             self.mu = increased_damping(self.mu)
             increases += 1
@@ -142,15 +145,15 @@ class GaussNewtonRunner(Runner):
         mu_used = self._mu_used = self.mu
         self._eta_before = self.eta
         self.mu = decreased_damping(self.mu)
-        reason = self._accept(z_new, eta_new, terms_new)
-        self._record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
+        reason = self.accept(z_new, eta_new, terms_new)
+        self.record(eta_new, self.terms_hist[-1], True, nonfinite, damping=mu_used, damping_increases=increases)
         self.linearized_at_z = False
         self.consistent_point()  # the step is accepted; the linearisation below may take long
         if reason is None and not self.should_stop():  # stopping: resume re-linearises (load)
             self._linearize()
         return reason
 
-    def _cut_short(self):
+    def cut_short(self):
         # the linearisation of this iteration (at the point the step left) is still in self.gn
         return cut_short_text(self._mu_used, self.gn, self.grad_half, self.damping_diag,
                               self.solver.initial_damping, self._eta_before, self.tolerance)

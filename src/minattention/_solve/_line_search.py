@@ -10,7 +10,8 @@ import numpy as np
 from ._runner import Runner
 from ._solution import LineSearchRecord
 from ._status import Status
-from ._solvers import LBFGS
+
+__all__ = ["GradientRunner", "LBFGSRunner", "DescentRunner"]
 
 
 #: An accepted step halved this many times (a factor 2¹⁰ below its first trial) is cut short.
@@ -18,9 +19,15 @@ STALL_HALVINGS = 10
 
 
 class GradientRunner(Runner):
-    record_type = LineSearchRecord
+    """A line search along −H g (L-BFGS, :class:`LBFGSRunner`) or −g (descent,
+    :class:`DescentRunner`) on the exact gradient."""
 
-    def _initial_eval(self):
+    record_type = LineSearchRecord
+    #: L-BFGS's two-loop recursion and Armijo test (True), or steepest descent with the paper's
+    #: step rule (False)
+    quasi_newton: bool = False
+
+    def initial_evaluation(self):
         eta, terms, grad = self.obj.value_and_grad(self.z)
         self.grad = grad
         self.s_hist: list[jax.Array] = []
@@ -29,7 +36,7 @@ class GradientRunner(Runner):
 
     @property
     def _lbfgs(self) -> bool:
-        return isinstance(self.solver, LBFGS)
+        return self.quasi_newton
 
     def _direction(self) -> jax.Array:
         """−H g from the two-loop recursion over the stored pairs (−g for descent)."""
@@ -65,9 +72,9 @@ class GradientRunner(Runner):
         else:
             alpha = self.eps
         halvings = nonfinite = 0
-        self._begin()
+        self.begin_trials()
         while True:
-            self._trial_point()
+            self.trial_point()
             z_new = self.z + alpha * d
             eta_new, terms_new, grad_new = self.obj.value_and_grad(z_new)
             finite = np.isfinite(eta_new) and bool(jnp.all(jnp.isfinite(grad_new)))
@@ -77,7 +84,7 @@ class GradientRunner(Runner):
             if finite and eta_new < self.eta + armijo:
                 break
             if halvings >= self.solver.max_halvings:
-                return self._fail(halvings, nonfinite, f"halvings (step {alpha:.3e})", step_size=alpha, halvings=halvings)
+                return self.fail(halvings, nonfinite, f"halvings (step {alpha:.3e})", step_size=alpha, halvings=halvings)
             alpha *= 0.5
             halvings += 1
         self.nonfinite += nonfinite
@@ -91,11 +98,11 @@ class GradientRunner(Runner):
             self.eps = 1.5 * alpha
         self.grad = grad_new
         self._halvings = halvings
-        reason = self._accept(z_new, eta_new, terms_new)
-        self._record(eta_new, self.terms_hist[-1], True, nonfinite, step_size=alpha, halvings=halvings)
+        reason = self.accept(z_new, eta_new, terms_new)
+        self.record(eta_new, self.terms_hist[-1], True, nonfinite, step_size=alpha, halvings=halvings)
         return reason
 
-    def _cut_short(self):
+    def cut_short(self):
         if self._halvings < STALL_HALVINGS:
             return None
         return f"the accepted step was halved {self._halvings} times (>= {STALL_HALVINGS})"
@@ -114,3 +121,15 @@ class GradientRunner(Runner):
         self.grad = jnp.asarray(data["grad"])
         self.s_hist = [jnp.asarray(s) for s in data["s_hist"]]
         self.y_hist = [jnp.asarray(y) for y in data["y_hist"]]
+
+
+class LBFGSRunner(GradientRunner):
+    """The runner of :class:`~minattention.LBFGS` (needs the solver's ``history`` and ``step_size``)."""
+
+    quasi_newton = True
+
+
+class DescentRunner(GradientRunner):
+    """The runner of :class:`~minattention.Descent` (needs the solver's ``step_size``)."""
+
+    quasi_newton = False

@@ -194,9 +194,18 @@ def choose_start(problem: AttentionProblem, law: AffineLaw, spline_basis) -> Sta
 
 class Objective:
     """η, its gradient and normal equations for one problem, in the scaled variables z
-    (module docstring). Counts its evaluations."""
+    (module docstring). Counts its evaluations. Public: a user's :class:`~minattention.Runner`
+    works through it, and benchmarks time it.
 
-    def __init__(self, problem: AttentionProblem, scale: np.ndarray, basis: np.ndarray | None = None) -> None:
+    Args:
+        problem: the :class:`~minattention.AttentionProblem`.
+        scale: the state scale [n] of the gains' variables (default ones: unscaled).
+        basis: the time basis Φ [T+1, b] (K = Φ C_K, v = Φ C_v); None: every grid value.
+    """
+
+    def __init__(self, problem: AttentionProblem, scale: np.ndarray | None = None, basis: np.ndarray | None = None) -> None:
+        if scale is None:
+            scale = np.ones(problem.state_dim)
         self.problem = problem
         T1 = int(problem.ts.shape[0])
         self.basis = jnp.eye(T1) if basis is None else jnp.asarray(basis, jnp.float64)

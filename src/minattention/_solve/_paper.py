@@ -34,9 +34,8 @@ from ..simulate import step
 from ._objective import check_law
 from ._runner import Runner
 from ._solution import LineSearchRecord
-from ._solvers import PaperAlgorithm1
 
-__all__ = ["paper_direction", "PaperRunner"]
+__all__ = ["PaperRunner"]
 
 
 @jax.jit
@@ -118,19 +117,6 @@ def _paper_step(problem: AttentionProblem, K, v, density: str):
     return dK, dv, q
 
 
-def paper_direction(
-    problem: AttentionProblem, law: AffineLaw, solver: PaperAlgorithm1 | None = None
-) -> tuple[jax.Array, jax.Array, dict[str, Any]]:
-    """Algorithm 1's (ΔK [T+1, m, n], Δv [T+1, m]) at ``law`` and the quantities behind them
-    (nominal ``states``, ``costates`` ∂λ/∂x, ``rho`` along the nominal path, ``f``, ``A``,
-    ``B``, the stencil derivatives), with ρ from ``solver.density`` (default characteristic)."""
-    check_law(problem, law)
-    solver = PaperAlgorithm1() if solver is None else solver
-    if not isinstance(solver, PaperAlgorithm1):
-        raise TypeError(f"solver must be a PaperAlgorithm1, got {type(solver).__name__}")
-    return _paper_step(problem, law.K, law.v, solver.density)
-
-
 class PaperRunner(Runner):
     """Algorithm 1 as printed (or with the corrected sign), with the paper's line search."""
 
@@ -145,9 +131,9 @@ class PaperRunner(Runner):
         halvings = nonfinite = 0
         previous_trial = self.eta  # η_(−1) of the printed exit: the current iterate
         printed_exit = self.solver.line_search_exit == "printed"
-        self._begin()
+        self.begin_trials()
         while True:
-            self._trial_point()
+            self.trial_point()
             z_new = self.z + eps * d
             eta_new, terms_new = self.obj.value(z_new)
             finite = np.isfinite(eta_new)
@@ -157,11 +143,11 @@ class PaperRunner(Runner):
             if finite:
                 previous_trial = eta_new
             if halvings >= self.solver.max_halvings:
-                return self._fail(halvings, nonfinite, f"halvings (eps {eps:.3e})", step_size=eps, halvings=halvings)
+                return self.fail(halvings, nonfinite, f"halvings (eps {eps:.3e})", step_size=eps, halvings=halvings)
             eps *= 0.5
             halvings += 1
         self.nonfinite += nonfinite
         self.eps = 1.5 * eps
-        reason = self._accept(z_new, eta_new, terms_new)
-        self._record(eta_new, self.terms_hist[-1], True, nonfinite, step_size=eps, halvings=halvings)
+        reason = self.accept(z_new, eta_new, terms_new)
+        self.record(eta_new, self.terms_hist[-1], True, nonfinite, step_size=eps, halvings=halvings)
         return reason

@@ -1,5 +1,9 @@
 """The state of an iterative solve shared by every solver: the iterate, histories, the stopping
-rule, and what a checkpoint holds. Each solver's runner adds its own ``iterate``."""
+rule, and what a checkpoint holds. Each solver's runner adds its own ``iterate``.
+
+:class:`Runner` is public: a user solver is a :class:`~minattention.Solver` subclass whose
+``runner_type`` names a :class:`Runner` subclass (the contract is in :class:`Runner`'s docstring
+and in the docs' "Writing your own solver")."""
 
 from __future__ import annotations
 
@@ -16,6 +20,9 @@ from ._objective import Objective
 from ._solution import GaussNewtonModel, IterationRecord, Solution
 from ._status import Status
 
+__all__ = ["Runner", "Abandoned", "stopping_rule", "search_failure", "solver_class_name", "STALL_STRIKES",
+           "CHECKPOINT_VERSION"]
+
 CHECKPOINT_VERSION = 2
 _TERM_KEYS = ("total", "terminal", "state_attention", "time_attention", "bounds", "effort")
 
@@ -26,8 +33,17 @@ STALL_STRIKES = 5
 
 
 class Abandoned(Exception):
-    """Raised by a runner at a trial point when :attr:`Runner.should_stop` says so: the
-    iteration in progress is dropped and the state is the last accepted one (consistent)."""
+    """Raised by :meth:`Runner.trial_point` when :attr:`Runner.should_stop` says so (a SIGINT or
+    SIGTERM is pending): the iteration in progress is dropped and the state is the last accepted
+    one (consistent). ``solve`` catches it, writes the checkpoint and raises
+    :class:`~minattention.SolveInterrupted`; a runner lets it propagate."""
+
+
+def solver_class_name(solver) -> str:
+    """``module.QualName`` of ``solver``'s class: what a checkpoint records, so that a resume with
+    another class (even one with the same ``name``) is refused."""
+    cls = type(solver)
+    return f"{cls.__module__}.{cls.__qualname__}"
 
 
 def search_failure(trials: int, nonfinite: int, what: str) -> tuple[Status, str]:
@@ -38,8 +54,10 @@ def search_failure(trials: int, nonfinite: int, what: str) -> tuple[Status, str]
 
 
 def stopping_rule(state, rel: float, tolerance: float, cut: str | None) -> tuple[Status, str] | None:
-    """The stop reason after an accepted step with relative change ``rel``, or None to go on.
-    ``state.stalls`` counts consecutive cut-short small changes (``cut``: why it was cut short)."""
+    """The stop reason after an accepted step with relative change ``rel``, or None to go on:
+    CONVERGED when ``rel`` <= ``tolerance`` on a step that was not cut short, STALLED after
+    :data:`STALL_STRIKES` cut-short small changes in a row. ``state.stalls`` counts them
+    (``cut``: why the step was cut short, or None). :meth:`Runner.accept` applies it."""
     if rel > tolerance:
         state.stalls = 0
         return None
@@ -53,14 +71,49 @@ def stopping_rule(state, rel: float, tolerance: float, cut: str | None) -> tuple
 
 
 class Runner:
-    """Iterate, histories, stopping rule; ``iterate()`` returns None to go on, or a
-    (:class:`Status`, detail) pair to stop.
+    """The state of one solve and its iteration: what a :class:`~minattention.Solver` subclass
+    names as its ``runner_type``. ``solve`` makes one with
+    ``runner_type(problem, law, objective, solver, tolerance, emit, warm_model)``, then calls
+    :meth:`iterate` until it returns a stop reason (or ``max_iterations`` is reached, or a signal
+    arrives); progress lines, checkpoints (:meth:`dump`, :meth:`load`), SIGINT/SIGTERM and the
+    final :class:`~minattention.Solution` are handled here and in ``solve``.
 
-    ``should_stop()`` is polled at every trial point (before each trial evaluation of η); when
-    it is true the runner restores what the iteration changed and raises :class:`Abandoned`
-    (a SIGTERM then waits for one evaluation, not for a whole iteration)."""
+    The contract for a subclass:
+
+    * :meth:`iterate` (required): one outer iteration from ``self.z``. Call :meth:`begin_trials`
+      once, then :meth:`trial_point` before each trial evaluation of η (it raises
+      :class:`Abandoned` when a signal is pending: let it propagate). On an accepted trial call
+      :meth:`accept` (it moves ``z``, ``eta``, ``iteration`` and applies the stopping rule), then
+      :meth:`record` (the progress line and ``Solution.records``), and return what
+      :meth:`accept` returned. When no trial is acceptable return :meth:`fail`'s reason. Return
+      None to go on, or a ``(Status, detail)`` pair to stop with that
+      :class:`~minattention.Status` (e.g. ``Status.GRADIENT_ZERO``).
+    * :meth:`initial_evaluation` (optional): η and its terms at the start (e.g. also keep the
+      gradient for the first step).
+    * :meth:`cut_short` (optional): why an accepted small step is no sign of a minimum.
+    * :meth:`dump` / :meth:`load` (optional): extend with the solver's own state (arrays as
+      entries of the dict, JSON-able values in ``["meta"]``) so a resumed solve equals an
+      uninterrupted one; state that can be recomputed may be rebuilt in :meth:`load`.
+    * ``record_type``: the record class of the progress lines
+      (:class:`~minattention.IterationRecord`, :class:`~minattention.LineSearchRecord` with
+      ``step_size``/``halvings``, :class:`~minattention.GaussNewtonRecord`).
+    * ``trial_attributes``: names of attributes the trials of an iteration change (e.g. a
+      damping), restored when an iteration is abandoned.
+
+    What a runner works with: ``self.obj`` (the objective in the solver's variables z:
+    ``value(z) -> (eta, terms)``, ``value_and_grad(z) -> (eta, terms, grad)``,
+    ``normal_equations(z)``, ``pack(K, v)``, ``unpack(z)``), ``self.z``, ``self.eta``,
+    ``self.iteration``, ``self.solver`` (the options), ``self.tolerance``, ``self.problem``,
+    ``self.eps`` (the solver's ``step_size``, if it has one; saved in checkpoints),
+    ``self.records`` and ``self.terms_hist``. A non-finite trial η is a rejected trial.
+
+    ``should_stop()`` is polled at every trial point; when it is true the runner restores what
+    the iteration changed and raises :class:`Abandoned` (a SIGTERM then waits for one
+    evaluation, not for a whole iteration)."""
 
     record_type: type = IterationRecord
+    #: attributes an iteration's trials change, restored when the iteration is abandoned
+    trial_attributes: tuple[str, ...] = ()
     should_stop = staticmethod(lambda: False)
     #: called where the state is consistent inside an iteration (after an accepted step, before
     #: more work), so an emergency checkpoint can hold that step
@@ -77,7 +130,7 @@ class Runner:
         self.nonfinite = 0
         self.stalls = 0  # consecutive small-change steps that were cut short (STALL_STRIKES)
         self.records: list[IterationRecord] = []
-        eta, terms = self._initial_eval()
+        eta, terms = self.initial_evaluation()
         if not np.isfinite(eta):
             raise InputValueError(
                 f"the initial law gives a non-finite cost (eta = {eta}); particles blow up under it"
@@ -90,10 +143,17 @@ class Runner:
     def _terms_dict(terms: AttentionTerms) -> dict[str, float]:
         return {k: float(v) for k, v in terms._asdict().items()}
 
-    def _initial_eval(self):
+    def initial_evaluation(self):
+        """η and its terms at the start ``self.z`` (override to keep more, e.g. the gradient)."""
         return self.obj.value(self.z)
 
-    def _record(self, eta, terms, accepted, nonfinite, **extra) -> None:
+    def iterate(self) -> tuple[Status, str] | None:
+        """One outer iteration: None to go on, or ``(Status, detail)`` to stop (class docstring)."""
+        raise NotImplementedError(f"{type(self).__name__} must define iterate()")
+
+    def record(self, eta, terms, accepted, nonfinite, **extra) -> None:
+        """Append a ``record_type`` record of this iteration (η ``eta``, ``terms`` a dict as in
+        ``self.terms_hist``) and emit its progress line; ``extra``: the record type's own fields."""
         rec = self.record_type(
             iteration=self.iteration, eta=eta, terminal=terms["terminal"],
             state_attention=terms["state_attention"], time_attention=terms["time_attention"],
@@ -103,45 +163,48 @@ class Runner:
         self.records.append(rec)
         self.emit(rec)
 
-    def _begin(self) -> None:
-        """Remember what a trial changes, for :meth:`_trial_point`."""
-        self._saved = (self.obj.evaluations, getattr(self, "mu", None))
+    def begin_trials(self) -> None:
+        """Remember what the trials change (evaluations, ``trial_attributes``), for
+        :meth:`trial_point`."""
+        self._saved = (self.obj.evaluations, {k: getattr(self, k) for k in self.trial_attributes})
 
-    def _trial_point(self) -> None:
+    def trial_point(self) -> None:
         """Raise :class:`Abandoned` (state restored to the iteration's start) if asked to stop."""
         if self.should_stop():
-            self.obj.evaluations, mu = self._saved
-            if mu is not None:
-                self.mu = mu
+            self.obj.evaluations, attributes = self._saved
+            for key, value in attributes.items():
+                setattr(self, key, value)
             raise Abandoned()
 
-    def _fail(self, trials: int, nonfinite: int, what: str, **extra) -> tuple[Status, str]:
-        """Record a search that found no acceptable step; return the stop reason."""
+    def fail(self, trials: int, nonfinite: int, what: str, **extra) -> tuple[Status, str]:
+        """Record a search of ``trials`` + 1 rejected trials (``nonfinite`` of them non-finite)
+        that found no acceptable step; return the stop reason (NONFINITE or LINE_SEARCH_FAILED)."""
         self.nonfinite += nonfinite
-        self._record(self.eta, self.terms_hist[-1], False, nonfinite, **extra)
+        self.record(self.eta, self.terms_hist[-1], False, nonfinite, **extra)
         return search_failure(trials, nonfinite, what)
 
-    def _cut_short(self) -> str | None:
+    def cut_short(self) -> str | None:
         """Why the step just accepted was cut short while the local model still predicts a
         decrease (then a small change of η is no sign of a minimum), or None. Per solver."""
         return None
 
-    def _accept(self, z_new, eta_new, terms_new) -> tuple[Status, str] | None:
-        """Accept a step; return the stop reason if the stopping rule holds: |Δη|/η ≤ tol on a
-        step that was not cut short (:meth:`_cut_short`; :data:`STALL_STRIKES` cut-short ones in
-        a row are a stall)."""
+    def accept(self, z_new, eta_new, terms_new) -> tuple[Status, str] | None:
+        """Accept a step (``terms_new``: an ``AttentionTerms`` or a dict); return the stop reason
+        if the stopping rule holds: |Δη|/η ≤ tol on a step that was not cut short
+        (:meth:`cut_short`; :data:`STALL_STRIKES` cut-short ones in a row are a stall)."""
         rel = abs(self.eta - eta_new) / max(abs(self.eta), 1e-300)
-        cut = self._cut_short() if rel <= self.tolerance else None
+        cut = self.cut_short() if rel <= self.tolerance else None
         self.z, self.eta = z_new, eta_new
-        self.terms_hist.append(self._terms_dict(terms_new))
+        self.terms_hist.append(terms_new if isinstance(terms_new, dict) else self._terms_dict(terms_new))
         self.iteration += 1
         return stopping_rule(self, rel, self.tolerance, cut)
 
     # -- checkpoints
     def dump(self) -> dict[str, Any]:
+        """The checkpoint payload: ``"meta"`` (JSON-able) and arrays; a subclass adds its own."""
         meta = {
             "version": CHECKPOINT_VERSION,
-            "solver": self.solver.options(), "tolerance": self.tolerance, "iteration": self.iteration,
+            "solver": self.solver.options(), "solver_class": solver_class_name(self.solver), "tolerance": self.tolerance, "iteration": self.iteration,
             "eps": self.eps, "eta": self.eta, "nonfinite": self.nonfinite, "stalls": self.stalls,
             "num_basis": self.obj.spline_basis,
             "result": None if self.result is None else self.result.name, "detail": self.detail,
@@ -153,6 +216,8 @@ class Runner:
         return {"meta": meta, "z": np.asarray(self.z), "scale": np.asarray(self.obj.scale)}
 
     def load(self, data: dict[str, Any], source: str) -> None:
+        """Continue from a checkpoint payload (``source``: its path, for messages); refuses one
+        written by another solver, other options, particles or sizes."""
         meta = data["meta"]
         if meta.get("version") != CHECKPOINT_VERSION:
             raise InputValueError(
@@ -160,7 +225,18 @@ class Runner:
                 f"{CHECKPOINT_VERSION}; solve without resume"
             )
         theirs, ours = meta["solver"], self.solver.options()
-        for key in ["solver"] + sorted((set(theirs) | set(ours)) - {"solver"}):  # the solver first
+        if theirs.get("solver") != ours.get("solver"):  # the solver's name first, then its class
+            raise InputValueError(
+                f"checkpoint {source!r} was written with solver = {theirs.get('solver')!r}, "
+                f"this solve uses {ours.get('solver')!r}"
+            )
+        their_class, our_class = meta.get("solver_class"), solver_class_name(self.solver)
+        if their_class is not None and their_class != our_class:  # (absent: written before classes were kept)
+            raise InputValueError(
+                f"checkpoint {source!r} was written by solver class {their_class}, this solve uses "
+                f"{our_class}; resume with the solver that wrote it"
+            )
+        for key in sorted((set(theirs) | set(ours)) - {"solver"}):
             if theirs.get(key) != ours.get(key):
                 raise InputValueError(
                     f"checkpoint {source!r} was written with {key} = {theirs.get(key)!r}, "
@@ -186,6 +262,7 @@ class Runner:
 
     # -- result
     def model(self) -> GaussNewtonModel | None:
+        """The ``Solution.model`` (a Gauss–Newton model for warm starts), or None."""
         return None
 
     def solution(self, wall_time: float, initial_law: AffineLaw, given_law_terms: dict) -> Solution:

@@ -15,19 +15,31 @@ the grid values stall near 1.2·10⁴); ``"auto"`` (the default) takes the fewes
 own (T+1 coefficients reproduce the law exactly), so the start keeps the given law's closed-loop
 behaviour; ``None`` (or ``"none"``) optimises every grid value. The start is the least-squares
 projection of the given law on the spline space; ``Solution.spline_basis`` is the size used.
+
+A solver owns its algorithm: its class names the :class:`~minattention.Runner` subclass that
+iterates it (``runner_type``) and declares what it can solve (``supports_*``). The built-in
+solvers use that mechanism as a user solver does (:class:`Solver`'s docstring; the docs'
+"Writing your own solver").
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
 from .._checks import check_choice, check_positive
 from ..errors import InputValueError
+from ._gauss_newton import GaussNewtonRunner
+from ._line_search import DescentRunner, LBFGSRunner
+from . import _paper
+from ._objective import check_law
+from ._paper import PaperRunner
+from ._runner import Runner
 
-__all__ = ["Solver", "GaussNewton", "LBFGS", "Descent", "PaperAlgorithm1"]
+__all__ = ["Solver", "GaussNewton", "LBFGS", "Descent", "PaperAlgorithm1", "paper_direction"]
 
 
 def _check_spline_basis(value, allow_spline: bool = True):
@@ -56,13 +68,60 @@ def _check_gradient_options(solver) -> None:
         raise InputValueError(f"rescale must be True or False, got {solver.rescale!r}")
 
 
-class Solver:
-    """Base of the solver option objects (see the module docstring)."""
+#: the refusal of a problem feature a solver does not support: (what it cannot do, what to use)
+_REFUSALS = {
+    "density_target": ("cannot solve a density target",
+                       "use solver=LBFGS() (the default for a density target) or Descent()"),
+    "bounds": ("cannot honour control or state bounds", "use solver=GaussNewton() (the default), LBFGS() or Descent()"),
+    "effort": ("cannot minimise the effort term (control_weight)",
+               "use solver=GaussNewton() (the default), LBFGS() or Descent(), or control_weight = 0"),
+}
+_DENSITY_TARGET_WHY = ("its terminal term gamma * integral (rho_T - psi)^2 is not a sum of squares (Gauss-Newton) "
+                       "nor a goal (Algorithm 1)")
 
-    name: str = "solver"
+
+class Solver:
+    """Base class of the solvers: an object that holds its options and owns its algorithm.
+
+    :func:`~minattention.solve` accepts any instance of a subclass. The extension contract (the
+    built-in solvers follow it too):
+
+    * Write the solver as a frozen dataclass deriving from ``Solver``; its fields are its
+      options (JSON-able values: they go into checkpoints and ``result.json`` through
+      :meth:`options`), validated in ``__post_init__``.
+    * ``runner_type`` (class attribute, required): the :class:`~minattention.Runner` subclass
+      that holds the iteration state and defines ``iterate()`` (see :class:`Runner`). ``solve``
+      makes it as ``runner_type(problem, law, objective, solver, tolerance, emit, warm_model)``.
+    * ``name`` (class attribute): the solver's name in checkpoints, ``result.json`` and messages
+      (default: the class name). A checkpoint also records the class (``module.QualName``): a
+      resume with another solver class, or other options, is refused.
+    * Capabilities (class attributes, not dataclass fields): ``supports_density_target`` (η has
+      a density-matching terminal term, not a sum of squares; default False),
+      ``supports_bounds`` (control/state bound penalties; default True: they are terms of η),
+      ``supports_effort`` (the effort term; default True), ``supports_warm_start``
+      (``warm_start=``, a Gauss–Newton model; default False). ``solve`` refuses a problem a
+      solver does not support (:meth:`check_problem`), saying why (:meth:`limitation`).
+    * Optional options read by ``solve``: ``spline_basis`` (default None: the runner works on
+      the grid values of K and v; an integer or ``"auto"``: B-spline coefficients),
+      ``rescale`` (True: the gain columns are scaled by the states' RMS), ``step_size`` (kept as
+      the runner's ``eps`` and saved in checkpoints), ``max_halvings``.
+    """
+
+    name: ClassVar[str] = "solver"
+    #: the Runner subclass that iterates this solver (required of a subclass)
+    runner_type: ClassVar[type[Runner] | None] = None
+    supports_density_target: ClassVar[bool] = False
+    supports_bounds: ClassVar[bool] = True
+    supports_effort: ClassVar[bool] = True
+    supports_warm_start: ClassVar[bool] = False
     #: max trial steps per iteration (halvings of the step or increases of the damping)
     max_halvings: int = 30
     spline_basis: int | str | None = None
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "name" not in cls.__dict__:  # each class its own name, unless it sets one
+            cls.name = cls.__name__
 
     def resolved_basis(self, num_grid_points: int) -> int | None:
         """The most spline coefficients per entry this solver may use on a grid of
@@ -73,10 +132,27 @@ class Solver:
         return self.spline_basis
 
     def options(self) -> dict:
-        """The options as a plain dict (for checkpoints and ``result.json``)."""
-        import dataclasses
+        """The options as a plain dict (for checkpoints and ``result.json``): ``{"solver":
+        name, **fields}`` (the dataclass fields; none for a solver that is not a dataclass)."""
+        fields = dataclasses.asdict(self) if dataclasses.is_dataclass(self) else {}
+        return {"solver": self.name, **fields}
 
-        return {"solver": self.name, **dataclasses.asdict(self)}
+    def limitation(self, feature: str) -> str:
+        """Why this solver cannot handle ``feature`` (``"density_target"``, ``"bounds"``,
+        ``"effort"``): the clause of :meth:`check_problem`'s message (override to explain)."""
+        return f"{type(self).__name__} declares supports_{feature} = False"
+
+    def check_problem(self, problem) -> None:
+        """Raise :class:`~minattention.InputValueError` when ``problem`` has a feature this
+        solver does not support (the ``supports_*`` attributes)."""
+        for feature, present, supported in (
+            ("density_target", problem.has_target_density, self.supports_density_target),
+            ("bounds", problem.has_bounds, self.supports_bounds),
+            ("effort", problem.has_effort, self.supports_effort),
+        ):
+            if present and not supported:
+                cannot, instead = _REFUSALS[feature]
+                raise InputValueError(f"solver={type(self).__name__}() {cannot}: {self.limitation(feature)}; {instead}")
 
 
 @dataclass(frozen=True)
@@ -98,6 +174,11 @@ class GaussNewton(Solver):
     initial_damping: float = 1e-3
     max_halvings: int = 30
     name = "gauss_newton"
+    runner_type = GaussNewtonRunner
+    supports_warm_start = True  # a Solution's (or GaussNewtonModel's) JᵀJ for the first step
+
+    def limitation(self, feature: str) -> str:
+        return _DENSITY_TARGET_WHY if feature == "density_target" else super().limitation(feature)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "spline_basis", _check_spline_basis(self.spline_basis))
@@ -127,6 +208,8 @@ class LBFGS(Solver):
     spline_basis: int | str | None = "auto"
     max_halvings: int = 30
     name = "lbfgs"
+    runner_type = LBFGSRunner
+    supports_density_target = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "history", check_positive(self.history, "history", integer=True))
@@ -150,6 +233,8 @@ class Descent(Solver):
     spline_basis: int | str | None = "auto"
     max_halvings: int = 30
     name = "descent"
+    runner_type = DescentRunner
+    supports_density_target = True
 
     def __post_init__(self) -> None:
         _check_gradient_options(self)
@@ -183,6 +268,13 @@ class PaperAlgorithm1(Solver):
     step_size: float = 2e-3
     max_halvings: int = 30
     name = "paper"
+    runner_type = PaperRunner
+    supports_bounds = False  # the paper's update has no bound term
+    supports_effort = False  # nor an effort term
+
+    def limitation(self, feature: str) -> str:
+        return {"density_target": _DENSITY_TARGET_WHY, "bounds": "the paper's update has no bound term",
+                "effort": "the paper's update has none"}[feature]
 
     def __post_init__(self) -> None:
         check_choice(self.update, "update", ("printed", "corrected"))
@@ -194,3 +286,16 @@ class PaperAlgorithm1(Solver):
     @property
     def spline_basis(self) -> None:  # Algorithm 1 updates grid values
         return None
+
+
+def paper_direction(
+    problem: Any, law: Any, solver: PaperAlgorithm1 | None = None
+) -> tuple[Any, Any, dict[str, Any]]:
+    """Algorithm 1's (ΔK [T+1, m, n], Δv [T+1, m]) at ``law`` and the quantities behind them
+    (nominal ``states``, ``costates`` ∂λ/∂x, ``rho`` along the nominal path, ``f``, ``A``,
+    ``B``, the stencil derivatives), with ρ from ``solver.density`` (default characteristic)."""
+    check_law(problem, law)
+    solver = PaperAlgorithm1() if solver is None else solver
+    if not isinstance(solver, PaperAlgorithm1):
+        raise TypeError(f"solver must be a PaperAlgorithm1, got {type(solver).__name__}")
+    return _paper._paper_step(problem, law.K, law.v, solver.density)
