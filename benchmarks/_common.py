@@ -14,9 +14,8 @@ only.
   :func:`check_same_dynamics` (e.g. the jnp-trig arm ``minattention.systems.LibmTrigArm``
   against :class:`minattention.TwoLinkArm`);
 * :func:`describe_solution`: the outcome of a solve as JSON;
-* :class:`Objective`: η, its gradient and the Gauss–Newton normal equations in the solvers'
-  variables, from :mod:`minattention.cost` and :mod:`minattention.linearization`;
-* :func:`project_law`: a law's projection on a spline basis (the start of a spline solve).
+* η in the solvers' variables and a law's projection on a spline basis are the library's own
+  (:class:`minattention.Objective`, :func:`minattention.project_law`): nothing is re-implemented.
 
 Importing this module turns minattention's persistent compilation cache off
 (``MINATTENTION_CACHE_DIR=off``, unless the variable is already set): the benchmarks report
@@ -286,115 +285,3 @@ def check_same_dynamics(system, arm, num: int = 1000, seed: int = 0, atol: float
     return err
 
 
-# ---------------------------------------------------------------------------------------------
-# the solvers' spline parametrisation (the basis itself: minattention.spline_basis_matrix)
-
-
-def project_law(law, basis: np.ndarray):
-    """The least-squares projection of ``law`` on the span of ``basis`` [T+1, b]
-    (``minattention.spline_basis_matrix(ts, b)``: the start of a solve with ``spline_basis=b``):
-    (the projected law, C_K [b, m, n], C_v [b, m])."""
-    import jax.numpy as jnp
-
-    import minattention as ma
-
-    pinv = np.linalg.pinv(basis)
-    C_K = np.einsum("bk,kmn->bmn", pinv, np.asarray(law.K))
-    C_v = pinv @ np.asarray(law.v)
-    K = np.einsum("kb,bmn->kmn", basis, C_K)
-    return ma.AffineLaw(law.ts, jnp.asarray(K), jnp.asarray(basis @ C_v)), C_K, C_v
-
-
-# ---------------------------------------------------------------------------------------------
-# η and its derivatives in the solvers' variables, from the public pieces
-
-
-@functools.cache
-def _compiled():
-    """The jitted functions of :class:`Objective` (made once; JAX imported on first use)."""
-    import jax
-    import jax.numpy as jnp
-
-    from minattention.cost import evaluate
-    from minattention.linearization import normal_equations, residual_jacobian
-
-    def unpack(problem, z, basis):
-        m, n, nb = problem.control_dim, problem.state_dim, basis.shape[1]
-        C_K = z[: nb * m * n].reshape(nb, m, n)
-        C_v = z[nb * m * n:].reshape(nb, m)
-        return jnp.einsum("kb,bmn->kmn", basis, C_K), basis @ C_v
-
-    def value(problem, z, basis):
-        terms = evaluate(problem, *unpack(problem, z, basis))[0]
-        return terms.total, terms
-
-    def normal(problem, z, basis, segments):
-        return normal_equations(problem, *unpack(problem, z, basis), basis, segments)
-
-    def jacobian(problem, z, basis):
-        return residual_jacobian(problem, *unpack(problem, z, basis), basis)
-
-    return {
-        "unpack": jax.jit(unpack),
-        "value": jax.jit(value),
-        "value_and_grad": jax.jit(jax.value_and_grad(value, argnums=1, has_aux=True)),
-        "normal_equations": jax.jit(normal, static_argnames=("segments",)),
-        "residuals_and_jacobian": jax.jit(jacobian),
-    }
-
-
-class Objective:
-    """η, its exact gradient and the Gauss–Newton normal equations of ``problem`` in the
-    variables z = (C_K.ravel(), C_v.ravel()) of a time basis Φ = ``basis`` [T+1, b]
-    (K = Φ C_K, v = Φ C_v; default the identity: z = (K.ravel(), v.ravel()), every grid value),
-    unscaled — the solvers' variables with ``rescale`` off. Built from the public
-    :func:`minattention.cost.evaluate` and :mod:`minattention.linearization` (the solvers' own
-    objective is private); each call is one jitted program, as the solvers call theirs."""
-
-    def __init__(self, problem, basis: np.ndarray | None = None) -> None:
-        import jax.numpy as jnp
-
-        from minattention.linearization import causal_segments
-
-        self.problem = problem
-        T1 = int(problem.ts.shape[0])
-        self.grid = basis is None
-        basis_np = np.eye(T1) if basis is None else np.asarray(basis, dtype=float)
-        self.basis = jnp.asarray(basis_np)
-        self.segments = causal_segments(basis_np)
-        self._pinv = np.linalg.pinv(basis_np)
-        self._fn = _compiled()
-
-    def pack(self, K, v):
-        """z of (K, v): exact on the grid, the least-squares coefficients on a basis."""
-        import jax.numpy as jnp
-
-        K, v = np.asarray(K), np.asarray(v)
-        if self.grid:
-            return jnp.asarray(np.concatenate([K.ravel(), v.ravel()]))
-        C_K = np.einsum("bk,kmn->bmn", self._pinv, K)
-        return jnp.asarray(np.concatenate([C_K.ravel(), (self._pinv @ v).ravel()]))
-
-    def unpack(self, z):
-        """(K [T+1, m, n], v [T+1, m]) of z."""
-        return self._fn["unpack"](self.problem, z, self.basis)
-
-    def value(self, z):
-        """(η, its terms) at z."""
-        total, terms = self._fn["value"](self.problem, z, self.basis)
-        return float(total), terms
-
-    def value_and_grad(self, z):
-        """(η, its terms, ∇η [Z]) at z (reverse mode through the rollout)."""
-        (total, terms), grad = self._fn["value_and_grad"](self.problem, z, self.basis)
-        return float(total), terms, grad
-
-    def normal_equations(self, z):
-        """(η, Jᵀr [Z], JᵀJ [Z, Z]) at z (the fused scan for the default η)."""
-        total, jtr, jtj = self._fn["normal_equations"](self.problem, z, self.basis, self.segments)
-        return float(total), np.asarray(jtr), np.asarray(jtj)
-
-    def residuals_and_jacobian(self, z):
-        """Residuals r [R] (‖r‖² = η) and J = ∂r/∂z [R, Z]."""
-        r, J = self._fn["residuals_and_jacobian"](self.problem, z, self.basis)
-        return np.asarray(r), np.asarray(J)

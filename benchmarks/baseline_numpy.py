@@ -12,7 +12,7 @@ Jacobian of the residual vector (Z + 1 residual evaluations) and a NumPy matmul.
 Library: the jitted η (``minattention.cost.evaluate``), its ``value_and_grad`` (reverse mode
 through the particle rollouts) and ``minattention.linearization.normal_equations`` (the fused
 scan of the state sensitivities into JᵀJ) in the solvers' grid variables z = (K, v) —
-``_common.Objective``, what the solvers call per evaluation — on the
+``minattention.Objective``, what the solvers call per evaluation — on the
 identical problem (Experiment 1, the initial law, the same N particles). Checks: both give the
 same η (relative difference ≤ 1e-9 asserted) and the finite-difference gradient and Jacobian
 columns agree with the exact ones to finite-difference accuracy (reported).
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import GOAL, RESULTS, X_INIT, NumpyArm, Objective, loadavg, machine_info, timed_call, write_json
+from _common import GOAL, RESULTS, X_INIT, NumpyArm, loadavg, machine_info, timed_call, write_json
 
 
 # ---------------------------------------------------------------------------------------------
@@ -178,7 +178,7 @@ def main() -> None:
     Z = z_np.size
 
     # -- library (scale 1: z is exactly (K.ravel(), v.ravel()))
-    obj = Objective(problem)
+    obj = ma.Objective(problem)
     z = obj.pack(law.K, law.v)
     assert np.allclose(np.asarray(z), z_np, rtol=0, atol=0), "library z is not (K.ravel(), v.ravel())"
     lib = {
@@ -260,7 +260,7 @@ def main() -> None:
         base2 = NumpyProblem(base.arm, base.ts, np.asarray(p2.particles), GOAL, base.gamma, base.W, base.a_x, base.a_t)
         base2.shape = K.shape
         eta2, t_eta2, _ = _timed(lambda: base2.eta(K, v))
-        obj2 = Objective(p2)
+        obj2 = ma.Objective(p2)
         z2 = obj2.pack(law.K, law.v)
         lib2 = {
             "value": timed_call(lambda: obj2.value(z2), reps=10, min_time=1.0),

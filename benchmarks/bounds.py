@@ -33,7 +33,7 @@ import numpy as np
 
 import minattention as ma
 from minattention.experiments import LimitsConfig, experiment_config, load_config
-from minattention.run import Trajectories, run_experiment
+from minattention.app.run import Trajectories, run_experiment
 
 FRACTION = 0.6
 FRESH = 10_000
@@ -53,16 +53,15 @@ def judge(run, fresh):
     goal = np.asarray(run.config.task.goal)
     e_cloud = np.asarray(jax.vmap(problem.output)(jnp.asarray(states[:, -1]))) - goal
     e_nom = np.asarray(problem.output(jnp.asarray(run.final.nominal_states[-1]))) - goal
-    arm = run.is_arm
-    part = slice(0, 2) if arm else slice(None)
-    scale = 1e3 if arm else 1.0
+    head = run.report.headline  # the arm's hand position (mm), else the whole output
+    part, scale = slice(head.start, head.stop), run.report.error_scale
     cloud = scale * np.linalg.norm(e_cloud[:, part], axis=1)
     out = {
         "status": run.solution.result.name, "iterations": int(run.solution.iterations),
         "eta": float(run.solution.eta_history[-1]), "terms": {k: float(v) for k, v in run.solution.final_terms.items()},
         "nominal_error": float(scale * np.linalg.norm(e_nom[part])), "fresh_error_mean": float(cloud.mean()),
         "fresh_error_p95": float(np.percentile(cloud, 95)), "fresh_error_max": float(cloud.max()),
-        "error_unit": "mm (hand position)" if arm else "output units",
+        "error_unit": f"{run.report.error_unit} ({head.name})" if head.stop is not None else run.report.error_unit,
         "solve_s": float(run.runtime_s["solve"] + run.runtime_s.get("presolve", 0.0)),
         "initial_law_s": float(run.runtime_s["initial_law"]),
         "initial_law_nominal_peak": np.abs(np.asarray(run.initial.controls)).max(axis=0).tolist(),

@@ -1,6 +1,6 @@
 """Fresh-process ``reproduce --experiment 1`` with and without the persistent compilation cache.
 
-Three processes in a row, each ``python -m minattention.cli reproduce --experiment 1 --out DIR``
+Three processes in a row, each ``python -m minattention.app.cli reproduce --experiment 1 --out DIR``
 in its own new folder: **first** with an empty cache folder (``MINATTENTION_CACHE_DIR`` set to a
 new temporary folder: every program is compiled and stored), **second** with the same folder
 (programs are loaded from it), and **off** with ``MINATTENTION_CACHE_DIR=off``. Reported: wall
@@ -39,7 +39,7 @@ def run_once(out_dir: Path, cache: str) -> dict:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load = loadavg()
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "minattention.cli", "reproduce", "--experiment", "1",
+    proc = subprocess.run([sys.executable, "-m", "minattention.app.cli", "reproduce", "--experiment", "1",
                            "--out", str(out_dir)], env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)

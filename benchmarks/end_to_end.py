@@ -3,7 +3,7 @@
 For each configuration (optimizer, number of particles N, optionally a spline basis) a fresh
 subprocess runs, in order:
 
-1. **cold**: ``import minattention`` and one ``minattention.run.run_experiment`` of Experiment 1
+1. **cold**: ``import minattention`` and one ``minattention.app.run.run_experiment`` of Experiment 1
    (the shipped ``experiment1.toml`` with the configuration's optimizer, N and
    parametrisation): the problem (particle draw), ``initial_law``, ``solve`` and the rollouts
    of both laws — everything compiles in this first call. ``total_s`` = initial law + problem
@@ -99,7 +99,7 @@ def worker(cfg: dict) -> dict:
     import numpy as np
 
     import minattention as ma
-    from minattention.run import run_experiment
+    from minattention.app.run import run_experiment
 
     out["import_s"] = time.perf_counter() - t0
     out["import_cpu_s"] = time.process_time() - c0

@@ -35,7 +35,6 @@ from _common import (  # first: it turns minattention's compilation cache off
     fit_exponent,
     loadavg,
     machine_info,
-    project_law,
     write_json,
 )
 import minattention as ma
@@ -59,7 +58,7 @@ def main() -> None:
     density = ma.paper_arm_initial_density(X_INIT)
     evaluation = ma.AttentionProblem(arm, init.law.ts, density, GOAL, num_particles=EVAL_PARTICLES, seed=EVAL_SEED)
     basis = ma.spline_basis_matrix(init.law.ts, 16)  # the solver's default parametrisation (16 B-splines)
-    start_law, _, _ = project_law(init.law, basis)  # the start of the spline solve
+    start_law = ma.project_law(init.law, basis)  # the start of the spline solve
 
     rows = []
     for N in sizes:

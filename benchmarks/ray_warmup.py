@@ -42,9 +42,9 @@ def main() -> None:
         print("Ray is not installed; nothing measured")
         return
 
-    from minattention._sweep_ray import run_cases_ray
+    from minattention.app.studies.ray_backend import run_cases_ray
     from minattention.experiments import experiment_config
-    from minattention.sweep import draw_cases, run_case
+    from minattention.app.studies.goals import draw_cases, run_case
 
     cases = draw_cases(args.goals, 0)
     events = []

@@ -4,7 +4,7 @@ against the number of particles N and of time steps T, and a profile of one GN i
 Every point runs in a fresh subprocess (so that its memory is its own): the initial law of
 Experiment 1 on ``np.linspace(0, 0.5, T+1)`` (built once per T by the driver and passed in a
 file), ``AttentionProblem`` with N particles, then the jitted call of the point's kind in the
-solvers' variables (``_common.Objective``: ``minattention.cost.evaluate`` and
+solvers' variables (``minattention.Objective``, the solvers' own: ``minattention.cost.evaluate`` and
 ``minattention.linearization.normal_equations``, unscaled), timed warm (first call = compile + run, then the median of repeated calls):
 
 * ``value_and_grad``: η and its exact gradient (reverse mode through the particle rollouts);
@@ -52,7 +52,6 @@ from _common import (
     GOAL,
     RESULTS,
     X_INIT,
-    Objective,
     fit_exponent,
     loadavg,
     machine_info,
@@ -121,7 +120,7 @@ def _setup(point: dict):
     problem = ma.AttentionProblem(ma.TwoLinkArm(), law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
                                   num_particles=point["N"], seed=0)
     basis = None if point.get("basis") in (None, "grid") else ma.spline_basis_matrix(law.ts, int(point["basis"]))
-    obj = Objective(problem, basis)
+    obj = ma.Objective(problem, basis=basis)
     return ma, problem, law, obj, obj.pack(law.K, law.v)
 
 

@@ -31,7 +31,7 @@ SRC = Path(__file__).resolve().parent.parent / "src"
 
 def run_sweep(src: Path, backend: str | None, goals: int, particles: int, out: Path, cache: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(src), "MINATTENTION_CACHE_DIR": str(cache)}
-    cmd = [sys.executable, "-m", "minattention.cli", "sweep", "--goals", str(goals), "--particles", str(particles),
+    cmd = [sys.executable, "-m", "minattention.app.cli", "sweep", "--goals", str(goals), "--particles", str(particles),
            "--out", str(out)] + ([] if backend is None else ["--backend", backend])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
@@ -92,7 +92,6 @@ def main() -> None:
         args.goals, args.rounds = 6, 1
         if args.out == str(RESULTS / "sweep_backends.json"):
             args.out = str(RESULTS / "sweep_backends_quick.json")
-    sys.path.insert(0, str(SRC))
     import jax
 
     runs: list[dict] = []

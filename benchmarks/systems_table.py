@@ -1,6 +1,6 @@
 """The README's systems table: iterations, η, terminal error, wall time cold and warm.
 
-cold: a fresh process, ``python -m minattention.cli solve CONFIG --out DIR --quiet --no-gif``
+cold: a fresh process, ``python -m minattention.app.cli solve CONFIG --out DIR --quiet --no-gif``
 (compilation, solve, files and figures), timed from outside. warm: ``run_experiment(cfg)`` a
 second time in one process (no files), timed inside. Run from the repository root:
 
@@ -27,7 +27,7 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=None)
     args = ap.parse_args()
     from minattention.experiments import load_config
-    from minattention.run import run_experiment
+    from minattention.app.run import run_experiment
 
     paths = [ROOT / "examples/systems" / f"{c}.toml" for c in CONFIGS] + [ROOT / "examples/my_system.toml"]
     rows = []
@@ -36,7 +36,7 @@ def main() -> None:
             continue
         with tempfile.TemporaryDirectory() as tmp:
             t = time.perf_counter()
-            proc = subprocess.run([sys.executable, "-m", "minattention.cli", "solve", str(path), "--out", tmp,
+            proc = subprocess.run([sys.executable, "-m", "minattention.app.cli", "solve", str(path), "--out", tmp,
                                    "--quiet", "--no-gif"], capture_output=True, text=True)
             cold = time.perf_counter() - t
             if proc.returncode != 0:

@@ -24,7 +24,7 @@ ZOO = ["examples/systems/double_integrator.toml", "examples/systems/pendulum.tom
 
 def row(relative: str) -> dict:
     from minattention.experiments import load_config
-    from minattention.run import run_experiment
+    from minattention.app.run import run_experiment
 
     cfg = load_config(ROOT / relative)
     t = time.perf_counter()

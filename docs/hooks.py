@@ -2,7 +2,7 @@
 
 * ``config-reference.md`` — every table and key of the configuration schema
   (:func:`minattention.experiments._reference.config_reference_markdown`).
-* ``cli-reference.md`` — every command and option of :func:`minattention.cli.build_parser`
+* ``cli-reference.md`` — every command and option of :func:`minattention.app.cli.build_parser`
   (options whose help is suppressed, i.e. test hooks, are left out).
 
 Registered in ``mkdocs.yml`` under ``hooks:``; needs ``minattention`` importable (``make docs``
@@ -38,13 +38,13 @@ def _default(action: argparse.Action) -> str:
 
 
 def cli_reference_markdown() -> str:
-    from minattention.cli import build_parser
+    from minattention.app.cli import build_parser
 
     parser = build_parser()
     lines = [
         "# CLI reference",
         "",
-        "*Generated from `minattention.cli.build_parser()` when the documentation is built; the same",
+        "*Generated from `minattention.app.cli.build_parser()` when the documentation is built; the same",
         "text as `minattention COMMAND --help`.*",
         "",
         f"{_md(parser.description)}",

@@ -15,7 +15,7 @@ import argparse
 import numpy as np
 
 from minattention.experiments import experiment_config, load_config, with_overrides
-from minattention.run import run_experiment
+from minattention.app.run import run_experiment
 
 
 def main() -> None:

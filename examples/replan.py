@@ -24,7 +24,7 @@ import numpy as np
 
 import minattention as ma
 from minattention.experiments import experiment_config, with_overrides
-from minattention.run import run_experiment
+from minattention.app.run import run_experiment
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """The ``minattention`` console script's entry point, outside the package on purpose.
 
 ``import minattention`` imports jax (seconds): a Ctrl-C landing there would end in a Python
-traceback before :func:`minattention.cli.main` could handle it. This module installs the SIGINT
+traceback before :func:`minattention.app.cli.main` could handle it. This module installs the SIGINT
 and SIGTERM handlers first, then imports the package inside them: an interrupt during start-up
 is one line and exit status 130 (143 for SIGTERM), never a traceback.
 """
@@ -57,13 +57,13 @@ def tune_gc() -> None:
 
 
 def main(argv=None, *, own_process: bool = False) -> int:
-    """Install the signal handlers, import :mod:`minattention.cli`, run its ``main``
+    """Install the signal handlers, import :mod:`minattention.app.cli`, run its ``main``
     (``own_process``: the console script, which also tunes the collector, :func:`tune_gc`)."""
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, _on_signal)
         _test_pause()
-        from minattention.cli import main as cli_main
+        from minattention.app.cli import main as cli_main
         if own_process:
             tune_gc()
     except KeyboardInterrupt as exc:

@@ -128,10 +128,10 @@ def write_config(tmp_path):
 
 
 def run_cli(*args: str, timeout: float = 600, env: dict | None = None) -> subprocess.CompletedProcess:
-    """Run ``python -m minattention.cli ARGS`` in a fresh process; returns the completed process
+    """Run ``python -m minattention.app.cli ARGS`` in a fresh process; returns the completed process
     (``returncode``, ``stdout``, ``stderr``)."""
     full_env = {**os.environ, **(env or {})}
-    return subprocess.run([sys.executable, "-m", "minattention.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "minattention.app.cli", *args], capture_output=True, text=True,
                           timeout=timeout, env=full_env)
 
 

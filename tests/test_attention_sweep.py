@@ -1,4 +1,4 @@
-"""The attention–accuracy study (``sweep CONFIG --attention-weights``, :mod:`minattention._sweep_attention`):
+"""The attention–accuracy study (``sweep CONFIG --attention-weights``, :mod:`minattention.app.studies.attention`):
 parsing, the scale s, the s = 1 anchor, the trade-off, warm starts, compilation, files and the CLI."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention.cli import main
+from minattention.app.cli import main
 from minattention.errors import InputValueError
 from minattention.experiments import build_experiment, experiment_config, load_config, with_overrides
-from minattention.sweep import (
+from minattention.app.studies.goals import (
     ATTENTION_SWEEP_CSV,
     ATTENTION_SWEEP_FILE,
     ATTENTION_SWEEP_LAWS,
@@ -163,7 +163,7 @@ def test_the_trade_off_is_monotone_on_the_converged_arm_solves(arm_warm):
 
 def _pt(weight, attention, terminal, result="converged"):
     """A point of the study as the summary sees it (no solve: the claims are computed from these)."""
-    from minattention._sweep_attention import AttentionPoint
+    from minattention.app.studies.attention import AttentionPoint
 
     return AttentionPoint(weight=weight, configured=weight == 1.0, order=0, start="tv-lqr", result=result,
                           converged=result == "converged", attention=attention, terminal=terminal)
@@ -173,7 +173,7 @@ def test_the_monotone_claim_includes_the_configured_solve_and_names_the_offendin
     """The issue's case: a monotone chain, and a configured solve (s = 1 from TV-LQR) that beats it
     (less attention than the chain's s = 10 point, less terminal cost than its s = 0.1 point). The
     claim is false, and each broken pair is named with its rows and values."""
-    from minattention._sweep_attention import _monotone, _violation_text
+    from minattention.app.studies.attention import _monotone, _violation_text
 
     chain = [_pt(0.1, 700.0, 1.0), _pt(1.0, 600.0, 5.0), _pt(10.0, 500.0, 20.0)]
     assert _monotone(chain) == {"holds": True, "points_checked": 3, "configured_checked": False,
@@ -192,7 +192,7 @@ def test_the_monotone_claim_includes_the_configured_solve_and_names_the_offendin
 
 
 def test_the_monotone_claim_is_false_for_a_chain_that_breaks_it_and_skips_unconverged_points():
-    from minattention._sweep_attention import _monotone
+    from minattention.app.studies.attention import _monotone
 
     chain = [_pt(0.1, 100.0, 1.0), _pt(1.0, 200.0, 0.5), _pt(10.0, 50.0, 30.0)]
     mono = _monotone(chain, _pt(1.0, 150.0, 2.0))
@@ -210,7 +210,7 @@ def test_the_monotone_claim_is_false_for_a_chain_that_breaks_it_and_skips_unconv
 
 
 def test_the_all_converged_claim_is_computed_from_every_status():
-    from minattention._sweep_attention import _all_converged, not_converged_line
+    from minattention.app.studies.attention import _all_converged, not_converged_line
 
     rows = [("chain", _pt(0.1, 1.0, 1.0)), ("chain", _pt(10.0, 1.0, 1.0, result="max_iterations")),
             ("chain", _pt(1.0, 1.0, 1.0, result="error")), ("configured", _pt(1.0, 1.0, 1.0, result="stalled"))]
@@ -224,7 +224,7 @@ def test_the_all_converged_claim_is_computed_from_every_status():
 
 
 def test_the_goal_sweep_counts_every_case_that_did_not_converge():
-    from minattention.sweep import _summary, not_converged_line
+    from minattention.app.studies.goals import _summary, not_converged_line
 
     cases = [{"case": 0, "elbow": "down", "converged": True, "result": "converged", "position_error_mm": 1.0,
               "within_threshold": True},
@@ -384,7 +384,7 @@ def test_cli_exits_1_naming_the_points_that_did_not_converge_and_writes_every_fi
 
 
 def test_the_folder_policy_knows_every_file_of_the_study():
-    from minattention._run_folder import _SWEEP_FILES, SWEEP_MARKERS
-    from minattention._sweep_attention import ATTENTION_SWEEP_FILES
+    from minattention.app.files import _SWEEP_FILES, SWEEP_MARKERS
+    from minattention.app.studies.attention import ATTENTION_SWEEP_FILES
 
     assert set(ATTENTION_SWEEP_FILES) <= set(_SWEEP_FILES) and ATTENTION_SWEEP_FILE in SWEEP_MARKERS

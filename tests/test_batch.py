@@ -97,7 +97,7 @@ def test_problems_of_equal_systems_share_their_static_parts(arm_initial):
 
 @pytest.mark.slow
 def test_sweep_backends_give_the_same_rows(tmp_path):
-    from minattention.sweep import run_sweep
+    from minattention.app.studies.goals import run_sweep
 
     kw = dict(particles=8, max_iterations=4, seed=5, quiet=True)
     (tmp_path / "s").mkdir()

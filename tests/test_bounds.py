@@ -238,7 +238,7 @@ def _di_ilqr(**kw):
 def test_box_ilqr_solves_the_box_constrained_quadratic_program():
     import scipy.optimize as so
 
-    from minattention._ilqr import cost_gradient, trajectory_cost
+    from minattention.initialization import cost_gradient, trajectory_cost
 
     args, costs, free = _di_ilqr()
     limit = 0.6 * float(np.max(np.abs(np.asarray(free.controls))))
@@ -348,7 +348,7 @@ def test_a_saturated_run_starts_from_its_first_stage(presolve):
     import dataclasses
 
     from minattention.experiments import LimitsConfig, experiment_config, with_overrides
-    from minattention.run import run_experiment
+    from minattention.app.run import run_experiment
 
     base = with_overrides(experiment_config(1), particles=16, max_iterations=60)
     cfg = dataclasses.replace(base, limits=LimitsConfig(control_lower=(-8.0, -4.0), control_upper=(8.0, 4.0),

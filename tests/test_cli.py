@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention.cli import main
-from minattention.results import LAW_KEYS, crossings, feedforward_feedback, measure_claims
+from minattention.app.cli import main
+from minattention.app.metrics import LAW_KEYS, crossings, feedforward_feedback, measure_claims
+from minattention.experiments import ARM_REPORT
 
 EXE = Path(sys.executable).with_name("minattention")
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,7 +26,7 @@ FIGURES = ("fig1", "fig2", "fig3", "fig5_feedforward_feedback")
 
 
 def run_cli(args, cache_dir: Path, timeout: float = 400) -> subprocess.CompletedProcess:
-    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
+    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.app.cli"]
     env = dict(os.environ, MINATTENTION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu")
     return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=timeout, env=env)
 
@@ -384,7 +385,7 @@ def test_sweep_writes_json_table_and_figure(tmp_path, cache_dir):
 
 
 def test_sweep_cases_are_seeded():
-    from minattention.sweep import draw_cases
+    from minattention.app.studies.goals import draw_cases
 
     a, b, c = draw_cases(6, 1), draw_cases(6, 1), draw_cases(6, 2)
     assert a == b and a != c
@@ -415,7 +416,7 @@ def test_feedforward_feedback_and_claims_on_known_numbers():
     assert len(ff["t_s"]) == len(ff["v_norm"]) == 4
     result = {"terminal_error_position_m": {"nominal": 0.002, "particle_mean": 0.003, "initial_law_nominal": 0.05},
               "cost_history": [3.0, 2.0, 2.0], "feedforward_feedback": ff}
-    c = measure_claims(result)
+    c = measure_claims(result, ARM_REPORT)
     assert c["reaches_goal"]["nominal_position_error_mm"] == pytest.approx(2.0)
     assert c["reaches_goal"]["within_threshold"] is True
     assert c["cost_decreases"]["every_accepted_iteration"] is False

@@ -25,7 +25,7 @@ EXE = Path(sys.executable).with_name("minattention")
 
 
 def start(args) -> subprocess.Popen:
-    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
+    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.app.cli"]
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")}
     env["JAX_PLATFORMS"] = "cpu"
     env["MINATTENTION_CACHE_DIR"] = "off"  # each process compiles for itself

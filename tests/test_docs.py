@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from minattention.cli import build_parser, main
+from minattention.app.cli import build_parser, main
 from minattention.experiments import config_to_dict, experiment_config, load_config
 from minattention.experiments import KEY_DOCS, SCHEMA as _SCHEMA, config_reference_markdown, config_template
 

@@ -142,11 +142,10 @@ def test_residuals_sum_to_eta_and_fused_normal_equations_equal_autodiff(case):
 
 
 def test_solver_normal_equations_agree_on_both_jacobian_paths():
-    from minattention._solve._objective import Objective
 
     problem = _problem(_two_input(), control_weight=R_MATRIX)
     law = _law(problem, 4)
-    obj = Objective(problem, np.ones(problem.state_dim), ma.spline_basis_matrix(problem.ts, 5))
+    obj = ma.Objective(problem, np.ones(problem.state_dim), ma.spline_basis_matrix(problem.ts, 5))
     z = obj.pack(law.K, law.v)
     fast, ref = obj.normal_equations(z), obj.normal_equations(z, reference=True)
     assert fast[0] == pytest.approx(ref[0], rel=1e-12)
@@ -184,7 +183,7 @@ def test_paper_algorithm_refuses_the_effort_term():
 
 
 def test_progress_line_shows_effort_only_when_nonzero():
-    from minattention._solve._solution import IterationRecord
+    IterationRecord = ma.IterationRecord
 
     base = dict(iteration=1, eta=2.0, terminal=1.0, state_attention=0.5, time_attention=0.5, accepted=True,
                 nonfinite_trials=0, evaluations=2)

@@ -1,4 +1,4 @@
-"""Robustness evaluation of a saved law (``minattention.evaluate``): the rollout's control noise, the
+"""Robustness evaluation of a saved law (``minattention.app.evaluate``): the rollout's control noise, the
 plant's scaled parameters, the widened ρ0, and ``evaluate_run`` / ``minattention evaluate`` on
 small run folders of the arm (Experiment 1, 16 particles) and of the pendulum (few iterations).
 """
@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention.cli import main
+from minattention.app.cli import main
+from minattention.app.evaluate import evaluate_run, write_evaluation
 from minattention.experiments import load_config, with_overrides
-from minattention.run import run_experiment
+from minattention.app.run import run_experiment
 from minattention.systems import scalable_parameters, with_scaled_parameters
 
 from conftest import FIXTURES, GOAL, X_INIT  # noqa: F401
@@ -195,7 +196,7 @@ def test_a_density_that_cannot_be_widened_says_so():
 def test_the_solves_own_particles_and_seed_reproduce_the_runs_cloud_statistics(arm_run):
     result = json.loads((arm_run / "result.json").read_text())
     law = np.load(arm_run / "law.npz")
-    ev = ma.evaluate_run(arm_run, particles=16, seed=3)
+    ev = evaluate_run(arm_run, particles=16, seed=3)
     assert ev.seed == ev.solve_seed == 3 and ev.solve_particles == 16 and not ev.perturbed
     np.testing.assert_array_equal(ev.converged.cloud_states, law["particles"])
     np.testing.assert_array_equal(ev.initial.cloud_states, law["particles0"])
@@ -211,7 +212,7 @@ def test_the_solves_own_particles_and_seed_reproduce_the_runs_cloud_statistics(a
 
 
 def test_default_seed_is_fresh_and_stated(arm_run):
-    ev = ma.evaluate_run(arm_run, particles=32)
+    ev = evaluate_run(arm_run, particles=32)
     assert ev.seed == 4 and ev.solve_seed == 3
     data = ev.to_json()
     assert data["evaluation"]["seed"] == 4 and data["evaluation"]["solve_seed"] == 3
@@ -220,12 +221,12 @@ def test_default_seed_is_fresh_and_stated(arm_run):
 
 
 def test_torque_noise_zero_is_no_noise_and_noise_is_seeded(arm_run):
-    base = ma.evaluate_run(arm_run, particles=24, seed=11)
-    zero = ma.evaluate_run(arm_run, particles=24, seed=11, control_noise_std=0.0)
+    base = evaluate_run(arm_run, particles=24, seed=11)
+    zero = evaluate_run(arm_run, particles=24, seed=11, control_noise_std=0.0)
     assert np.array_equal(base.converged.errors, zero.converged.errors)
-    noisy = ma.evaluate_run(arm_run, particles=24, seed=11, control_noise_std=0.5)
-    again = ma.evaluate_run(arm_run, particles=24, seed=11, control_noise_std=0.5)
-    other = ma.evaluate_run(arm_run, particles=24, seed=12, control_noise_std=0.5)
+    noisy = evaluate_run(arm_run, particles=24, seed=11, control_noise_std=0.5)
+    again = evaluate_run(arm_run, particles=24, seed=11, control_noise_std=0.5)
+    other = evaluate_run(arm_run, particles=24, seed=12, control_noise_std=0.5)
     for law in ("converged", "initial"):
         assert np.array_equal(getattr(noisy, law).errors, getattr(again, law).errors)
         assert not np.array_equal(getattr(noisy, law).errors, getattr(base, law).errors)
@@ -236,8 +237,8 @@ def test_torque_noise_zero_is_no_noise_and_noise_is_seeded(arm_run):
 
 
 def test_model_mismatch_changes_the_plant_not_the_law_nor_eta(arm_run):
-    base = ma.evaluate_run(arm_run, particles=16, seed=3)
-    heavy = ma.evaluate_run(arm_run, particles=16, seed=3, param_scales={"M2": 1.2})
+    base = evaluate_run(arm_run, particles=16, seed=3)
+    heavy = evaluate_run(arm_run, particles=16, seed=3, param_scales={"M2": 1.2})
     assert heavy.param_scales == {"M2": 1.2}
     assert heavy.parameters["M2"] == [pytest.approx(1.0), pytest.approx(1.2)]
     assert heavy.converged.nominal_error != base.converged.nominal_error
@@ -252,8 +253,8 @@ def test_model_mismatch_changes_the_plant_not_the_law_nor_eta(arm_run):
 
 def test_initial_spread_widens_the_fresh_cloud(arm_run):
     N, scale = 4000, 2.0
-    ev1 = ma.evaluate_run(arm_run, particles=N, seed=5)
-    ev2 = ma.evaluate_run(arm_run, particles=N, seed=5, initial_spread=scale)
+    ev1 = evaluate_run(arm_run, particles=N, seed=5)
+    ev2 = evaluate_run(arm_run, particles=N, seed=5, initial_spread=scale)
     x1, x2 = ev1.converged.cloud_states[:, 0], ev2.converged.cloud_states[:, 0]
     v1, v2 = x1.var(axis=0), x2.var(axis=0)
     # the smoothed delta's draw maps the same uniforms: x2 − c = scale (x1 − c) up to rounding
@@ -286,7 +287,7 @@ def bounded_runs(tmp_path_factory, write_config_module):
 @pytest.mark.parametrize("method", ["penalty", "saturation"])
 def test_bound_violations_are_reported_for_a_bounded_run(bounded_runs, method):
     run = bounded_runs[method]
-    ev = ma.evaluate_run(run, particles=20)
+    ev = evaluate_run(run, particles=20)
     problem = experiments_build(ev_config(run)).problem
     assert problem.has_control_bounds and problem.control_bound_method == method
     fresh = ev.converged.cloud_states[:, 0]
@@ -321,16 +322,16 @@ def saved_law(run, which=""):
 
 def test_a_library_system_other_than_the_arm(pendulum_run):
     result = json.loads((pendulum_run / "result.json").read_text())
-    ev = ma.evaluate_run(pendulum_run, particles=16, seed=0)
-    assert not ev.is_arm and ev.error_unit == "output units"
+    ev = evaluate_run(pendulum_run, particles=16, seed=0)
+    assert ev.report.name == "output" and ev.error_unit == "output units"
     assert ev.converged.nominal_error == pytest.approx(result["terminal_error_output"]["nominal"], rel=1e-12)
     assert ev.converged.mean == pytest.approx(result["terminal_error_output"]["particle_mean"], rel=1e-12)
-    heavy = ma.evaluate_run(pendulum_run, particles=64, param_scales={"mass": 1.5}, control_noise_std=0.2,
+    heavy = evaluate_run(pendulum_run, particles=64, param_scales={"mass": 1.5}, control_noise_std=0.2,
                             initial_spread=1.5)
     assert heavy.perturbation_text() == "mass ×1.5, control noise σ = 0.2 control units per 50 ms step, ρ0 spread ×1.5"
     assert heavy.converged.errors.shape == (64,) and np.all(np.isfinite(heavy.converged.errors))
     with pytest.raises(ma.InputValueError, match=r"Pendulum has no parameter 'M2'; accepted: damping, gravity, length, mass"):
-        ma.evaluate_run(pendulum_run, particles=4, param_scales={"M2": 1.2})
+        evaluate_run(pendulum_run, particles=4, param_scales={"M2": 1.2})
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -343,29 +344,29 @@ def test_a_library_system_other_than_the_arm(pendulum_run):
 ])
 def test_evaluate_run_refuses_bad_options(arm_run, kwargs, message):
     with pytest.raises(ma.InputValueError, match=message):
-        ma.evaluate_run(arm_run, **kwargs)
+        evaluate_run(arm_run, **kwargs)
 
 
 def test_missing_or_damaged_run_folders_are_one_line(tmp_path, arm_run):
-    from minattention._run_folder import FolderError
+    from minattention.app.files import FolderError
 
     with pytest.raises(FolderError, match=r"run folder '.*nowhere' is not a folder"):
-        ma.evaluate_run(tmp_path / "nowhere")
+        evaluate_run(tmp_path / "nowhere")
     with pytest.raises(FolderError, match=r"'.*result.json' is missing"):
-        ma.evaluate_run(tmp_path)
+        evaluate_run(tmp_path)
     bad = tmp_path / "bad"
     bad.mkdir()
     for name in ("result.json", "config.json"):
         (bad / name).write_bytes((arm_run / name).read_bytes())
     (bad / "law.npz").write_bytes((arm_run / "law.npz").read_bytes()[:200])
     with pytest.raises(FolderError, match=r"'.*law.npz' is unreadable or truncated"):
-        ma.evaluate_run(bad)
+        evaluate_run(bad)
 
 
 # ------------------------------------------------------------------------------------- files
 def test_write_evaluation_writes_json_and_figure(tmp_path, arm_run):
-    ev = ma.evaluate_run(arm_run, particles=40, param_scales={"L2": 1.05}, control_noise_std=0.3)
-    paths = ma.write_evaluation(ev, tmp_path)
+    ev = evaluate_run(arm_run, particles=40, param_scales={"L2": 1.05}, control_noise_std=0.3)
+    paths = write_evaluation(ev, tmp_path)
     assert [p.name for p in paths] == ["evaluate.json", "evaluate.png"]
     data = json.loads((tmp_path / "evaluate.json").read_text())
     conv, init = data["laws"]["converged"], data["laws"]["initial_law"]
@@ -379,7 +380,7 @@ def test_write_evaluation_writes_json_and_figure(tmp_path, arm_run):
 
 
 def test_overwrite_of_the_run_removes_its_old_evaluation(tmp_path, arm_run):
-    from minattention._run_folder import previous_run_files
+    from minattention.app.files import previous_run_files
 
     folder = tmp_path / "copy"
     folder.mkdir()
@@ -454,7 +455,7 @@ class _UnhashableOutput:
 
 def test_terminal_errors_are_the_same_for_a_hashable_and_an_unhashable_output_map():
     from minattention.experiments import build_experiment, experiment_config, with_overrides
-    from minattention.run import terminal_output_errors
+    from minattention.app.run import terminal_output_errors
 
     cfg = with_overrides(experiment_config(1), particles=8)
     problem = build_experiment(cfg).problem

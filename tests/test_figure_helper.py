@@ -11,15 +11,16 @@ import threading
 
 import pytest
 
-from minattention import _figure_helper as fh
-from minattention import plots
+from minattention.app.figures import helper as fh
+from minattention.app.figures import plots
+from minattention.app.run import figure_inputs
 
 from test_plots import synthetic_run
 
 
 def _kwargs(out, gif=True):
     result, law, cfg = synthetic_run()
-    return {"result": result, "law": law, "cfg": cfg, "out_dir": out, "gif": gif}
+    return {"result": result, "law": law, "cfg": cfg, "out_dir": out, "gif": gif, **figure_inputs(law, cfg)}
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +131,7 @@ def test_helper_wanted_follows_the_environment(monkeypatch):
 
 def test_the_helper_imports_neither_jax_nor_the_library():
     """Its imports run beside the solve: matplotlib and the plotting modules only."""
-    code = fh._BARE_PACKAGE + "import minattention._figure_helper, minattention.plots, minattention.plots_general\n" \
+    code = fh._BARE_PACKAGE + "import minattention.app.figures.helper, minattention.app.figures.plots, minattention.app.figures.general\n" \
         "print(sorted(m.split('.')[0] for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'scipy')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=fh._child_env(), check=True)
     assert out.stdout.strip() == "[]"

@@ -13,7 +13,8 @@ import pytest
 import minattention as ma
 from minattention._solve._driver import _judge_bounds, bound_scale, held_out_particles
 from minattention._solve._gauss_newton import STALL_DAMPING, cut_short_text
-from minattention._solve._objective import AUTO_START_RATIO, auto_basis_sizes, choose_start, project_law, spline_basis_matrix
+from minattention import project_law, spline_basis_matrix
+from minattention._solve._objective import AUTO_START_RATIO, auto_basis_sizes, choose_start
 from minattention._solve._runner import STALL_STRIKES, stopping_rule
 from minattention.experiments import build_experiment, load_config
 from minattention.systems import output_scale, scaled_terminal_matrix

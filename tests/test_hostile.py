@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention.cli import main
+from minattention.app.cli import main
 from minattention.experiments import config_to_dict, config_to_toml, experiment_config, with_overrides
 
 BIG = 10**9
@@ -208,7 +208,7 @@ def test_a_folder_locked_by_a_live_process_is_refused(tmp_path, capsys, with_run
 
 
 def test_a_stale_lock_is_taken_over_and_released(tmp_path):
-    from minattention._run_folder import FolderLock
+    from minattention.app.files import FolderLock
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()  # a PID that is no longer alive

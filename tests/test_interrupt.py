@@ -33,7 +33,7 @@ PAUSE_AFTER = 3
 
 
 def start(args, cache_dir: Path) -> subprocess.Popen:
-    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.cli"]
+    cmd = [str(EXE)] if EXE.exists() else [sys.executable, "-m", "minattention.app.cli"]
     # a long grace: these victims stop cooperatively (at the trial point after their pause), never
     # by the watchdog (tests/test_hostile.py covers that), so the checkpoint's iteration is exact
     env = dict(os.environ, MINATTENTION_CACHE_DIR=str(cache_dir), JAX_PLATFORMS="cpu", MINATTENTION_SIGTERM_GRACE_S="600")
@@ -139,7 +139,7 @@ def test_resume_finishes_with_the_uninterrupted_law(runs, sig):
 
 
 def test_resume_refuses_another_configuration(runs, capsys):
-    from minattention.cli import main
+    from minattention.app.cli import main
 
     assert main(["solve", str(runs["cfg"]), "--out", str(runs["tmp"] / "SIGTERM"), "--resume", "--particles", "17"]) == 2
     err = capsys.readouterr().err

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 import minattention as ma
-from minattention import plots, plots_general
+from minattention.app.figures import general as plots_general, plots
 from minattention.errors import ConfigError, InputValueError, ShapeError
 from minattention.experiments import load_config, parse_config
-from minattention.results import eta_line, variable_labels
+from minattention.app.metrics import eta_line, variable_labels
 from minattention.systems import LIBRARY, validate_system, variable_names
 
 from conftest import Gaussian
@@ -86,7 +86,7 @@ def test_a_config_with_bad_names_stops_with_one_line(tmp_path):
 
 
 def test_a_run_records_the_names_and_units_for_its_figures():
-    from minattention.run import _plot_info
+    from minattention.app.run import _plot_info
 
     info = _plot_info(ma.systems.CartPole(), np.array([1.0, 3.0, 0.0, 0.0]), 4)
     assert info["state_names"] == ["p", "θ", "ṗ", "θ̇"] and info["state_units"] == ["m", "rad", "m/s", "rad/s"]
@@ -273,7 +273,7 @@ def _fill(template: str, x_init: str, goal: str) -> str:
 
 
 def test_the_template_of_a_users_system_loads_once_x_init_and_goal_are_filled(tmp_path, capsys):
-    from minattention.cli import main
+    from minattention.app.cli import main
 
     spec = f"{ZOO / 'van_der_pol.py'}:VanDerPol"
     assert main(["config", "--template", "--system", spec]) == 0
@@ -295,7 +295,7 @@ def test_the_template_of_a_users_system_loads_once_x_init_and_goal_are_filled(tm
 
 
 def test_the_template_of_a_system_without_state_box_marks_the_box_required(tmp_path, capsys):
-    from minattention.cli import main
+    from minattention.app.cli import main
 
     example = Path(__file__).parents[1] / "examples" / "my_system.py"
     assert main(["config", "--template", "--system", f"{example}:MySystem"]) == 0
@@ -309,7 +309,7 @@ def test_the_template_of_a_system_without_state_box_marks_the_box_required(tmp_p
 
 
 def test_the_template_of_a_library_system_by_name(tmp_path, capsys):
-    from minattention.cli import main
+    from minattention.app.cli import main
 
     assert main(["config", "--template", "--system", "pendulum"]) == 0
     template = capsys.readouterr().out
@@ -320,7 +320,7 @@ def test_the_template_of_a_library_system_by_name(tmp_path, capsys):
 
 
 def test_template_system_errors_are_one_line(capsys):
-    from minattention.cli import main
+    from minattention.app.cli import main
 
     assert main(["config", "--template", "--system", "nosuch"]) == 2
     assert "expected a library system" in capsys.readouterr().err

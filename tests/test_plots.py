@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from minattention import plots
+from minattention.app.figures import plots
+from minattention.app.figures.redraw import redraw_atomically
+from minattention.app.run import figure_inputs
 from minattention.experiments import config_to_dict, experiment_config
-from minattention.results import read_json, read_law, write_json, write_npz
+from minattention.app.metrics import read_json, read_law, write_json, write_npz
 from minattention.systems import TwoLinkArm
 
 RED = np.array([0xD6, 0x27, 0x28])
@@ -19,7 +21,7 @@ BLUE = np.array([0x1F, 0x77, 0xB4])
 
 def synthetic_run(name: str = "experiment2", num_particles: int = 12):
     """A consistent (result, law, config) triple with the shapes a real run saves."""
-    cfg = config_to_dict(experiment_config(2))
+    cfg = {**config_to_dict(experiment_config(2)), "name": name}  # the run's name is its configuration's
     rng = np.random.default_rng(7)
     t = np.linspace(0.0, 0.5, 41)
     x_init = np.array(cfg["task"]["x_init"])
@@ -60,7 +62,7 @@ def colour_pixels(path: Path, colour: np.ndarray, tol: int = 40) -> int:
 def drawn(tmp_path_factory):
     out = tmp_path_factory.mktemp("figs")
     result, law, cfg = synthetic_run()
-    paths = plots.draw_all(out, result, law, cfg)
+    paths = plots.draw_all(out, result, law, cfg, **figure_inputs(law, cfg))
     return out, paths, (result, law, cfg)
 
 
@@ -136,7 +138,7 @@ def test_every_crossing_is_marked(tmp_path):
 
 def test_fig4_only_for_experiment_2(tmp_path):
     result, law, cfg = synthetic_run("experiment1")
-    names = {p.name for p in plots.draw_all(tmp_path, result, law, cfg, gif=False, formats=("png",))}
+    names = {p.name for p in plots.draw_all(tmp_path, result, law, cfg, gif=False, formats=("png",), **figure_inputs(law, cfg))}
     assert "fig1.png" in names and "fig4.png" not in names and "arm.gif" not in names
     assert not any(n.endswith(".pdf") for n in names)
 
@@ -144,7 +146,7 @@ def test_fig4_only_for_experiment_2(tmp_path):
 def test_unknown_format_is_refused(tmp_path):
     result, law, cfg = synthetic_run()
     with pytest.raises(ValueError, match="formats must be a non-empty subset of"):
-        plots.draw_all(tmp_path, result, law, cfg, formats=("svg",))
+        plots.draw_all(tmp_path, result, law, cfg, formats=("svg",), **figure_inputs(law, cfg))
 
 
 def test_animation_is_small_and_moves(drawn):
@@ -168,7 +170,7 @@ def test_redraw_from_saved_files_gives_the_same_pngs(drawn, tmp_path):
     write_json(tmp_path / "config.json", cfg)
     assert set(read_law(tmp_path / "law.npz")) == set(law)
     assert read_json(tmp_path / "result.json")["experiment"] == "experiment2"
-    plots.redraw(tmp_path, gif=False, formats=("png",))
+    redraw_atomically(tmp_path, gif=False, formats=("png",), inputs=lambda r, lw, c: figure_inputs(lw, c))
     for stem in ("fig2", "fig3", "fig4", "fig5_feedforward_feedback"):
         assert (tmp_path / f"{stem}.png").read_bytes() == (out / f"{stem}.png").read_bytes(), stem
 

@@ -21,7 +21,7 @@ import pytest
 
 import minattention as ma
 from minattention.experiments import experiment_config
-from minattention.run import run_experiment
+from minattention.app.run import run_experiment
 
 from conftest import FIXTURES
 

@@ -11,12 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from minattention.cli import main
+from minattention.app.cli import main
 from minattention.experiments import load_config
-from minattention.sweep import goal_cases
+from minattention.app.studies.goals import goal_cases
 
 ROOT = Path(__file__).resolve().parents[1]
 PENDULUM = ROOT / "examples" / "systems" / "pendulum.toml"
+#: a configuration without a goal region: no [study] table, and DoubleIntegrator has no sample_goals
+NO_REGION = ROOT / "examples" / "systems" / "double_integrator.toml"
 LOWER, UPPER = [2.8, -0.2], [3.4, 0.2]
 
 
@@ -53,7 +55,7 @@ def test_study_table_is_validated(tmp_path):
 
 def test_no_region_is_one_line_and_exit_2(tmp_path, capsys):
     out = tmp_path / "s"
-    code = main(["sweep", str(PENDULUM), "--goals", "2", "--out", str(out)])
+    code = main(["sweep", str(NO_REGION), "--goals", "2", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2, err
     assert len(err) == 1 and "needs a goal region" in err[0]

@@ -8,9 +8,9 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from minattention.experiments import experiment_config  # noqa: E402
-from minattention.sweep import draw_cases, run_case  # noqa: E402
-from minattention._sweep_ray import run_cases_ray  # noqa: E402
+from minattention.experiments import experiment_config, goal_cases  # noqa: E402
+from minattention.app.studies.goals import run_case  # noqa: E402
+from minattention.app.studies.ray_backend import run_cases_ray  # noqa: E402
 
 SETTINGS = dict(particles=8, max_iterations=3, method="gradient")
 KEYS = ("case", "iterations", "result", "converged", "eta_initial", "eta_final", "position_error_mm")
@@ -27,8 +27,8 @@ def local_ray():
 
 @pytest.mark.slow
 def test_ray_rows_equal_in_process_and_a_dead_worker_loses_only_its_case(local_ray):
-    cases = draw_cases(3, 5)
     base = experiment_config(1)
+    cases = goal_cases(base, 3, 5)  # the arm's annulus pairs
     events, reported, killed = [], [], []
 
     def progress(event):

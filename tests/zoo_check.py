@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from minattention.experiments import load_config
-from minattention.run import run_experiment
+from minattention.app.run import run_experiment
 from minattention.systems import output_scale
 
 ROOT = Path(__file__).resolve().parents[1]

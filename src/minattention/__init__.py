@@ -9,9 +9,9 @@ Layers (each uses only the ones above it):
   (``solve`` with ``GaussNewton``, ``LBFGS``, ``Descent``, ``PaperAlgorithm1``), ``lqr``,
   ``ilqr``, ``initial_law``;
 * the paper: ``paper`` (its constants) and ``experiments`` (its experiments as TOML);
-* the application: ``run`` (one experiment end to end, :class:`RunResult`), ``results``,
-  ``plots``, ``sweep``, ``evaluate`` (a saved law out of sample, :func:`evaluate_run`) and the
-  ``cli``.
+* the application, :mod:`minattention.app` (not imported here: start-up stays fast): ``files``,
+  ``metrics``, ``figures``, ``run`` (one configuration end to end), ``evaluate`` (a saved law out
+  of sample), ``studies`` and the ``cli``.
 """
 
 from . import _config  # noqa: F401  (enables float64 before anything is traced)
@@ -51,6 +51,8 @@ from ._solve import (
     StartRecord,
     LineSearchRecord,
     PaperAlgorithm1,
+    Runner,
+    Abandoned,
     Solution,
     SolveInterrupted,
     Solver,
@@ -61,6 +63,8 @@ from ._solve import (
     solve_batch,
     stack_problems,
     spline_basis_matrix,
+    Objective,
+    project_law,
 )
 from .simulate import RolloutResult, rollout
 from .systems import (
@@ -78,7 +82,6 @@ from .systems import (
     validate_system,
     with_scaled_parameters,
 )
-from .evaluate import EvaluationResult, LawEvaluation, evaluate_run, write_evaluation
 
 __version__ = "0.1.0"
 
@@ -94,6 +97,8 @@ __all__ = [
     "LBFGS",
     "Descent",
     "PaperAlgorithm1",
+    "Runner",
+    "Abandoned",
     "Solution",
     "Status",
     "SolveInterrupted",
@@ -105,6 +110,8 @@ __all__ = [
     "exact_gradient",
     "paper_direction",
     "spline_basis_matrix",
+    "Objective",
+    "project_law",
     "AttentionTerms",
     "attention_terms",
     "bound_violations",
@@ -143,10 +150,6 @@ __all__ = [
     "closed_loop_divergence",
     "validate_system",
     "with_scaled_parameters",
-    "evaluate_run",
-    "write_evaluation",
-    "EvaluationResult",
-    "LawEvaluation",
     "MinAttentionError",
     "ShapeError",
     "InputValueError",

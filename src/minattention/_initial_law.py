@@ -120,10 +120,10 @@ class InitialLawResult(NamedTuple):
             on it (1: none; :func:`general_initial_law` with ``cloud=``).
         initial_states, initial_controls: the start of iLQR [T+1, n], [T, m].
         goal_state: the state x_f [n] the start heads for; output: φ, the output the goal is on.
-        joint_goal, joint_goal_error, velocity_error, joint_excursion, joint_travel,
-            extra_turn: the checks of a specialisation that knows joint coordinates (the
-            paper's arm: :func:`minattention.paper.arm_initial_law`); None (``extra_turn``
-            False) from the general pipeline.
+        joint_goal: the checks of a specialisation that knows joint coordinates (the paper's
+            arm: :func:`minattention.paper.arm_initial_law`), with ``joint_goal_error``,
+            ``velocity_error``, ``joint_excursion``, ``joint_travel`` and ``extra_turn``; None
+            (``extra_turn`` False) from the general pipeline.
     """
 
     law: Any

@@ -310,7 +310,7 @@ def violation_report(problem: AttentionProblem, law: AffineLaw, states: Any) -> 
     """:func:`bound_violations` of a cloud already rolled out under ``law`` on the problem's
     plant: ``states`` [N, T+1, n]. The commanded controls K_k x_k + v_k are recomputed from the
     states and saturated as the plant does, so no rollout is repeated (``result.json`` reports
-    the trajectories of :class:`~minattention.run.RunResult` this way)."""
+    the trajectories of :class:`~minattention.app.run.RunResult` this way)."""
     states = np.asarray(states)
     commanded = np.einsum("kmn,ikn->ikm", np.asarray(law.K)[:-1], states[:, :-1]) + np.asarray(law.v)[None, :-1]
     lower, upper = np.asarray(problem.control_lower), np.asarray(problem.control_upper)

@@ -7,6 +7,7 @@
     minattention plot DIR
     minattention sweep [CONFIG.toml] --goals N --out DIR [--seed S] [--particles N] [--max-iterations M]
                        [--backend auto|batch|sequential|ray] [--address HOST:PORT] [--workers W]
+    minattention sweep [CONFIG.toml] --param NAME=LO:HI:N --out DIR [the --goals options but --seed]
     minattention sweep CONFIG.toml --attention-weights LO:HI:COUNT --out DIR [--particles N]
                        [--max-iterations M] [--method gradient|paper] [--warm-start law|model|none]
     minattention config --template [--experiment N | --system NAME|FILE.py:CLASS|MODULE:CLASS]
@@ -21,7 +22,7 @@ Run options: ``--method gradient|paper``, ``--optimizer gauss_newton|lbfgs|desce
 Progress goes to stderr: a line per phase (initial law with its iLQR iterations, solve), one
 line per solver iteration, and the figures as a bar on a terminal (plain lines in a log).
 
-Output folders (:mod:`minattention._run_folder`): a folder holding a previous run is refused
+Output folders (:mod:`minattention.app.files`): a folder holding a previous run is refused
 unless ``--resume`` or ``--overwrite`` (which removes every file of the old run first); a run
 holds ``DIR/.minattention.lock`` while it writes; every option is checked, and the run's memory
 estimated (:mod:`minattention._resources`), before anything is created.
@@ -29,11 +30,11 @@ estimated (:mod:`minattention._resources`), before anything is created.
 A run writes into DIR: ``config.json`` (the resolved configuration), ``checkpoint.npz`` (while
 solving), ``law.npz``, ``result.json``, the figures ``fig1``–``fig3`` and
 ``fig5_feedforward_feedback`` as PNG and PDF (Experiment 2: the paper's ``fig4`` in place of
-``fig1``), and ``arm.gif`` (see :mod:`minattention.results`
-and :mod:`minattention.plots`). ``reproduce --experiment all`` uses DIR/experiment1 and
+``fig1``), and ``arm.gif`` (see :mod:`minattention.app.metrics`
+and :mod:`minattention.app.figures.plots`). ``reproduce --experiment all`` uses DIR/experiment1 and
 DIR/experiment2. ``sweep --goals`` writes ``sweep.json``, ``sweep.md`` and ``sweep.png``/``.pdf``;
 ``sweep CONFIG --attention-weights`` writes ``attention_sweep.json``, ``.csv``, ``.md``,
-``attention_sweep_laws.npz`` and ``attention_sweep.png``/``.pdf`` (:mod:`minattention.sweep`).
+``attention_sweep_laws.npz`` and ``attention_sweep.png``/``.pdf`` (:mod:`minattention.app.studies.goals`).
 
 Exit status: 0 success; 1 the solve did not converge (or failed; a sweep: any of its solves, named
 in one line after every file is written); 2 bad input (configuration, option, output folder,
@@ -141,24 +142,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("sweep", help="solve many random goals of a configuration, or one configuration at many "
-                                     "attention weights",
+    p = sub.add_parser("sweep", help="solve many random goals of a configuration, one configuration over a range "
+                                     "of a physical parameter, or at many attention weights",
                        description="[CONFIG.toml] --goals N: N seeded random goals; without CONFIG Experiment 1's "
                                    "arm (goals in the reachable annulus, random initial states, alternating elbows); "
                                    "with CONFIG its x_init and goals drawn uniformly in its [study] goal_lower .. "
                                    "goal_upper box (output space), else from its system's sample_goals(rng, num) hook "
                                    "(an arm CONFIG without [study]: the annulus pairs); writes sweep.json, sweep.md and "
-                                   "sweep.png/pdf. CONFIG.toml --attention-weights LO:HI:COUNT: the attention-accuracy "
+                                   "sweep.png/pdf. [CONFIG.toml] --param NAME=LO:HI:N: CONFIG (default Experiment 1) "
+                                   "solved N times, its system's physical parameter NAME set to N values evenly spaced "
+                                   "from LO to HI (absolute, the system's units), written like a goal sweep with a "
+                                   "column of the values. CONFIG.toml --attention-weights LO:HI:COUNT: the attention-accuracy "
                                    "trade-off of CONFIG, both attention terms scaled by each weight s (s = 1: CONFIG "
                                    "itself, also solved from TV-LQR as 'solve' does), the weights from the largest "
                                    "down, each solve warm-started from its neighbour above; writes "
                                    "attention_sweep.json/.csv/.md, attention_sweep_laws.npz and "
-                                   "attention_sweep.png/pdf. The two studies are separate: give --goals or "
-                                   "--attention-weights, not both.")
+                                   "attention_sweep.png/pdf. The studies are separate: give one of --goals, --param "
+                                   "or --attention-weights.")
     p.add_argument("config", nargs="?", default=None, metavar="CONFIG.toml",
-                   help="the configuration to sweep (required with --attention-weights; --goals without it: Experiment 1)")
-    study = p.add_mutually_exclusive_group(required=True)
+                   help="the configuration to sweep (required with --attention-weights; --goals and --param without "
+                        "it: Experiment 1)")
+    # one study of three (checked in _cmd_sweep, whose message names the goal and attention sweeps first)
+    study = p.add_mutually_exclusive_group()
     study.add_argument("--goals", type=int, metavar="N", help="the goal sweep: number of cases (>= 1)")
+    study.add_argument("--param", metavar="NAME=LO:HI:N",
+                       help="the parameter sweep: the system's physical parameter NAME (e.g. the arm's M2, the "
+                            "pendulum's mass) set to N values evenly spaced from LO to HI, both included (absolute "
+                            "values, the system's units; LO <= HI, N >= 1), one case each, e.g. M2=0.8:1.2:3")
     study.add_argument("--attention-weights", metavar="SPEC",
                        help="the attention sweep: LO:HI:COUNT (COUNT log-spaced weights from LO to HI, both "
                             "included; 0 < LO < HI, COUNT >= 2) or a comma list of weights > 0, e.g. 1e-3:1e1:12")
@@ -166,11 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="--goals: seed of the random cases (default 0; the same seed gives the same goals)")
     p.add_argument("--particles", type=int, default=None, metavar="N",
-                   help="particles per solve (default: 64 for --goals, the configuration's for --attention-weights)")
+                   help="particles per solve (default: 64 for --goals and --param, the configuration's for "
+                        "--attention-weights)")
     p.add_argument("--max-iterations", type=int, default=None, metavar="M",
-                   help="iteration cap per solve (default: 150 for --goals, the configuration's for --attention-weights)")
+                   help="iteration cap per solve (default: 150 for --goals and --param, the configuration's for "
+                        "--attention-weights)")
     p.add_argument("--method", choices=("gradient", "paper"), default=None,
-                   help="solver (default: gradient for --goals, the configuration's for --attention-weights)")
+                   help="solver (default: gradient for --goals and --param, the configuration's for "
+                        "--attention-weights)")
     p.add_argument("--warm-start", choices=("law", "model", "none"), default=None,
                    help="--attention-weights: start each weight from the law of its neighbour above (law, the "
                         "default), also from its Gauss-Newton model (model), or every weight from TV-LQR (none)")
@@ -190,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true",
                    help="--goals: one line per case only; --attention-weights: the table on stdout only")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    p.set_defaults(func=_cmd_sweep)
+    p.set_defaults(func=_cmd_sweep, sweep_parser=p)
 
     p = sub.add_parser("evaluate", help="judge a run's saved laws out of sample: fresh particles, model mismatch, "
                                         "torque noise",
@@ -244,7 +257,7 @@ def _info(msg: str, quiet: bool = False) -> None:
 
 def prepare_out_dir(path: str | os.PathLike) -> Path:
     """Create ``path`` (and parents) and check that files can be written there."""
-    from ._run_folder import check_out_argument
+    from .files import check_out_argument
 
     out = check_out_argument(path)
     try:
@@ -283,7 +296,7 @@ def _missing_root(path: str | os.PathLike) -> Path | None:
 def _input_errors() -> tuple[type, ...]:
     """The failures on input (exit status 2) after which a run or sweep leaves nothing in ``--out``.
     A folder error is not one of them: it may name a folder that another process is writing."""
-    from .errors import ConfigError, InputValueError, ShapeError
+    from ..errors import ConfigError, InputValueError, ShapeError
 
     return (UsageError, ConfigError, InputValueError, ShapeError)
 
@@ -297,7 +310,7 @@ def _leave_nothing_on_input_error(out: Path, started_files: Sequence[str], start
     file): such a run keeps its files, as a run that did not converge does."""
     import shutil
 
-    from ._run_folder import LOCK_FILE
+    from .files import LOCK_FILE
 
     before = set(os.listdir(out))
     try:
@@ -350,7 +363,7 @@ def _overrides(args) -> dict[str, Any]:
 
 def _check_seed_option(args) -> None:
     """One rule for every seed (:func:`minattention._checks.check_seed`), named as typed."""
-    from ._checks import check_seed
+    from .._checks import check_seed
 
     if getattr(args, "seed", None) is not None:
         check_seed(args.seed, "--seed")
@@ -358,9 +371,9 @@ def _check_seed_option(args) -> None:
 
 def _check_memory(cfg, args) -> None:
     """Refuse, before anything is built, a run whose estimated memory exceeds the machine's."""
-    from ._resources import check_run_memory
-    from ._solve import GaussNewton
-    from .experiments import build_solver
+    from .._resources import check_run_memory
+    from .._solve import GaussNewton
+    from ..experiments import build_solver
 
     solver = build_solver(cfg.solver)
     T = cfg.task.intervals
@@ -372,7 +385,7 @@ def _check_memory(cfg, args) -> None:
 
 
 def _run_options(args, out: Path, created: Path | None = None) -> RunOptions:
-    from ._run_folder import check_out_argument
+    from .files import check_out_argument
 
     check_out_argument(args.out)
     if args.resume and args.overwrite:
@@ -395,7 +408,7 @@ def _pause(out: Path, limit_s: float = 600.0) -> None:
 
 
 def run_config(cfg, opts: RunOptions) -> dict:
-    """Run one experiment into ``opts.out`` (:func:`minattention.run.run_experiment`), print its
+    """Run one experiment into ``opts.out`` (:func:`minattention.app.run.run_experiment`), print its
     summary; return its ``result.json`` content.
 
     Raises :class:`RunFailed` (after writing every file) when the solve did not converge. A run
@@ -403,10 +416,11 @@ def run_config(cfg, opts: RunOptions) -> dict:
     blows up) removes what it created in ``opts.out`` (the folder too when ``opts.created``) and
     re-raises; an interrupted run keeps its files.
     """
-    from . import _signals
-    from ._progress import Reporter
-    from ._run_folder import FolderLock, claim_folder
-    from .results import CHECKPOINT_FILE, LAW_FILE, RESULT_FILE, format_claims
+    from .. import _signals
+    from .._progress import Reporter
+    from .files import FolderLock, claim_folder
+    from .files import CONFIG_FILE
+    from .metrics import CHECKPOINT_FILE, LAW_FILE, RESULT_FILE, format_claims
     from .run import run_experiment
 
     name = cfg.name
@@ -414,7 +428,7 @@ def run_config(cfg, opts: RunOptions) -> dict:
     iterated = []  # a record was reported: the solve iterates, and the run keeps its files
 
     def progress(record):
-        from ._solve import StartRecord
+        from .._solve import StartRecord
 
         if not isinstance(record, StartRecord):  # the start line comes before any iteration
             iterated.append(True)
@@ -441,14 +455,15 @@ def run_config(cfg, opts: RunOptions) -> dict:
     result = run.to_json()
     out = opts.out
     if opts.quiet:
-        g = result["claims"]["reaches_goal"]
-        error = (f"nominal hand error {g['nominal_position_error_mm']:.3f} mm" if "nominal_position_error_mm" in g
-                 else f"nominal output error {g['nominal_output_error']:.3g}")
+        g, report = result["claims"]["reaches_goal"], run.report
+        h, sfx = report.headline, report.claims_suffix
+        error = (f"nominal {report.claims_label.split(' |')[0]} {report.claims_format.format(g[f'nominal_{h.name}_error{sfx}'])}"
+                 + (f" {report.error_unit}" if sfx else ""))
         print(f"{name}: {result['result']}; {result['iterations']} iterations; eta "
               f"{result['cost_history'][0]:.5e} -> {result['cost_history'][-1]:.5e}; {error} -> {out}", flush=True)
     else:
-        print(format_claims(result), flush=True)
-        written = set(result.get("files", [])) | {"config.json"} | ({"checkpoint.npz"} if (out / "checkpoint.npz").exists() else set())
+        print(format_claims(result, run.report), flush=True)
+        written = set(result.get("files", [])) | {CONFIG_FILE} | ({CHECKPOINT_FILE} if (out / CHECKPOINT_FILE).exists() else set())
         print(f"  files in {out}: " + ", ".join(sorted(written)), flush=True)
     if not run.converged:
         raise RunFailed(f"{name}: the solve did not converge: {result['status']} (results written to {out})")
@@ -457,7 +472,7 @@ def run_config(cfg, opts: RunOptions) -> dict:
 
 # ---------------------------------------------------------------------------------- commands
 def _cmd_reproduce(args) -> int:
-    from .experiments import experiment_config, with_overrides
+    from ..experiments import experiment_config, with_overrides
 
     numbers = (1, 2) if args.experiment == "all" else (int(args.experiment),)
     _check_seed_option(args)
@@ -481,7 +496,7 @@ def _cmd_reproduce(args) -> int:
 
 def _check_run(cfg, args, out: Path) -> None:
     """Every check of one run before anything is created: options, memory, the folder's state."""
-    from ._run_folder import claim_folder
+    from .files import claim_folder
 
     _run_options(args, out)
     _check_memory(cfg, args)
@@ -492,7 +507,7 @@ def _check_run(cfg, args, out: Path) -> None:
 
 
 def _cmd_solve(args) -> int:
-    from .experiments import load_config, with_overrides
+    from ..experiments import load_config, with_overrides
 
     _check_seed_option(args)
     cfg = with_overrides(load_config(args.config), **_overrides(args))
@@ -505,9 +520,9 @@ def _cmd_solve(args) -> int:
 
 def _check_resumable(cfg, out: Path) -> None:
     """--resume: the folder must hold a checkpoint (checked again, with the configuration, by
-    :func:`minattention.run.run_experiment`)."""
-    from ._solve._checkpoint import read_checkpoint
-    from .results import CHECKPOINT_FILE
+    :func:`minattention.app.run.run_experiment`)."""
+    from .._solve._checkpoint import read_checkpoint
+    from .metrics import CHECKPOINT_FILE
 
     if not (out / CHECKPOINT_FILE).is_file():
         raise UsageError(f"--resume: no checkpoint {str(out / CHECKPOINT_FILE)!r} (run without --resume first)")
@@ -515,8 +530,10 @@ def _check_resumable(cfg, out: Path) -> None:
 
 
 def _cmd_plot(args) -> int:
-    from ._run_folder import check_out_argument, redraw_atomically
-    from .results import LAW_FILE, RESULT_FILE
+    from .figures.redraw import redraw_atomically
+    from .run import figure_inputs
+    from .files import check_out_argument
+    from .metrics import LAW_FILE, RESULT_FILE
 
     check_out_argument(args.dir, "DIR")
 
@@ -531,7 +548,7 @@ def _cmd_plot(args) -> int:
         if not (run / LAW_FILE).exists():
             raise UsageError(f"{str(run / LAW_FILE)!r} is missing: cannot redraw {str(run)!r}")
         try:
-            paths = redraw_atomically(run, gif=not args.no_gif)
+            paths = redraw_atomically(run, gif=not args.no_gif, inputs=lambda result, law, cfg: figure_inputs(law, cfg))
         except OSError as exc:
             raise UsageError(f"cannot redraw {str(run)!r}: {exc.strerror or exc}") from exc
         print(f"{run}: " + ", ".join(p.name for p in paths), flush=True)
@@ -542,8 +559,8 @@ def _sweep_folder(args, study) -> Any:
     """Claim ``--out`` for a sweep (refused if it holds one, unless ``--overwrite``), hold its lock
     while ``study(out)`` runs; return what it returned. A study that fails on input before its
     first result file removes what it created, as a run does (:func:`run_config`)."""
-    from . import _signals
-    from ._run_folder import SWEEP_MARKERS, FolderLock, claim_folder
+    from .. import _signals
+    from .files import SWEEP_MARKERS, FolderLock, claim_folder
 
     out = Path(args.out)
     if out.is_dir() and not args.overwrite:
@@ -564,9 +581,9 @@ def _sweep_folder(args, study) -> Any:
 
 def _cmd_attention_sweep(args) -> int:
     """``sweep CONFIG --attention-weights SPEC``: every check before anything is created."""
-    from ._run_folder import check_out_argument
-    from .experiments import load_config, with_overrides
-    from .sweep import parse_attention_weights, run_attention_sweep
+    from .files import check_out_argument
+    from ..experiments import load_config, with_overrides
+    from .studies.goals import parse_attention_weights, run_attention_sweep
 
     check_out_argument(args.out)
     weights = parse_attention_weights(args.attention_weights, "--attention-weights")
@@ -590,7 +607,7 @@ def _cmd_attention_sweep(args) -> int:
     result = _sweep_folder(args, lambda out: run_attention_sweep(
         cfg, weights, out, warm_start=args.warm_start or "law", quiet=args.quiet))
     print(result.markdown, flush=True)
-    from ._sweep_attention import not_converged_line
+    from .studies.attention import not_converged_line
 
     failed = not_converged_line(result.summary)
     if failed:  # every file is written: exit 1 as `solve` does
@@ -599,22 +616,33 @@ def _cmd_attention_sweep(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from ._checks import check_seed
-    from ._resources import check_run_memory
-    from ._run_folder import check_out_argument
-    from .sweep import run_sweep
+    from .._checks import check_seed
+    from .._resources import check_run_memory
+    from .files import check_out_argument
+    from .studies.goals import run_sweep
 
+    if args.goals is None and args.attention_weights is None and args.param is None:
+        args.sweep_parser.error("one of the arguments --goals --attention-weights is required, or --param "
+                                "NAME=LO:HI:N (the goal, attention or parameter sweep)")
     if args.attention_weights is not None:
         return _cmd_attention_sweep(args)
     check_out_argument(args.out)
     if args.warm_start is not None:
         raise UsageError("--warm-start applies to --attention-weights only")
+    parameter = None
+    if args.param is not None:
+        from .studies.goals import parse_parameter_range
+
+        parameter = parse_parameter_range(args.param, "--param")
+        if args.seed is not None:
+            raise UsageError("--seed applies to --goals only (a parameter sweep draws no cases: each solves CONFIG "
+                             "with its own start, goal and particle seed)")
     args.seed = 0 if args.seed is None else args.seed
     args.particles = 64 if args.particles is None else args.particles
     args.max_iterations = 150 if args.max_iterations is None else args.max_iterations
     args.method = args.method or "gradient"
     check_seed(args.seed, "--seed")
-    if args.goals < 1:
+    if parameter is None and args.goals < 1:
         raise UsageError(f"--goals must be >= 1, got {args.goals}")
     if args.particles < 1:
         raise UsageError(f"--particles must be >= 1, got {args.particles}")
@@ -626,25 +654,40 @@ def _cmd_sweep(args) -> int:
     if args.address is not None and args.backend != "ray":
         raise UsageError(f"--address applies to --backend ray only, got --backend {args.backend}")
     config = None
-    if args.config is not None:  # its goal region is checked before --out is claimed
-        from .experiments import load_config
-        from .sweep import goal_cases
+    if args.config is not None:
+        from ..experiments import load_config
 
         config = load_config(args.config)
+    if parameter is not None:  # the parameter and its values are checked before --out is claimed
+        from ..errors import ConfigError, InputValueError
+        from ..experiments import experiment_config, parameter_cases
+
+        try:
+            parameter_cases(experiment_config(1) if config is None else config, *parameter)
+        except (ConfigError, InputValueError) as exc:
+            raise InputValueError(f"--param {args.param!r}: {exc}") from None
+    elif config is not None:  # its goal region is checked before --out is claimed
+        from .studies.goals import goal_cases
+
         goal_cases(config, 1, args.seed)
     n, m = (4, 2) if config is None else (len(config.task.x_init), len(config.initial_law.R))
     check_run_memory(args.particles, 40 if config is None else config.task.intervals, n, m,
                      keys=("--particles", "intervals"), reverse_mode=args.method == "paper")
-    summary = _sweep_folder(args, lambda out: run_sweep(
-        args.goals, out, seed=args.seed, particles=args.particles, max_iterations=args.max_iterations,
-        method=args.method, quiet=args.quiet, backend=args.backend, address=args.address, workers=args.workers,
-        batch_size=args.batch_size, config=config))
+    options = dict(particles=args.particles, max_iterations=args.max_iterations, method=args.method, quiet=args.quiet,
+                   backend=args.backend, address=args.address, workers=args.workers, batch_size=args.batch_size,
+                   config=config)
+    if parameter is None:
+        summary = _sweep_folder(args, lambda out: run_sweep(args.goals, out, seed=args.seed, **options))
+    else:
+        from .studies.goals import run_parameter_sweep
+
+        summary = _sweep_folder(args, lambda out: run_parameter_sweep(*parameter, out, **options))
     print(summary["markdown"], flush=True)
-    from .sweep import not_converged_line
+    from .studies.goals import not_converged_line
 
     failed = not_converged_line(summary["summary"])
     if failed:  # every file is written: exit 1 as `solve` does
-        raise RunFailed(f"goal sweep: {failed} (results written to {args.out})")
+        raise RunFailed(f"{'goal' if parameter is None else 'parameter'} sweep: {failed} (results written to {args.out})")
     return EXIT_OK
 
 
@@ -673,7 +716,7 @@ def _parse_params(items: list[str]) -> dict[str, float]:
 def _cmd_evaluate(args) -> int:
     import math
 
-    from ._run_folder import check_out_argument
+    from .files import check_out_argument
     from .evaluate import evaluate_run, write_evaluation
 
     check_out_argument(args.dir, "DIR")
@@ -702,18 +745,9 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_config(args) -> int:
-    from .experiments import experiment_config
-    from .experiments._reference import config_template, parse_system_spec, system_config_template
+    from ..experiments._reference import template_for
 
-    if args.system is not None:
-        sc = parse_system_spec(args.system)
-        if not sc.is_arm:
-            if args.experiment is not None:
-                raise UsageError(f"--experiment applies to the arm's template only, not with --system {args.system}")
-            sys.stdout.write(system_config_template(sc))
-            sys.stdout.flush()
-            return EXIT_OK
-    sys.stdout.write(config_template(experiment_config(int(args.experiment or 1))))
+    sys.stdout.write(template_for(args.system, args.experiment))
     sys.stdout.flush()
     return EXIT_OK
 
@@ -725,7 +759,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     SIGINT/SIGTERM (:mod:`minattention._signals`): exit status 130/143 with one line, whatever
     phase they land in; SIGTERM ends the process within about a second even mid-iteration.
     """
-    from . import _signals
+    from .. import _signals
 
     with _signals.Guard():
         debug = "--debug" in (sys.argv[1:] if argv is None else list(argv))
@@ -753,8 +787,8 @@ def _interrupted(exc: BaseException, debug: bool) -> int:
 
 
 def _dispatch(args, debug: bool) -> int:
-    from ._run_folder import FolderError
-    from .errors import ConfigError, InputValueError, MinAttentionError, ShapeError, SolveError
+    from .files import FolderError
+    from ..errors import ConfigError, InputValueError, MinAttentionError, ShapeError, SolveError
 
     try:
         return int(args.func(args))

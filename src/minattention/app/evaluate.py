@@ -40,7 +40,7 @@ import numpy as np
 __all__ = ["LawEvaluation", "EvaluationResult", "evaluate_run", "write_evaluation", "EVALUATE_FILE",
            "EVALUATE_FIGURE"]
 
-from ._run_folder import EVALUATION_FILES
+from .files import EVALUATION_FILES
 
 EVALUATE_FILE, EVALUATE_FIGURE = EVALUATION_FILES
 #: The draw of the control noise: key ``fold_in(PRNGKey(seed), NOISE_STREAM)`` (the particles use
@@ -57,13 +57,16 @@ class LawEvaluation:
         errors: [N] terminal error of each fresh particle (mm for the arm's hand position;
             ‖φ(x_T) − φ_f‖ in the output's units otherwise), on the perturbed plant with noise.
         nominal_error: the same error of the path from x_init (perturbed plant, no noise).
-        velocity_errors: [N] the arm's hand velocity error (m/s); None for other systems.
-        nominal_velocity_error: the nominal path's hand velocity error (m/s; arm only).
+        velocity_errors: [N] the error of the report's second part (the arm's hand velocity, m/s);
+            None for a report of one part.
+        nominal_velocity_error: the nominal path's error of that part.
         eta: the terms of η on the fresh cloud, nominal model, no noise
             (:meth:`~minattention.AttentionTerms.as_dict`).
         bounds: :func:`~minattention.bound_violations` on the fresh cloud (nominal model), or None
             for a problem without bounds.
         nominal_states: [T+1, n] the path from x_init; cloud_states: [N, T+1, n] the fresh cloud.
+        nominal_outputs, cloud_outputs: φ of those paths [T+1, p], [N, T+1, p] (the perturbed
+            plant's output map) where the report draws output paths; else None.
     """
 
     label: str
@@ -75,6 +78,8 @@ class LawEvaluation:
     bounds: dict[str, Any] | None
     nominal_states: np.ndarray = field(repr=False)
     cloud_states: np.ndarray = field(repr=False)
+    nominal_outputs: np.ndarray | None = field(default=None, repr=False)
+    cloud_outputs: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def mean(self) -> float:
@@ -116,17 +121,18 @@ class EvaluationResult:
 
     Attributes:
         run_dir: the run folder evaluated. experiment: the run's name. system: its system label.
-        is_arm: whether it is the paper's arm (errors in mm, hand paths in the figure).
-        error_unit: ``"mm"`` or ``"output units"``; control_unit: ``"N·m"`` or ``"control units"``.
-        threshold: the error below which a particle counts as reaching the goal (5 mm for the
-            arm, :data:`minattention.results.OUTPUT_THRESHOLD` otherwise; error units).
+        report: the run's :class:`~minattention.experiments.Report` (units, threshold, figure).
+        error_unit: ``"mm"`` or ``"output units"``; control_unit: ``"N·m"`` or ``"control units"``
+            (the report's).
+        threshold: the error below which a particle counts as reaching the goal (the report's:
+            5 mm for the arm, 0.01 output units otherwise; error units).
         particles, seed: N and the seed of the fresh draw; solve_particles, solve_seed: the solve's.
         param_scales: {name: scale} of the plant; parameters: {name: [nominal, perturbed]} values.
         control_noise_std: σ of the per-step control noise (control units); initial_spread: the
             scale of ρ0's spread about its mean.
         converged, initial: the :class:`LawEvaluation` of the converged and the TV-LQR law.
         ts: the time grid [T+1] (s); x_init [n]; goal: φ_f [p].
-        plot: what the figure needs: the arm's link lengths ``links`` (perturbed plant), or the
+        plot: what the figure needs: the output axes' labels ``output_labels`` (a report drawing output paths), or the
             state names and the two plotted coordinates of another system.
         runtime_s: seconds (``load``, ``rollouts``, ``eta``).
     """
@@ -134,7 +140,7 @@ class EvaluationResult:
     run_dir: Path
     experiment: str
     system: str
-    is_arm: bool
+    report: Any
     error_unit: str
     control_unit: str
     threshold: float
@@ -174,7 +180,7 @@ class EvaluationResult:
 
     def to_json(self) -> dict[str, Any]:
         """The content of ``evaluate.json``, JSON-ready."""
-        from .results import _jsonable, versions
+        from .metrics import _jsonable, versions
 
         return _jsonable({
             "run": str(self.run_dir),
@@ -214,7 +220,7 @@ class EvaluationResult:
             f"  perturbation: {self.perturbation_text()}",
         ]
         rows: list[tuple[str, str, str]] = []
-        fmt = (lambda x: f"{x:.3f}") if self.is_arm else (lambda x: f"{x:.4g}")
+        fmt = self.report.error_format.format
         c, i = self.converged, self.initial
         rows += [
             (f"terminal error mean ({u})", fmt(c.mean), fmt(i.mean)),
@@ -225,7 +231,7 @@ class EvaluationResult:
              f"{100 * i.within(self.threshold):.1f} %"),
             ("eta (nominal model)", f"{c.eta['total']:.5g}", f"{i.eta['total']:.5g}"),
         ]
-        from ._terms import PAPER_TERMS
+        from .._terms import PAPER_TERMS
 
         for key in c.eta:  # every term of η (a zero term beyond the paper's three left out)
             if key == "total" or (key not in PAPER_TERMS and not (c.eta[key] or i.eta.get(key, 0.0))):
@@ -263,7 +269,7 @@ def _vec(values) -> str:
 def _output_for(output, nominal, plant):
     """The output map of ``plant`` matching the problem's ``output`` of the ``nominal`` system:
     a system's own method is re-bound to the plant (a longer link moves the real hand)."""
-    from .problem import _SystemOutput
+    from ..problem import _SystemOutput
 
     if plant is nominal:
         return output
@@ -276,7 +282,7 @@ def _output_for(output, nominal, plant):
 
 def _parameter_values(system, plant, names) -> dict[str, list]:
     """{name: [nominal value, perturbed value]} of the scaled parameters."""
-    from .systems._base import _parameter_owners
+    from ..systems._base import _parameter_owners
 
     before, after = _parameter_owners(system), _parameter_owners(plant)
     return {k: [np.asarray(getattr(before[k][1], k)).tolist(), np.asarray(getattr(after[k][1], k)).tolist()]
@@ -312,16 +318,17 @@ def evaluate_run(
     import jax
     import jax.numpy as jnp
 
-    from ._checks import check_positive, check_seed
-    from ._run_folder import FolderError, load_run
-    from .cost import attention_terms, bound_violations
-    from .errors import InputValueError
-    from .experiments import build_experiment, config_from_dict
-    from .law import AffineLaw
-    from .results import CONFIG_FILE, OUTPUT_THRESHOLD, POSITION_THRESHOLD_MM
+    from .._checks import check_positive, check_seed
+    from .files import FolderError, load_run
+    from ..cost import attention_terms, bound_violations
+    from ..errors import InputValueError
+    from ..experiments import build_experiment, config_from_saved
+    from ..law import AffineLaw
+    from ..experiments import report_of
+    from .files import CONFIG_FILE
     from .run import terminal_output_errors
-    from .simulate import rollout
-    from .systems import with_scaled_parameters
+    from ..simulate import rollout
+    from ..systems import with_scaled_parameters
 
     t0 = time.perf_counter()
     particles = check_positive(particles, "particles", integer=True)
@@ -335,8 +342,7 @@ def evaluate_run(
     if not folder.is_dir():
         raise FolderError(f"run folder {str(folder)!r} is not a folder (give the folder a solve or reproduce wrote)")
     result, arrays, cfg_dict = load_run(folder)
-    cfg = config_from_dict({k: v for k, v in cfg_dict.items() if k not in ("hash", "source")},
-                           str(folder / CONFIG_FILE))
+    cfg = config_from_saved(cfg_dict, str(folder / CONFIG_FILE))
     built = build_experiment(cfg)
     problem, system = built.problem, built.system
     t = np.asarray(arrays["t"], float)
@@ -375,7 +381,10 @@ def evaluate_run(
         w = control_noise_std * jax.random.normal(jax.random.fold_in(key, NOISE_STREAM), (particles, T, m), jnp.float64)
         noise = jnp.concatenate([jnp.zeros((1, T, m)), w], axis=0)  # the nominal start: no noise
     output = _output_for(problem.output, system, plant)
-    scale = 1e3 if cfg.system.is_arm else 1.0
+    report = report_of(cfg)
+    scale = report.error_scale
+    parts = report.parts
+    outputs_of = jax.jit(jax.vmap(jax.vmap(output))) if report.equal_aspect else None
     evaluated, times = {}, {"rollouts": 0.0, "eta": 0.0}
     bounded = problem.has_bounds
     for label, law in laws.items():
@@ -389,35 +398,36 @@ def evaluate_run(
         bounds = bound_violations(problem, law, fresh) if bounded else None
         times["rollouts"] += tb - ta
         times["eta"] += time.perf_counter() - tb
-        arm = cfg.system.is_arm
+        second = parts[1].name if len(parts) > 1 else None
+        outputs = None if outputs_of is None else np.asarray(outputs_of(jnp.asarray(states)))
         evaluated[label] = LawEvaluation(
             label=label,
-            errors=scale * (err["cloud_position"] if arm else err["cloud_output"]),
-            nominal_error=scale * (err["position"] if arm else err["output"]),
-            velocity_errors=err["cloud_velocity"] if arm else None,
-            nominal_velocity_error=err["velocity"] if arm else None,
+            errors=scale * err[f"cloud_{parts[0].name}"],
+            nominal_error=scale * err[parts[0].name],
+            velocity_errors=None if second is None else err[f"cloud_{second}"],
+            nominal_velocity_error=None if second is None else err[second],
             eta=eta, bounds=bounds, nominal_states=states[0], cloud_states=states[1:],
+            nominal_outputs=None if outputs is None else outputs[0],
+            cloud_outputs=None if outputs is None else outputs[1:],
         )
-    if cfg.system.is_arm:
-        plot = {"links": [float(plant.params.L1), float(plant.params.L2)]}
+    if report.equal_aspect:
+        plot = {"output_labels": list(report.output_labels)}
     else:
-        from .results import variable_labels
+        from .metrics import variable_labels
 
         info = result.get("system") or {}
         n = problem.state_dim
         names = variable_labels(result, "state", n)  # "name (unit)", else x1..xn
         plot = {"state_names": list(names), "plot_coordinates": list(info.get("plot_coordinates") or (0, min(1, n - 1)))}
-    from .results import variable_labels as _labels
-    from .systems import variable_names
+    from .metrics import variable_labels as _labels
+    from ..systems import variable_names
 
     named = {"system": variable_names(system)}  # the table's per-component rows: "name (unit)"
     plot.update(control_labels=_labels(named, "control", problem.control_dim),
                 state_labels=_labels(named, "state", problem.state_dim))
     return EvaluationResult(
-        run_dir=folder, experiment=cfg.name, system=cfg.system.label, is_arm=cfg.system.is_arm,
-        error_unit="mm" if cfg.system.is_arm else "output units",
-        control_unit="N·m" if cfg.system.is_arm else "control units",
-        threshold=POSITION_THRESHOLD_MM if cfg.system.is_arm else OUTPUT_THRESHOLD,
+        run_dir=folder, experiment=cfg.name, system=cfg.system.label, report=report,
+        error_unit=report.error_unit, control_unit=report.control_unit, threshold=report.threshold,
         particles=particles, seed=seed, solve_particles=int(problem.num_particles), solve_seed=solve_seed,
         param_scales=scales, parameters=_parameter_values(system, plant, list(scales)) if scales else {},
         control_noise_std=control_noise_std, initial_spread=initial_spread,
@@ -442,7 +452,7 @@ def draw_evaluation(ev: EvaluationResult, out_dir: str | Path) -> Path:
     """``evaluate.png``: (a) the terminal-error histograms of both laws on common bins, (b, c) the
     fresh cloud's paths under each law (the arm: hand paths in the plane; others: the two plotted
     state coordinates), at most 200 particles drawn. Returns the path."""
-    from .plots import BLUE, RED, _joints, _new_figure, _save, _title
+    from .figures.base import BLUE, RED, _new_figure, _save, _title
 
     fig = _new_figure(15.0, 4.9)
     ax, bx, cx = fig.subplots(1, 3)
@@ -457,7 +467,7 @@ def draw_evaluation(ev: EvaluationResult, out_dir: str | Path) -> Path:
     ax.axvline(ev.threshold, color="k", ls=":", lw=1.0, label=f"threshold {ev.threshold:g} {u}")
     if log:
         ax.set_xscale("log")
-    what = "hand position error at T" if ev.is_arm else "terminal output error ‖φ(x_T) − φ_f‖"
+    what = ev.report.error_label
     ax.set_xlabel(f"{what} ({u}){'; log scale, log-spaced bins' if log else ''}")
     ax.set_ylabel(f"particles (of {ev.particles}) per bin")
     ax.set_title("(a) terminal error, same bins for both laws (dashed: means)", fontsize=10)
@@ -469,20 +479,19 @@ def draw_evaluation(ev: EvaluationResult, out_dir: str | Path) -> Path:
     for axis, law, colour, name, tag in ((bx, ev.initial, RED, "TV-LQR (initial) law", "b"),
                                          (cx, ev.converged, BLUE, "converged law", "c")):
         cloud, nominal = law.cloud_states[:show], law.nominal_states
-        if ev.is_arm:
-            L1, L2 = ev.plot["links"]
-            _, hand = _joints(cloud, L1, L2)
-            _, hand_nom = _joints(nominal, L1, L2)
+        if ev.report.equal_aspect:  # the first two output components, to scale (the arm's hand)
+            what_path = ev.report.path_name
+            hand, hand_nom = law.cloud_outputs[:show, :, :2], law.nominal_outputs[:, :2]
             for k in range(show):
                 axis.plot(hand[k, :, 0], hand[k, :, 1], "-", color=colour, lw=0.5, alpha=0.25)
             axis.plot(hand_nom[:, 0], hand_nom[:, 1], "-", color="k", lw=1.6, label="path from x_init (no noise)")
-            axis.plot(hand_nom[0, 0], hand_nom[0, 1], "o", mfc="none", mec="k", ms=10, mew=1.6, label="initial hand position")
-            axis.plot(ev.goal[0], ev.goal[1], "s", mfc="none", mec="k", ms=10, mew=1.6, label="goal hand position")
+            axis.plot(hand_nom[0, 0], hand_nom[0, 1], "o", mfc="none", mec="k", ms=10, mew=1.6, label=f"initial {what_path} position")
+            axis.plot(ev.goal[0], ev.goal[1], "s", mfc="none", mec="k", ms=10, mew=1.6, label=f"goal {what_path} position")
             extent += [hand.reshape(-1, 2), hand_nom, ev.goal[None, :2]]
-            axis.set_xlabel("X (m)")
-            axis.set_ylabel("Y (m)")
+            axis.set_xlabel(ev.plot["output_labels"][0])
+            axis.set_ylabel(ev.plot["output_labels"][1])
             axis.set_aspect("equal", adjustable="box")
-            title = f"({tag}) hand paths, {name}"
+            title = f"({tag}) {what_path} paths, {name}"
         else:
             i, j = ev.plot["plot_coordinates"]
             names = ev.plot["state_names"]
@@ -502,7 +511,7 @@ def draw_evaluation(ev: EvaluationResult, out_dir: str | Path) -> Path:
     pts = np.concatenate(extent)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.05 * np.maximum(hi - lo, 1e-9)
-    if ev.is_arm:  # equal aspect: one square box around both panels' points
+    if ev.report.equal_aspect:  # one square box around both panels' points
         centre, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2 + float(np.max(pad))
         lo, hi, pad = centre - half, centre + half, np.zeros(2)
     for axis in (bx, cx):
@@ -516,10 +525,10 @@ def draw_evaluation(ev: EvaluationResult, out_dir: str | Path) -> Path:
 
 def write_evaluation(ev: EvaluationResult, out: str | Path | None = None, *, figure: bool = True) -> list[Path]:
     """Write ``evaluate.json`` (and ``evaluate.png``) into ``out`` (default the run folder), each
-    atomically, holding the folder's lock (:class:`~minattention._run_folder.FolderLock`) while
+    atomically, holding the folder's lock (:class:`~minattention.app.files.FolderLock`) while
     writing. Returns the paths written."""
-    from ._run_folder import FolderLock
-    from .results import write_json
+    from .files import FolderLock
+    from .metrics import write_json
 
     out = Path(ev.run_dir if out is None else out)
     paths = []

@@ -32,22 +32,31 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .errors import MinAttentionError
+from .._io import atomic_write
+from ..errors import MinAttentionError
 
 __all__ = [
     "FolderError", "LOCK_FILE", "RUN_MARKERS", "SWEEP_MARKERS", "check_out_argument", "previous_run_files",
-    "claim_folder", "FolderLock", "read_result_json", "read_law_npz", "load_run", "redraw_atomically",
+    "claim_folder", "FolderLock", "read_result_json", "read_law_npz", "load_run", "RESULT_FILE", "LAW_FILE",
+    "CONFIG_FILE", "CHECKPOINT_FILE", "LAW_KEYS", "EVALUATION_FILES", "write_json", "write_npz", "read_json", "read_law",
 ]
 
+RESULT_FILE = "result.json"
+LAW_FILE = "law.npz"
+CONFIG_FILE = "config.json"
+CHECKPOINT_FILE = "checkpoint.npz"
+#: Keys law.npz always holds (the arm's runs also ``joint_goal``).
+LAW_KEYS = ("t", "K", "v", "x", "u", "K0", "v0", "x0", "u0", "x_star", "u_star", "goal_state",
+            "goal", "x_init", "eta", "particles", "particles0")
 LOCK_FILE = ".minattention.lock"
 #: Files whose presence means "this folder holds a run".
-RUN_MARKERS = ("config.json", "result.json", "checkpoint.npz", "law.npz")
+RUN_MARKERS = (CONFIG_FILE, RESULT_FILE, CHECKPOINT_FILE, LAW_FILE)
 SWEEP_MARKERS = ("sweep.json", "attention_sweep.json")
-#: The goal sweep's files and the attention sweep's (minattention._sweep_attention.ATTENTION_SWEEP_FILES).
+#: The goal sweep's files and the attention sweep's (minattention.app.studies.attention.ATTENTION_SWEEP_FILES).
 _SWEEP_FILES = ("sweep.json", "sweep.md", "sweep.png", "sweep.pdf", "attention_sweep.json", "attention_sweep.csv",
                 "attention_sweep.md", "attention_sweep_laws.npz", "attention_sweep.png", "attention_sweep.pdf")
 _HOOK_FILES = (".paused", ".continue")
-#: What ``minattention evaluate`` writes into a run folder (:mod:`minattention.evaluate`); an
+#: What ``minattention evaluate`` writes into a run folder (:mod:`minattention.app.evaluate`); an
 #: ``--overwrite`` removes them with the old run (they judged its law).
 EVALUATION_FILES = ("evaluate.json", "evaluate.png")
 
@@ -55,6 +64,49 @@ EVALUATION_FILES = ("evaluate.json", "evaluate.png")
 class FolderError(MinAttentionError, ValueError):
     """An output or run folder that cannot be used as asked, or whose saved files are damaged
     (the CLI's exit status 2)."""
+
+
+# ------------------------------------------------------------------------- JSON and npz files
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if np.isfinite(f) else None  # JSON has no NaN/inf
+    return value
+
+
+def write_json(path: str | Path, data: dict) -> None:
+    """Write ``data`` as indented JSON, atomically (NaN/inf become null)."""
+    text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
+    atomic_write(Path(path), lambda fh: fh.write(text.encode()))
+
+
+def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
+    """Write ``arrays`` to an ``.npz`` atomically."""
+    atomic_write(Path(path), lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
+
+
+def read_json(path: str | Path) -> dict:
+    """The JSON object of a run file (``result.json``, ``config.json``); one line naming the file
+    when it is missing, not text, not JSON or not an object (:func:`read_result_json`, the one
+    reader of these files)."""
+    return read_result_json(path, what="run file")
+
+
+def read_law(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a ``law.npz`` as a dict; one line naming the file when it is unreadable or
+    holds NaN/inf (:func:`read_law_npz`, the one reader of these files)."""
+    return read_law_npz(path)
+
 
 
 # -------------------------------------------------------------------------------- the --out value
@@ -75,14 +127,14 @@ def _run_file_names(folder: Path, kind: str) -> set[str]:
         return present & set(_SWEEP_FILES)
     names |= present & set(RUN_MARKERS)
     try:  # the manifest of a finished run
-        listed = json.loads((folder / "result.json").read_text()).get("files", [])
+        listed = json.loads((folder / RESULT_FILE).read_text()).get("files", [])
         names |= {n for n in listed if isinstance(n, str) and n == Path(n).name and n in present}
     except (OSError, ValueError, AttributeError, UnicodeDecodeError):
         pass
     for name in present:
         figure = name.startswith("fig") and name.rsplit(".", 1)[-1] in ("png", "pdf")
         leftover = name.endswith((".tmp", ".part")) or ".part." in name
-        if figure or leftover or name == "arm.gif" or name in _HOOK_FILES or name in EVALUATION_FILES:
+        if figure or leftover or name.endswith(".gif") or name in _HOOK_FILES or name in EVALUATION_FILES:
             names.add(name)
     return names
 
@@ -266,8 +318,6 @@ def read_law_npz(path: str | os.PathLike, required: Iterable[str] = ()) -> dict[
 
 def load_run(folder: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray], dict]:
     """(result, law arrays, config) of a run folder, each checked (see the readers above)."""
-    from .results import CONFIG_FILE, LAW_FILE, LAW_KEYS, RESULT_FILE
-
     folder = Path(folder)
     result = read_result_json(folder / RESULT_FILE)
     law = read_law_npz(folder / LAW_FILE, required=LAW_KEYS)
@@ -279,47 +329,3 @@ def load_run(folder: str | os.PathLike) -> tuple[dict, dict[str, np.ndarray], di
     else:
         raise FolderError(f"{str(cfg_path)!r} is missing and {str(folder / RESULT_FILE)!r} holds no 'config'")
     return result, law, cfg
-
-
-def redraw_atomically(folder: str | os.PathLike, *, gif: bool = True, formats: tuple[str, ...] = ("png", "pdf"),
-                      figure_helper: bool | None = None) -> list[Path]:
-    """Redraw the figures of a run folder: all into a temporary folder inside it, then moved over
-    the old ones; a failure leaves the folder as it was. Returns the paths written.
-    ``figure_helper``: as for :func:`minattention.run.run_experiment` (about half of the
-    figures in a second process, started first so that its imports overlap the loading)."""
-    from ._figure_helper import start_helper
-    from .plots import check_formats
-
-    formats = check_formats(formats)
-    folder = Path(folder)
-    helper = start_helper(figure_helper)
-    try:
-        return _redraw(folder, gif, formats, helper)
-    finally:
-        if helper is not None:
-            helper.close()
-
-
-def _redraw(folder: Path, gif: bool, formats: tuple[str, ...], helper) -> list[Path]:
-    from ._figure_helper import draw_steps
-    from .plots import figure_steps
-
-    result, law, cfg = load_run(folder)
-    tmp = Path(tempfile.mkdtemp(prefix=".redraw-", dir=folder))
-    try:
-        try:
-            kwargs = {"result": result, "law": law, "cfg": cfg, "out_dir": tmp, "gif": gif, "formats": formats}
-            drawn = draw_steps(figure_steps(**kwargs), lambda name: None, helper, kwargs)
-        except KeyError as exc:
-            raise FolderError(f"cannot redraw {str(folder)!r}: its saved files lack the entry {exc}; "
-                              "they were written by another version or edited") from None
-        except (TypeError, ValueError, IndexError) as exc:
-            raise FolderError(f"cannot redraw {str(folder)!r} from its saved files: {type(exc).__name__}: {exc}") from None
-        paths = []
-        for p in drawn:
-            target = folder / Path(p).name
-            os.replace(p, target)
-            paths.append(target)
-        return paths
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)

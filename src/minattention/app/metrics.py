@@ -25,7 +25,7 @@ in place of the hand's ``terminal_error_position_m`` / ``terminal_error_velocity
     ``runtime_s``, ``particles``, ``seed``, ``resumed``, ``versions``, ``claims`` (see
     :func:`measure_claims`), ``config`` (the resolved configuration), ``files``.
 
-Both are made by :class:`minattention.run.RunResult` (``to_json``, ``arrays``) from the run's
+Both are made by :class:`minattention.app.run.RunResult` (``to_json``, ``arrays``) from the run's
 trajectories; this module holds the file I/O and the measurements.
 
 All files are written atomically (temporary file in the same folder, then rename), so an
@@ -34,22 +34,20 @@ interrupted run never leaves a half-written file.
 
 from __future__ import annotations
 
-import json
 import platform
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ._io import atomic_write
+from .files import (CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, LAW_KEYS, RESULT_FILE, _jsonable, read_json,
+                    read_law, write_json, write_npz)
 
 __all__ = [
     "RESULT_FILE",
     "LAW_FILE",
     "CONFIG_FILE",
     "CHECKPOINT_FILE",
-    "POSITION_THRESHOLD_MM",
-    "OUTPUT_THRESHOLD",
     "versions",
     "feedforward_feedback",
     "crossings",
@@ -62,38 +60,6 @@ __all__ = [
     "format_claims",
     "variable_labels",
 ]
-
-RESULT_FILE = "result.json"
-LAW_FILE = "law.npz"
-CONFIG_FILE = "config.json"
-CHECKPOINT_FILE = "checkpoint.npz"
-#: The threshold (mm) behind the boolean ``claims.reaches_goal.within_threshold``.
-POSITION_THRESHOLD_MM = 5.0
-#: The threshold behind ``within_threshold`` for a system other than the arm: ‖φ(x_T) − φ_f‖ in
-#: the output's own units (e.g. 1 cm / 0.01 rad for a full state in SI units).
-OUTPUT_THRESHOLD = 1e-2
-#: Keys law.npz always holds (the arm's runs also ``joint_goal``).
-LAW_KEYS = ("t", "K", "v", "x", "u", "K0", "v0", "x0", "u0", "x_star", "u_star", "goal_state",
-            "goal", "x_init", "eta", "particles", "particles0")
-
-
-# ------------------------------------------------------------------------------------ file I/O
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        f = float(value)
-        return f if np.isfinite(f) else None  # JSON has no NaN/inf
-    return value
-
 
 def variable_labels(result: dict, kind: str, count: int) -> list[str]:
     """Labels ``"name (unit)"`` of the ``count`` states (``kind="state"``) or controls
@@ -110,34 +76,6 @@ def variable_labels(result: dict, kind: str, count: int) -> list[str]:
     return [f"{name} ({unit})" if unit else str(name) for name, unit in zip(names, units)]
 
 
-def write_json(path: str | Path, data: dict) -> None:
-    """Write ``data`` as indented JSON, atomically (NaN/inf become null)."""
-    text = json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
-    atomic_write(Path(path), lambda fh: fh.write(text.encode()))
-
-
-def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
-    """Write ``arrays`` to an ``.npz`` atomically."""
-    atomic_write(Path(path), lambda fh: np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
-
-
-def read_json(path: str | Path) -> dict:
-    """The JSON object of a run file (``result.json``, ``config.json``); one line naming the file
-    when it is missing, not text, not JSON or not an object
-    (:func:`minattention._run_folder.read_result_json`, the one reader of these files)."""
-    from ._run_folder import read_result_json
-
-    return read_result_json(path, what="run file")
-
-
-def read_law(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a ``law.npz`` as a dict; one line naming the file when it is unreadable or
-    holds NaN/inf (:func:`minattention._run_folder.read_law_npz`, the one reader of these files)."""
-    from ._run_folder import read_law_npz
-
-    return read_law_npz(path)
-
-
 def versions() -> dict[str, str]:
     """Versions of minattention, jax, jaxlib, numpy, scipy, matplotlib and Python."""
     import jax
@@ -145,13 +83,14 @@ def versions() -> dict[str, str]:
     import matplotlib
     import scipy
 
-    from . import __version__
+    from .. import __version__
 
     return {
         "minattention": __version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
         "numpy": np.__version__, "scipy": scipy.__version__, "matplotlib": matplotlib.__version__,
         "python": platform.python_version(),
     }
+
 
 
 # ----------------------------------------------------------------------------------- measuring
@@ -220,11 +159,13 @@ def about_goal(t: np.ndarray, K: np.ndarray, v: np.ndarray, x: np.ndarray, x_goa
     return out
 
 
-def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
+def measure_claims(result: dict[str, Any], report) -> dict[str, Any]:
     """The paper's claims, measured from a result dict (reported, never asserted).
 
-    * ``reaches_goal``: nominal hand position error of the converged path (mm), the initial
-      law's, and whether the converged one is below :data:`POSITION_THRESHOLD_MM`.
+    * ``reaches_goal``: the ``report``'s headline terminal error of the converged path (the
+      arm's hand position in mm, else ‖φ(x_T) − φ_f‖ in output units), the initial law's, and
+      whether the converged one is below the report's threshold
+      (:class:`~minattention.experiments.Report`).
     * ``cost_decreases``: whether η fell on every accepted iteration, with counts.
     * ``feedforward_to_feedback``: ‖v‖ against ‖Kx‖ on the nominal path in the first and last
       quarter (applied samples only, k < T), the first crossing, every crossing, and four
@@ -234,25 +175,16 @@ def measure_claims(result: dict[str, Any]) -> dict[str, Any]:
     steps = np.diff(eta)
     ff = result["feedforward_feedback"]
     a, b = ff["first_quarter"], ff["last_quarter"]
-    if "terminal_error_position_m" in result:
-        pos = result["terminal_error_position_m"]
-        nominal_mm = 1e3 * pos["nominal"]
-        reaches = {
-            "nominal_position_error_mm": nominal_mm,
-            "particle_mean_position_error_mm": 1e3 * pos["particle_mean"],
-            "initial_law_nominal_position_error_mm": 1e3 * pos["initial_law_nominal"],
-            "threshold_mm": POSITION_THRESHOLD_MM,
-            "within_threshold": bool(nominal_mm <= POSITION_THRESHOLD_MM),
-        }
-    else:  # a system other than the arm: the norm of the output error, in the output's units
-        out = result["terminal_error_output"]
-        reaches = {
-            "nominal_output_error": out["nominal"],
-            "particle_mean_output_error": out["particle_mean"],
-            "initial_law_nominal_output_error": out["initial_law_nominal"],
-            "threshold": OUTPUT_THRESHOLD,
-            "within_threshold": bool(out["nominal"] <= OUTPUT_THRESHOLD),
-        }
+    h = report.headline
+    err, sfx, scale = result[h.result_key], report.claims_suffix, report.error_scale
+    nominal = scale * err["nominal"]
+    reaches = {
+        f"nominal_{h.name}_error{sfx}": nominal,
+        f"particle_mean_{h.name}_error{sfx}": scale * err["particle_mean"],
+        f"initial_law_nominal_{h.name}_error{sfx}": scale * err["initial_law_nominal"],
+        f"threshold{sfx}": report.threshold,
+        "within_threshold": bool(nominal <= report.threshold),
+    }
     return {
         "reaches_goal": reaches,
         "cost_decreases": {
@@ -294,12 +226,11 @@ def _crossing_text(info: dict[str, Any]) -> str:
     return ", ".join(f"{c['t_s']:.3f} s ({c['overtakes']} overtakes)" for c in cr)
 
 
-def _goal_line(result: dict[str, Any]) -> str:
+def _goal_line(result: dict[str, Any], unit: str) -> str:
     g = result.get("feedforward_feedback_about_goal")
     if not g:
         return "  (no about-goal reading)"
     a, b = g["first_quarter"], g["last_quarter"]
-    unit = " N m" if "terminal_error_velocity_mps" in result else ""
     return (
         f"  second reading, about the goal state (u = K(x - x_f) + (v + K x_f)): first quarter "
         f"|v + K x_f| {a['mean_v_norm']:.3f} vs |K(x - x_f)| {a['mean_Kx_norm']:.3f}{unit}; last quarter "
@@ -311,30 +242,27 @@ def eta_line(label: str, terms: dict[str, Any]) -> str:
     """``"  eta  LABEL  total (terminal ..., attn_x ..., attn_t ..., bounds ...)"``: η and every
     term of it (an ``AttentionTerms`` dict; a zero term beyond the paper's three left out), so
     the printed terms add up to the total."""
-    from ._terms import format_terms
+    from .._terms import format_terms
 
     total = float("nan") if terms.get("total") is None else float(terms["total"])
     return f"  eta  {label:<24} {total:.5e} ({format_terms(terms)})"
 
 
-def format_claims(result: dict[str, Any]) -> str:
-    """A few lines summarising a result's measured numbers and claims (for the terminal)."""
+def format_claims(result: dict[str, Any], report) -> str:
+    """A few lines summarising a result's measured numbers and claims (for the terminal), in the
+    terms of its :class:`~minattention.experiments.Report`."""
     c = result["claims"]
     g, d, f = c["reaches_goal"], c["cost_decreases"], c["feedforward_to_feedback"]
     terms = result["cost_terms"]
     rt = result["runtime_s"]
-    unit = " N m" if "terminal_error_velocity_mps" in result else ""  # the arm's torques; others: their own units
-    if "terminal_error_velocity_mps" in result:
-        vel = result["terminal_error_velocity_mps"]
-        reach = (f"  claim: path reaches the goal: nominal hand error {g['nominal_position_error_mm']:.3f} mm "
-                 f"(initial law {g['initial_law_nominal_position_error_mm']:.3f} mm; particle mean "
-                 f"{g['particle_mean_position_error_mm']:.3f} mm), velocity error {vel['nominal']:.4f} m/s "
-                 f"-> within {g['threshold_mm']:g} mm: {g['within_threshold']}")
-    else:
-        reach = (f"  claim: path reaches the goal: nominal output error |phi(x_T) - phi_f| = "
-                 f"{g['nominal_output_error']:.3g} (initial law {g['initial_law_nominal_output_error']:.3g}; "
-                 f"particle mean {g['particle_mean_output_error']:.3g}) -> within {g['threshold']:g}: "
-                 f"{g['within_threshold']}")
+    unit = report.control_suffix
+    h, sfx, fmt = report.headline, report.claims_suffix, report.claims_format.format
+    eu = f" {report.error_unit}" if sfx else ""
+    others = "".join(f", {p.name} error {result[p.result_key]['nominal']:.4f} {p.unit}" for p in report.parts[1:])
+    reach = (f"  claim: path reaches the goal: nominal {report.claims_label} {fmt(g[f'nominal_{h.name}_error{sfx}'])}{eu} "
+             f"(initial law {fmt(g[f'initial_law_nominal_{h.name}_error{sfx}'])}{eu}; particle mean "
+             f"{fmt(g[f'particle_mean_{h.name}_error{sfx}'])}{eu}){others} -> within {g[f'threshold{sfx}']:g}{eu}: "
+             f"{g['within_threshold']}")
 
     lines = [
         f"{result['experiment']}: solver {result['solver']['solver']}, {result['status']} after "
@@ -353,7 +281,7 @@ def format_claims(result: dict[str, Any]) -> str:
         f"         feedforward dominates first quarter: {f['feedforward_dominates_first_quarter']}, "
         f"feedback dominates last quarter: {f['feedback_dominates_last_quarter']}, "
         f"|v| fades: {f['feedforward_fades']}, |Kx| grows: {f['feedback_grows']}",
-        _goal_line(result),
+        _goal_line(result, unit),
         "  runtime: " + ", ".join(f"{k} {v:.1f} s" for k, v in rt.items()),
     ]
     return "\n".join(lines)

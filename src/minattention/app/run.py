@@ -25,9 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .errors import InputValueError
+from ..errors import InputValueError
 
-__all__ = ["Trajectories", "RunResult", "run_experiment", "write_run", "terminal_output_errors"]
+__all__ = ["Trajectories", "RunResult", "run_experiment", "write_run", "terminal_output_errors", "figure_inputs"]
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class Trajectories:
     @classmethod
     def of(cls, problem, law, x_init) -> "Trajectories":
         """One rollout of [x_init; particles] under ``law`` (one compiled shape for every law)."""
-        from .simulate import rollout
+        from ..simulate import rollout
 
         starts = np.concatenate([np.asarray(x_init, float)[None], np.asarray(problem.particles)], axis=0)
         res = rollout(problem.system, law, starts, substeps=problem.substeps, control_limits=problem.control_limits)
@@ -93,22 +93,23 @@ class RunResult:
         return self.solution.converged
 
     @property
-    def is_arm(self) -> bool:
-        """Whether the run's system is the paper's arm (its hand-error keys and figures)."""
-        return self.config.system.is_arm
+    def report(self):
+        """The :class:`~minattention.experiments.Report` the run is measured and drawn with."""
+        return self.built.report
 
     def terminal_errors(self, which: str = "final") -> dict[str, Any]:
         """Output errors at T for the ``"final"`` or ``"start"`` law, of the nominal path (floats)
         and of the cloud ([N] arrays).
 
-        The arm: ``position`` / ``velocity`` norms of the hand error (m, m/s) and
-        ``cloud_position`` / ``cloud_velocity``. Any other system: ``output`` = ‖φ(x_T) − φ_f‖
-        (the output's units), ``cloud_output`` [N] and ``nominal_vector`` = φ(x_T) − φ_f [p]."""
+        Per part of the report's error (:attr:`report`): ``NAME`` the norm of that part of
+        φ(x_T) − φ_f (output units, e.g. the arm's ``position`` in m and ``velocity`` in m/s, any
+        other system's ``output``), ``cloud_NAME`` [N]; and ``nominal_vector`` = φ(x_T) − φ_f [p]."""
         traj = self.final if which == "final" else self.start
-        return terminal_output_errors(self.built.problem, self.config, traj.nominal_states[-1], traj.cloud_states[:, -1])
+        return terminal_output_errors(self.built.problem, self.config, traj.nominal_states[-1], traj.cloud_states[:, -1],
+                                      report=self.report)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The arrays of ``law.npz`` (see :mod:`minattention.results`)."""
+        """The arrays of ``law.npz`` (see :mod:`minattention.app.metrics`)."""
         law, law0 = self.solution.law.to_numpy(), self.initial.law.to_numpy()
         return {
             "t": law["t"], "K": law["K"], "v": law["v"],
@@ -118,15 +119,15 @@ class RunResult:
             "goal_state": np.asarray(self.initial.goal_state), "goal": np.asarray(self.config.task.goal),
             "x_init": np.asarray(self.config.task.x_init), "eta": np.asarray(self.solution.eta_history),
             "particles": self.final.cloud_states, "particles0": self.start.cloud_states,
-            **({"joint_goal": np.asarray(self.initial.joint_goal)} if self.is_arm else {}),
+            **({self.report.goal_key: np.asarray(self.initial.goal_state)} if self.report.goal_key != "goal_state" else {}),
         }
 
     def to_json(self) -> dict[str, Any]:
-        """The content of ``result.json`` (see :mod:`minattention.results`), JSON-ready."""
-        from .experiments import config_to_dict
-        from .results import _jsonable, about_goal, feedforward_feedback, measure_claims, versions
+        """The content of ``result.json`` (see :mod:`minattention.app.metrics`), JSON-ready."""
+        from ..experiments import config_to_dict
+        from .metrics import _jsonable, about_goal, feedforward_feedback, measure_claims, versions
 
-        sol, init, problem, cfg = self.solution, self.initial, self.built.problem, self.config
+        sol, init, problem, cfg, report = self.solution, self.initial, self.built.problem, self.config, self.report
         law, law0 = sol.law.to_numpy(), init.law.to_numpy()
         x, x0 = self.final.nominal_states, self.start.nominal_states
         err, err0 = self.terminal_errors("final"), self.terminal_errors("start")
@@ -138,7 +139,8 @@ class RunResult:
             "system": {"name": cfg.system.label, "class": type(self.built.system).__name__,
                        "state_dim": int(problem.state_dim), "control_dim": int(problem.control_dim),
                        "output_dim": int(np.asarray(problem.goal).shape[0]),
-                       **({} if self.is_arm else _plot_info(self.built.system, np.asarray(init.goal_state) - np.asarray(cfg.task.x_init), problem.state_dim))},
+                       **(_plot_info(self.built.system, np.asarray(init.goal_state) - np.asarray(cfg.task.x_init), problem.state_dim)
+                          if report.plot_info else {})},
             "solver": sol.solver.options(),
             "converged": bool(sol.converged),
             "result": sol.result.name.lower(),
@@ -153,50 +155,33 @@ class RunResult:
                       "eta_ratio_to_initial_law": float(sol.initial_terms["total"] / sol.given_law_terms["total"]),
                       "tried": [[int(b), float(e)] for b, e in sol.start_tried]},
         }
-        if self.is_arm:
-            result["terminal_error_position_m"] = {
-                "nominal": err["position"], "particle_mean": float(err["cloud_position"].mean()),
-                "particle_max": float(err["cloud_position"].max()),
-                "initial_law_nominal": err0["position"], "initial_law_particle_mean": float(err0["cloud_position"].mean()),
+        for part in report.parts:
+            name = part.name
+            result[part.result_key] = {
+                "nominal": err[name], "particle_mean": float(err[f"cloud_{name}"].mean()),
+                "particle_max": float(err[f"cloud_{name}"].max()),
+                "initial_law_nominal": err0[name], "initial_law_particle_mean": float(err0[f"cloud_{name}"].mean()),
             }
-            result["terminal_error_velocity_mps"] = {
-                "nominal": err["velocity"], "particle_mean": float(err["cloud_velocity"].mean()),
-                "particle_max": float(err["cloud_velocity"].max()),
-                "initial_law_nominal": err0["velocity"], "initial_law_particle_mean": float(err0["cloud_velocity"].mean()),
-            }
-        else:
-            result["terminal_error_output"] = {
-                "nominal": err["output"], "particle_mean": float(err["cloud_output"].mean()),
-                "particle_max": float(err["cloud_output"].max()),
-                "initial_law_nominal": err0["output"], "initial_law_particle_mean": float(err0["cloud_output"].mean()),
-                "nominal_vector": err["nominal_vector"],
-            }
+        if report.nominal_vector:
+            result[report.headline.result_key]["nominal_vector"] = err["nominal_vector"]
         result.update({
             "feedforward_feedback": {**feedforward_feedback(law["t"], law["K"], law["v"], x),
                                      "initial_law": feedforward_feedback(law0["t"], law0["K"], law0["v"], x0)},
             "feedforward_feedback_about_goal": {**about_goal(law["t"], law["K"], law["v"], x, xg),
                                                 "initial_law": about_goal(law0["t"], law0["K"], law0["v"], x0, xg)},
         })
-        if self.is_arm:
-            result["initial_law"] = {
-                "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
-                "ilqr_status": str(init.ilqr.status),
-                "reference_position_error_m": float(init.position_error),
-                "reference_velocity_error_mps": float(init.velocity_error),
-                "joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn),
-                "P_f": np.asarray(init.P_f),
-            }
-            result["joint_goal"] = xg
-        else:
-            result["initial_law"] = {
-                "ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
-                "ilqr_status": str(init.ilqr.status),
-                "reference_output_error": float(init.position_error), "P_f": np.asarray(init.P_f),
-                "P_f_scale": float(init.P_f_scale),
-            }
-            result["goal_state"] = xg
+        initial = {"ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
+                   "ilqr_status": str(init.ilqr.status)}
+        initial.update({part.reference_key: float(getattr(init, part.reference_attribute)) for part in report.parts})
+        if report.joint_checks:  # a specialisation that knows joints checked its reference
+            initial.update({"joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn)})
+        initial["P_f"] = np.asarray(init.P_f)
+        if not report.joint_checks:
+            initial["P_f_scale"] = float(init.P_f_scale)
+        result["initial_law"] = initial
+        result[report.goal_key] = xg
         if problem.has_bounds:
-            from .cost import violation_report
+            from ..cost import violation_report
 
             report = violation_report(problem, sol.law, self.final.cloud_states)  # the kept rollouts
             report0 = violation_report(problem, init.law, self.start.cloud_states)
@@ -222,8 +207,26 @@ class RunResult:
         if self.files:
             result["files"] = sorted(self.files)
         result = _jsonable(result)
-        result["claims"] = measure_claims(result)
+        result["claims"] = measure_claims(result, self.report)
         return result
+
+
+def figure_inputs(law: dict, config, report=None, system=None) -> dict[str, Any]:
+    """What :func:`minattention.app.figures.plots.figure_steps` needs beyond the saved files, from
+    the run's configuration (an :class:`~minattention.experiments.ExperimentConfig` or a saved
+    ``config.json`` dict): its report's ``figure_set`` and ``labels``, and for the ``"poses"`` set
+    the poses of ``law``'s paths from the system's ``link_positions`` hook (``data``)."""
+    from ..experiments import config_from_saved, report_of, system_of
+    from .figures.plots import pose_data
+
+    if isinstance(config, dict):
+        config = config_from_saved(config)
+    report = report_of(config) if report is None else report
+    data = None
+    if report.figure_set == "poses":
+        system = system_of(config) if system is None else system
+        data = pose_data(system.link_positions, law)
+    return {"figure_set": report.figure_set, "data": data, "labels": report.figure_labels(config)}
 
 
 def _hashable(obj) -> bool:
@@ -240,13 +243,17 @@ def _outputs_of(output, states):
     return jax.vmap(output)(states)
 
 
-def terminal_output_errors(problem, config, nominal_final, cloud_final, *, output=None) -> dict[str, Any]:
+def terminal_output_errors(problem, config, nominal_final, cloud_final, *, output=None, report=None) -> dict[str, Any]:
     """Output errors at T of one nominal final state [n] and a cloud's final states [N, n]: the
     one computation behind :meth:`RunResult.terminal_errors` (same keys) and
-    :func:`minattention.evaluate_run`.
+    :func:`minattention.app.evaluate.evaluate_run`.
 
     The goal is ``problem.goal`` (a density target: ``config.task.goal``); φ is ``output`` if
-    given (e.g. the output map of a perturbed plant), else ``problem.output``."""
+    given (e.g. the output map of a perturbed plant), else ``problem.output``; the parts are the
+    ``report``'s (default :func:`~minattention.experiments.report_of` the configuration)."""
+    from ..experiments import report_of
+
+    report = report_of(config) if report is None else report
     output = problem.output if output is None else output
     goal = problem.goal
     goal = np.asarray(config.task.goal if goal is None else goal)  # a density target: [task] goal
@@ -257,15 +264,12 @@ def terminal_output_errors(problem, config, nominal_final, cloud_final, *, outpu
     else:  # not a static argument: evaluated eagerly
         e_nom = np.asarray(output(nominal_final)) - goal
         e_cloud = np.asarray(jax.vmap(output)(jnp.asarray(cloud_final))) - goal
-    if not config.system.is_arm:
-        return {"output": float(np.linalg.norm(e_nom)), "cloud_output": np.linalg.norm(e_cloud, axis=1),
-                "nominal_vector": e_nom}
-    half = goal.shape[0] // 2
-    return {
-        "position": float(np.linalg.norm(e_nom[:half])), "velocity": float(np.linalg.norm(e_nom[half:])),
-        "cloud_position": np.linalg.norm(e_cloud[:, :half], axis=1),
-        "cloud_velocity": np.linalg.norm(e_cloud[:, half:], axis=1),
-    }
+    errors: dict[str, Any] = {}
+    for part in report.parts:
+        errors[part.name] = float(np.linalg.norm(e_nom[part.start:part.stop]))
+        errors[f"cloud_{part.name}"] = np.linalg.norm(e_cloud[:, part.start:part.stop], axis=1)
+    errors["nominal_vector"] = e_nom
+    return errors
 
 
 def _plot_info(system, travel, n: int) -> dict[str, Any]:
@@ -273,7 +277,7 @@ def _plot_info(system, travel, n: int) -> dict[str, Any]:
     the system's ``state_names``, ``state_units``, ``control_names``, ``control_units`` /
     ``plot_coordinates`` if it has them, else x1..xn, u1..um, no units and the two states that
     travel furthest (:func:`~minattention.systems.variable_names`)."""
-    from .systems import variable_names
+    from ..systems import variable_names
 
     coords = getattr(system, "plot_coordinates", None)
     if coords is None:
@@ -284,8 +288,8 @@ def _plot_info(system, travel, n: int) -> dict[str, Any]:
 
 def _check_resume(cfg, out: Path) -> None:
     """A clear error unless ``out`` holds a checkpoint written for this configuration."""
-    from .experiments import config_from_dict, config_hash
-    from .results import CHECKPOINT_FILE, CONFIG_FILE, read_json
+    from ..experiments import config_from_saved, config_hash
+    from .metrics import CHECKPOINT_FILE, CONFIG_FILE, read_json
 
     ckpt = out / CHECKPOINT_FILE
     if not ckpt.exists():
@@ -297,7 +301,7 @@ def _check_resume(cfg, out: Path) -> None:
     if saved.get("hash") == config_hash(cfg):
         return
     try:
-        old = config_from_dict({k: v for k, v in saved.items() if k not in ("hash", "source")})
+        old = config_from_saved(saved)
         diff = _config_diff(old, cfg)
     except Exception:
         diff = "unreadable config.json"
@@ -308,7 +312,7 @@ def _check_resume(cfg, out: Path) -> None:
 
 
 def _config_diff(old, new) -> str:
-    from .experiments import config_to_dict
+    from ..experiments import config_to_dict
 
     a, b = config_to_dict(old), config_to_dict(new)
     diffs = []
@@ -349,14 +353,14 @@ def run_experiment(
         reporter: a ``minattention._progress.Reporter`` for the figure step (a bar on a
             terminal); None: one line per figure through ``log``.
         figure_helper: draw about half of the figures in a second process, started now so that
-            its imports overlap the solve (``minattention._figure_helper``). None: where there
+            its imports overlap the solve (``minattention.app.figures.helper``). None: where there
             are two cores or more and ``MINATTENTION_FIGURE_HELPER`` is not ``0``.
 
     Raises:
         SolveInterrupted: on SIGINT/SIGTERM, after the checkpoint was written.
     """
-    from .experiments import build_experiment, config_hash, config_to_dict
-    from .results import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, write_json
+    from ..experiments import build_experiment, config_hash, config_to_dict
+    from .metrics import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, write_json
 
     say = log or (lambda line: None)
     out = None if out is None else Path(out)
@@ -373,7 +377,7 @@ def run_experiment(
         write_json(out / CONFIG_FILE, {"hash": config_hash(config), "source": config.source, **config_to_dict(config)})
     helper = None
     if out is not None and figures:
-        from ._figure_helper import start_helper
+        from .figures.helper import start_helper
 
         helper = start_helper(figure_helper, lambda line: say(f"[{config.name}] {line}"))
     try:
@@ -387,17 +391,16 @@ def run_experiment(
 
 def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every, resume, figures, gif,
                     reporter, helper) -> RunResult:
-    from . import initial_law, solve
+    from .._initial_law import initial_law
+    from .._solve import solve
 
     name = config.name
-    elbow = f" ({config.task.elbow} elbow)" if config.system.is_arm else ""
     say(f"[{name}] initial law for {config.system.label}: iLQR reference to phi_f = {list(config.task.goal)}"
-        f"{elbow}, TV-LQR with P_f = {config.initial_law.P_f!r}")
+        f"{built.report.start_note(config)}, TV-LQR with P_f = {config.initial_law.P_f!r}")
     t0 = time.perf_counter()
     init = initial_law(**built.initial_law_kwargs)
     runtime = {"initial_law": time.perf_counter() - t0}
-    error = (f"hand error {1e3 * init.position_error:.3f} mm" if config.system.is_arm
-             else f"output error {init.position_error:.3g}")
+    error = built.report.reference_error_text(init.position_error)
     say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: iLQR {int(init.ilqr.iterations)} "
         f"iterations ({init.ilqr.status}), reference {error}; TV-LQR law "
         f"(the 'initial law' of every figure and summary)")
@@ -458,13 +461,13 @@ def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: boo
               log: Callable[[str], None] | None = None, reporter=None, helper=None) -> RunResult:
     """Write ``law.npz``, (optionally) the figures, and last ``result.json`` of ``run`` into
     ``out``; returns the run with ``files`` and ``runtime_s["figures"]`` filled in. ``helper``:
-    a started ``minattention._figure_helper.FigureHelper`` that draws some of the figures."""
+    a started ``minattention.app.figures.helper.FigureHelper`` that draws some of the figures."""
     import dataclasses
 
-    from ._figure_helper import draw_steps
-    from ._progress import log_reporter
-    from .plots import figure_steps
-    from .results import LAW_FILE, RESULT_FILE, write_json, write_npz
+    from .figures.helper import draw_steps
+    from .._progress import log_reporter
+    from .figures.plots import figure_steps
+    from .metrics import LAW_FILE, RESULT_FILE, write_json, write_npz
 
     out = Path(out)
     arrays = run.arrays()
@@ -476,7 +479,8 @@ def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: boo
         rep = reporter if reporter is not None else log_reporter(log)
         t = time.perf_counter()
         result = run.to_json()
-        figure_kwargs = {"result": result, "law": arrays, "cfg": result["config"], "out_dir": out, "gif": gif}
+        figure_kwargs = {"result": result, "law": arrays, "cfg": result["config"], "out_dir": out, "gif": gif,
+                         **figure_inputs(arrays, run.config, run.report, run.built.system)}
         steps = figure_steps(**figure_kwargs)
         rep.line(f"[{run.name}] drawing {len(steps)} figures into {out}"
                  + (" (two processes)" if helper is not None and helper.alive and len(steps) > 1 else ""))

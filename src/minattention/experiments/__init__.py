@@ -25,6 +25,7 @@ from ._config import (
     build_experiment,
     build_solver,
     config_from_dict,
+    config_from_saved,
     config_hash,
     config_to_dict,
     config_to_toml,
@@ -32,12 +33,21 @@ from ._config import (
     experiment_path,
     load_config,
     parse_config,
+    system_of,
     with_overrides,
 )
 from ._reference import KEY_DOCS, config_reference_markdown, config_template
+from ._report import ARM_REPORT, OUTPUT_REPORT, ErrorPart, Report, report_of, report_of_dict
 from ._schema import _SCHEMA as SCHEMA
+from ._studies import GoalStudy, goal_cases, goal_study, parameter_cases, with_parameter_values
 
 __all__ = [
+    "Report",
+    "ErrorPart",
+    "ARM_REPORT",
+    "OUTPUT_REPORT",
+    "report_of",
+    "report_of_dict",
     "SCHEMA",
     "KEY_DOCS",
     "config_template",
@@ -58,6 +68,8 @@ __all__ = [
     "build_experiment",
     "build_solver",
     "config_from_dict",
+    "config_from_saved",
+    "system_of",
     "config_hash",
     "config_to_dict",
     "config_to_toml",
@@ -66,4 +78,9 @@ __all__ = [
     "load_config",
     "parse_config",
     "with_overrides",
+    "GoalStudy",
+    "goal_study",
+    "goal_cases",
+    "parameter_cases",
+    "with_parameter_values",
 ]

@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 
 from ._schema import ExperimentConfig, SolverConfig
+from ._report import OUTPUT_REPORT, Report, report_of
+from ._system import load_system
 
 __all__ = ["BuiltExperiment", "build_experiment", "build_solver", "build_target", "arm_params"]
 
@@ -26,6 +28,8 @@ class BuiltExperiment:
             (``initial_law(**initial_law_kwargs)``).
         solve_kwargs: keyword arguments of :func:`~minattention.solve` (``solver``, the solver
             object of ``[solver]``; ``tolerance``; ``max_iterations``).
+        report: the :class:`~minattention.experiments.Report` the application measures and
+            draws the run with (:func:`~minattention.experiments.report_of`).
     """
 
     config: ExperimentConfig
@@ -35,6 +39,7 @@ class BuiltExperiment:
     problem: Any
     initial_law_kwargs: dict
     solve_kwargs: dict
+    report: Report = OUTPUT_REPORT
 
 
 def arm_params(cfg: ExperimentConfig):
@@ -45,6 +50,11 @@ def arm_params(cfg: ExperimentConfig):
         M1=a.M1, M2=a.M2, L1=a.L1, L2=a.L2, S1=a.S1, S2=a.S2, I1=a.I1, I2=a.I2,
         viscosity=a.viscosity, gravity=a.gravity,
     )
+
+
+def system_of(cfg: ExperimentConfig):
+    """The system object of a configuration (the arm from ``[arm]``; others from ``[system]``)."""
+    return load_system(cfg.system, cfg.source, arm_params(cfg) if cfg.system.is_arm else None)
 
 
 def build_solver(s: SolverConfig):
@@ -94,7 +104,6 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     from ..systems import scaled_terminal_matrix
     from ..density import SmoothedDelta
     from ..problem import AttentionProblem
-    from ._config import system_of
 
     system = system_of(cfg)
     arm = cfg.system.is_arm
@@ -142,4 +151,4 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
                                   state_box=(lo, hi))
     solve_kwargs = dict(solver=build_solver(cfg.solver), tolerance=cfg.solver.epsilon_tol,
                         max_iterations=cfg.solver.max_iterations)
-    return BuiltExperiment(cfg, system, ts, density, problem, initial_law_kwargs, solve_kwargs)
+    return BuiltExperiment(cfg, system, ts, density, problem, initial_law_kwargs, solve_kwargs, report_of(cfg))

@@ -61,7 +61,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ConfigError
-from ._build import BuiltExperiment, arm_params, build_experiment, build_solver
+from ._build import BuiltExperiment, arm_params, build_experiment, build_solver, system_of
 from ._system import SystemConfig, load_system, parse_system, system_to_dict
 from ._schema import (
     ALIASES,
@@ -241,11 +241,6 @@ def _general_schema(data: Mapping[str, Any], sc, source: str):
         reason = f"{type(system).__name__} has no state_box"
         required["grid"] = {"state_lower": reason, "state_upper": reason}
     return schema_for(n, m, p, arm=False), defaults, required
-
-
-def system_of(cfg: ExperimentConfig):
-    """The system object of a configuration (the arm from ``[arm]``; others from ``[system]``)."""
-    return load_system(cfg.system, cfg.source, arm_params(cfg) if cfg.system.is_arm else None)
 
 
 def _check_consistency(cfg: ExperimentConfig) -> None:
@@ -469,6 +464,16 @@ def config_to_toml(cfg: ExperimentConfig) -> str:
         lines += ["", f"[{table}]"]
         lines += [f"{key} = {_toml_value(value)}" for key, value in data[table].items() if value is not None]
     return "\n".join(lines) + "\n"
+
+
+#: The keys a run folder's ``config.json`` adds to the configuration (the application writes them).
+SAVED_KEYS = ("hash", "source")
+
+
+def config_from_saved(saved: Mapping[str, Any], source: str = "<config.json>") -> ExperimentConfig:
+    """The configuration of a run folder's ``config.json`` (:func:`config_to_dict` plus its
+    ``hash`` and ``source``, which are left out)."""
+    return config_from_dict({k: v for k, v in saved.items() if k not in SAVED_KEYS}, source)
 
 
 def config_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> ExperimentConfig:

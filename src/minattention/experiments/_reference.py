@@ -423,3 +423,19 @@ def _param_lines(system, given: dict) -> list[str]:
             text = None
         out.append(f"# {prm.name} = {text}" if text is not None else f"# {prm.name} = ...   (no default TOML can write)")
     return out
+
+
+def template_for(system_spec: str | None = None, experiment: int | None = None) -> str:
+    """The text of ``minattention config --template [--system SPEC] [--experiment N]``: the
+    template of a system given as ``SPEC`` (:func:`system_config_template`), else of the paper's
+    Experiment ``N`` (default 1; :func:`config_template`)."""
+    from ..errors import InputValueError
+    from ._config import experiment_config
+
+    if system_spec is not None:
+        sc = parse_system_spec(system_spec)
+        if not sc.is_arm:
+            if experiment is not None:
+                raise InputValueError(f"--experiment applies to the arm's template only, not with --system {system_spec}")
+            return system_config_template(sc)
+    return config_template(experiment_config(int(experiment or 1)))

@@ -7,7 +7,7 @@ a configuration's ``[system] name`` to the classes.
 """
 
 from ._arm import ArmParams, LibmTrigArm, TwoLinkArm
-from ._base import full_state, scalable_parameters, with_scaled_parameters
+from ._base import full_state, scalable_parameters, with_parameters, with_scaled_parameters
 from ._mechanical import CartPole, DoubleIntegrator, Pendulum
 from ._protocol import (
     Linearization,
@@ -53,6 +53,7 @@ __all__ = [
     "PlanarQuadrotor",
     "full_state",
     "with_scaled_parameters",
+    "with_parameters",
     "scalable_parameters",
     "LIBRARY",
 ]

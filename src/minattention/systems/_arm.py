@@ -205,17 +205,31 @@ class TwoLinkArm:
         φ_f is set on it (the protocol's optional ``output`` hook)."""
         return self.end_effector(x)
 
+    def _links(self, q1, q2):
+        """(L1 cos q1, L1 sin q1) and (L2 cos(q1 + q2), L2 sin(q1 + q2)): the two links as vectors
+        (m), and the cosines and sines they are made of; the one forward kinematics of the arm."""
+        p = self.params
+        c1, s1 = jnp.cos(q1), jnp.sin(q1)
+        c12, s12 = jnp.cos(q1 + q2), jnp.sin(q1 + q2)
+        return (p.L1 * c1, p.L1 * s1), (p.L2 * c12, p.L2 * s12), (c1, s1, c12, s12)
+
     def end_effector(self, x: jax.Array) -> jax.Array:
         """φ(x) = (X, Y, Ẋ, Ẏ) of the hand (m, m/s) for x [4] (or [..., 4])."""
         p = self.params
         q1, q2, dq1, dq2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
-        c1, s1 = jnp.cos(q1), jnp.sin(q1)
-        c12, s12 = jnp.cos(q1 + q2), jnp.sin(q1 + q2)
-        X = p.L1 * c1 + p.L2 * c12
-        Y = p.L1 * s1 + p.L2 * s12
+        (ex, ey), (lx, ly), (c1, s1, c12, s12) = self._links(q1, q2)
+        X = ex + lx
+        Y = ey + ly
         dX = -p.L1 * dq1 * s1 - p.L2 * (dq1 + dq2) * s12
         dY = p.L1 * dq1 * c1 + p.L2 * (dq1 + dq2) * c12
         return jnp.stack([X, Y, dX, dY], axis=-1)
+
+    def link_positions(self, x: jax.Array) -> jax.Array:
+        """The points a figure draws the arm through, [..., 3, 2] (m): shoulder (the origin),
+        elbow and hand, for states x [..., 4] (the protocol's optional drawing hook)."""
+        (ex, ey), (lx, ly), _ = self._links(x[..., 0], x[..., 1])
+        zero = jnp.zeros_like(ex)
+        return jnp.stack([jnp.stack([zero, zero], -1), jnp.stack([ex, ey], -1), jnp.stack([ex + lx, ey + ly], -1)], axis=-2)
 
     def inverse_kinematics(
         self, hand: jax.Array, elbow: Literal["up", "down"] = "down"

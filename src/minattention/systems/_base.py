@@ -18,7 +18,8 @@ import numpy as np
 
 from ..errors import InputValueError
 
-__all__ = ["static_system", "full_state", "check_params", "scalable_parameters", "with_scaled_parameters"]
+__all__ = ["static_system", "full_state", "check_params", "scalable_parameters", "with_scaled_parameters",
+           "with_parameters"]
 
 
 def static_system(cls):
@@ -136,7 +137,7 @@ def with_scaled_parameters(system: Any, scales: Mapping[str, float]) -> Any:
     if not owners:
         raise InputValueError(
             f"{kind} has no named parameters to scale: with_scaled_parameters needs a dataclass system "
-            "(the library's systems) or one holding a parameter dataclass (TwoLinkArm.params)"
+            "(the library's systems) or one holding a parameter dataclass in a field (e.g. params)"
         )
     checked: dict[str, float] = {}
     for name, scale in dict(scales).items():
@@ -160,3 +161,77 @@ def with_scaled_parameters(system: Any, scales: Mapping[str, float]) -> Any:
     for field_name, changes in inner.items():
         outer[field_name] = dataclasses.replace(getattr(system, field_name), **changes)
     return dataclasses.replace(system, **outer)
+
+
+def _value_like(name: str, current: Any, value: Any) -> Any:
+    """``value`` in the structure of the parameter's ``current`` value (a float, a nested tuple
+    of floats of the same shape, or an array of the same shape), every entry finite."""
+    def bad(why: str) -> InputValueError:
+        return InputValueError(f"the value of parameter {name!r} must be {why}, got {value!r}")
+
+    if isinstance(current, tuple) or getattr(current, "dtype", None) is not None and np.ndim(current) > 0:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise bad(f"finite numbers of shape {np.shape(current)} (like its value {current!r})") from None
+        if isinstance(value, bool) or arr.shape != np.shape(current) or not np.all(np.isfinite(arr)):
+            raise bad(f"finite numbers of shape {np.shape(current)} (like its value {current!r})")
+        if isinstance(current, tuple):
+            return _nested_tuple(arr)
+        return arr.astype(np.asarray(current).dtype)
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if not ok or not math.isfinite(float(value)):
+        raise bad("a finite number")
+    return float(value)
+
+
+def _nested_tuple(arr: np.ndarray) -> Any:
+    return tuple(_nested_tuple(a) for a in arr) if arr.ndim else float(arr)
+
+
+def with_parameters(system: Any, values: Mapping[str, Any]) -> Any:
+    """A copy of ``system`` with named physical parameters *set*: ``{name: value}`` (absolute
+    values in the system's own units; :func:`with_scaled_parameters` multiplies them instead).
+
+    The names are those of :func:`scalable_parameters` (the dataclass systems' real fields, the
+    arm's :class:`ArmParams`); each value has the structure of the parameter's current value (a
+    finite number, or for a matrix such as the arm's ``viscosity`` a nested tuple / array of its
+    shape). The others keep their values. The copy is built through the class's constructor,
+    so its checks apply (e.g. a mass must stay > 0).
+
+    Raises:
+        InputValueError: an unknown name (the message lists the accepted ones), a value that is
+            not finite or not of the parameter's shape, a value the constructor refuses, or a
+            system without named parameters.
+    """
+    owners = _parameter_owners(system)
+    kind = type(system).__name__
+    if not owners:
+        raise InputValueError(
+            f"{kind} has no named parameters to set: with_parameters needs a dataclass system "
+            "(the library's systems) or one holding a parameter dataclass in a field (e.g. params)"
+        )
+    checked: dict[str, Any] = {}
+    for name, value in dict(values).items():
+        if name not in owners:
+            raise InputValueError(f"{kind} has no parameter {name!r}; accepted: {', '.join(sorted(owners))}")
+        checked[name] = _value_like(name, getattr(owners[name][1], name), value)
+    if not checked:
+        return system
+    outer: dict[str, Any] = {}
+    inner: dict[str, dict[str, Any]] = {}
+    for name, value in checked.items():
+        field_name = owners[name][0]
+        if field_name is None:
+            outer[name] = value
+        else:
+            inner.setdefault(field_name, {})[name] = value
+    try:
+        for field_name, changes in inner.items():
+            outer[field_name] = dataclasses.replace(getattr(system, field_name), **changes)
+        return dataclasses.replace(system, **outer)
+    except InputValueError:
+        raise
+    except (TypeError, ValueError) as exc:  # a constructor's own check
+        shown = ", ".join(f"{k} = {v!r}" for k, v in checked.items())
+        raise InputValueError(f"{kind} with {shown}: {exc}") from None

@@ -153,6 +153,12 @@ class Pendulum:
         """The full state (θ, θ̇)."""
         return x
 
+    def sample_goals(self, rng, num: int):
+        """``num`` goals [num, 2] for a goal study (the protocol's optional hook): at rest at an
+        angle θ_f ~ U(π/2, 3π/2) rad, i.e. anywhere in the upper half circle (upright ± 90°)."""
+        theta = rng.uniform(0.5 * np.pi, 1.5 * np.pi, size=int(num))
+        return np.stack([theta, np.zeros_like(theta)], axis=1)
+
     def energy(self, x):
         """½ m l² θ̇² − m g l cos θ (J)."""
         m, l, g = self.mass, self.length, self.gravity

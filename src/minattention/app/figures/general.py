@@ -1,6 +1,6 @@
 """Figures of a run for a system other than the arm, from its saved files.
 
-Colours as in :mod:`minattention.plots`: initial (TV-LQR) law **red**, converged law **blue**;
+Colours as in :mod:`minattention.app.figures.plots`: initial (TV-LQR) law **red**, converged law **blue**;
 x_init a circle, the goal state a box.
 
 * ``states`` — every state coordinate against t: the nominal paths under both laws, the
@@ -9,14 +9,14 @@ x_init a circle, the goal state a box.
   else the commanded u = Kx + v, which is applied as it is; the control bounds dashed),
   ‖K(t)‖_F and ‖v(t)‖.
 * ``feedforward_feedback`` — ‖v‖ against ‖Kx‖ on the nominal path, and about the goal state.
-* ``cost`` — η against the iteration and its terms (:func:`minattention.plots.fig3`).
+* ``cost`` — η against the iteration and its terms (:func:`minattention.app.figures.plots.fig3`).
 * ``cloud`` — the particle cloud in two state coordinates (``result["system"]
   ["plot_coordinates"]``) at several times, under both laws.
 
 States and controls are labelled with the system's ``state_names`` / ``state_units`` and
 ``control_names`` / ``control_units`` (saved in ``result["system"]``), else x1..xn, u1..um.
 
-The arm keeps its own figures (:mod:`minattention.plots`).
+The arm keeps its own figures (:mod:`minattention.app.figures.plots`).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from .plots import (BLUE, RED, _FORMATS, _draw_control_bounds, _held, _new_figure, _save, _title, control_bounds,
+from .base import (BLUE, RED, _FORMATS, _draw_control_bounds, _held, _new_figure, _save, _title, control_bounds,
                     control_kind, feedforward_feedback_terms, fig3, variable_labels)
 
 __all__ = ["draw_general", "general_steps", "fig_states", "fig_controls", "fig_feedforward_feedback_general", "fig_cloud",
@@ -188,7 +188,7 @@ def cloud_figure(law: dict, result: dict, snapshots: int = 6):
 def general_steps(out_dir: str | Path, result: dict, law: dict, *,
                   formats: tuple[str, ...] = _FORMATS) -> list[tuple[str, Callable[[], list[Path]]]]:
     """The figures of a general system's run as ``(name, draw)`` pairs (as
-    :func:`minattention.plots.figure_steps`: one step each, so two processes can share them)."""
+    :func:`minattention.app.figures.plots.figure_steps`: one step each, so two processes can share them)."""
     out_dir = Path(out_dir)
     return [
         ("states", lambda: fig_states(law, result, out_dir, formats=formats)),

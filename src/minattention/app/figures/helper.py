@@ -9,14 +9,14 @@ with the initial law and the solve instead of delaying the figures.
 Protocol (two OS pipes, each end a :class:`multiprocessing.connection.Connection`; pickled tuples):
 
 * parent → helper: ``("data", kwargs)`` once (the arguments of ``figure_steps``), then
-  ``("draw", name)`` per figure step of :func:`minattention.plots.figure_steps`; ``None`` ends it.
+  ``("draw", name)`` per figure step of :func:`minattention.app.figures.plots.figure_steps`; ``None`` ends it.
 * helper → parent: ``("ok", name, [paths])`` or ``("error", name, exception, traceback text)``.
 
 Robustness: the helper ignores SIGINT (the parent decides what an interrupt means) and ends when
 its pipe closes (the parent ended, however it ended). A helper that dies loses only the figure
 it was drawing: :func:`draw_steps` draws that one and the rest in the main process. An exception
 raised while drawing (a full disk, a bad value) is raised again in the parent, as the same type.
-Each figure is written to a temporary name and renamed (:mod:`minattention.plots`), so a helper
+Each figure is written to a temporary name and renamed (:mod:`minattention.app.figures.plots`), so a helper
 killed half-way leaves no partial figure under its final name.
 """
 
@@ -67,12 +67,11 @@ def start_helper(wanted: bool | None = None, say: Callable[[str], None] = lambda
 def _child_env() -> dict:
     """The helper's environment: the parent's, and where minattention was imported from a
     folder outside the site directories (a source tree), that folder first on PYTHONPATH."""
+    import importlib.util
     import site
 
-    import minattention
-
     env = dict(os.environ)
-    root = str(Path(minattention.__file__).resolve().parent.parent)
+    root = str(Path(importlib.util.find_spec("minattention").origin).resolve().parent.parent)
     sites = {str(Path(p).resolve()) for p in [*site.getsitepackages(), site.getusersitepackages()]}
     if root not in sites:
         env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
@@ -152,7 +151,7 @@ class FigureHelper:
         return self._process.poll() is None
 
     def send_data(self, figure_kwargs: dict) -> None:
-        """The keyword arguments of :func:`minattention.plots.figure_steps` for this run."""
+        """The keyword arguments of :func:`minattention.app.figures.plots.figure_steps` for this run."""
         self._send.send(("data", figure_kwargs))
 
     def submit(self, name: str) -> None:
@@ -206,7 +205,7 @@ class FigureHelper:
 def draw_steps(steps: list[tuple[str, Callable[[], list]]], done: Callable[[str], None],
                helper: FigureHelper | None = None, figure_kwargs: dict | None = None,
                say: Callable[[str], None] = lambda line: None) -> list[Path]:
-    """Run the ``(name, draw)`` steps of :func:`minattention.plots.figure_steps`, calling
+    """Run the ``(name, draw)`` steps of :func:`minattention.app.figures.plots.figure_steps`, calling
     ``done(name)`` as each finishes; with a live ``helper`` (given ``figure_kwargs``: the
     arguments that made ``steps``) a thread feeds it steps from the end of the list while this
     thread draws from the front, so neither waits for the other. ``say`` gets one line if the
@@ -307,6 +306,6 @@ package.__path__ = list(spec.submodule_search_locations)
 sys.modules["minattention"] = package
 """
 _BOOTSTRAP = _BARE_PACKAGE + """
-from minattention._figure_helper import _helper_main
+from minattention.app.figures.helper import _helper_main
 _helper_main(int(sys.argv[1]), int(sys.argv[2]))
 """

@@ -1,6 +1,6 @@
 """The attention–accuracy trade-off study: one configured problem solved at many attention weights
 (``minattention sweep CONFIG --attention-weights LO:HI:COUNT``; public names in
-:mod:`minattention.sweep`).
+:mod:`minattention.app.studies.goals`).
 
 **The attention weight s.** For a configured problem with terminal term ``terminal(K, v)`` (γ E‖
 W^{1/2}(φ(x_T) − φ_f)‖², or the density-matching term) and attention terms ``state(K, v)``,
@@ -81,9 +81,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ._progress import eta_text
-from .errors import InputValueError
-from .results import versions, write_json, write_npz
+from ..._progress import eta_text
+from ...errors import InputValueError
+from ..metrics import versions, write_json, write_npz
 
 __all__ = [
     "AttentionPoint", "AttentionSweep", "ATTENTION_WEIGHTS_FORM", "WARM_STARTS", "ATTENTION_SWEEP_FILE",
@@ -185,8 +185,8 @@ def scaled_attention_problem(problem, scale: float):
 @dataclass(frozen=True)
 class AttentionPoint:
     """One weight of the study (a row of the table). Terms in units of η; errors in
-    ``AttentionSweep.summary["error_unit"]`` (mm of hand position for the arm, else the output's
-    units, ‖φ(x_T) − φ_f‖); NaN where the solve raised (``error``).
+    ``AttentionSweep.summary["error_unit"]``: the headline error of the configuration's
+    :class:`~minattention.experiments.Report`, in its units; NaN where the solve raised (``error``).
 
     Attributes:
         weight: s. configured: s == 1 (the configured problem). order: position in the solve
@@ -269,12 +269,12 @@ class AttentionSweep:
 
 
 def _errors(run) -> dict[str, float]:
-    """Nominal and cloud terminal errors of a RunResult's final law (mm for the arm)."""
+    """Nominal and cloud terminal errors of a RunResult's final law: the headline error of its
+    report, in the report's units (``error_scale``)."""
     err = run.terminal_errors("final" if run.final is not None else "start")
-    if run.is_arm:
-        nominal, cloud = 1e3 * err["position"], 1e3 * np.asarray(err["cloud_position"])
-    else:
-        nominal, cloud = err["output"], np.asarray(err["cloud_output"])
+    report = run.report
+    part, scale = report.headline.name, report.error_scale
+    nominal, cloud = scale * err[part], scale * np.asarray(err[f"cloud_{part}"])
     return {"error_nominal": float(nominal), "error_cloud_mean": float(cloud.mean()),
             "error_cloud_p95": float(np.percentile(cloud, 95))}
 
@@ -385,12 +385,13 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
     Returns:
         an :class:`AttentionSweep`.
     """
-    from . import initial_law, solve
-    from ._checks import check_choice
-    from ._solve import GaussNewton
-    from .cost import attention_terms
-    from .experiments import build_experiment, load_config, with_overrides
-    from .run import RunResult, Trajectories
+    from ..._initial_law import initial_law
+    from ..._solve import solve
+    from ..._checks import check_choice
+    from ..._solve import GaussNewton
+    from ...cost import attention_terms
+    from ...experiments import build_experiment, load_config, with_overrides
+    from ..run import RunResult, Trajectories
 
     weights = parse_attention_weights(weights)
     check_choice(warm_start, "warm_start", WARM_STARTS)
@@ -427,7 +428,7 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
         "time_attention": ref_terms["time_attention"],
         "attention": ref_terms["state_attention"] + ref_terms["time_attention"], **_errors(ref_run),
     }
-    unit = "mm" if cfg.system.is_arm else "output units"
+    unit = built.report.error_unit
     chain = tuple(sorted(set(weights) | {1.0}, reverse=True))  # from large to small (module docstring)
     settings = {
         "config": cfg.name, "config_source": cfg.source, "system": cfg.system.label,
@@ -516,7 +517,7 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
     sols = tuple(solutions[w] for w in sorted(points))
     files: list[Path] = []
     if out is not None:  # the figure first: its time is part of the study's wall time
-        files = _figure(ordered, anchor[0], reference, summary(True), out)
+        files = _figure(ordered, anchor[0], reference, summary(True), out, built.report.error_label)
         write_npz(out / ATTENTION_SWEEP_LAWS, _law_arrays(ordered, sols, init.law, anchor[1]))
     final_summary = summary(True)
     markdown = _markdown(ordered, anchor[0], reference, final_summary)
@@ -615,7 +616,8 @@ def _markdown(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict,
     return "\n".join(lines) + "\n"
 
 
-def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s: dict, out: Path) -> list[Path]:
+def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s: dict, out: Path,
+            error_label: str = "terminal error") -> list[Path]:
     """Three panels: (a) the front with the TV-LQR start (log–log; the start's attention is
     usually far from the front's), (b) the front alone, each point labelled with s, and the
     configured problem solved from TV-LQR, (c) the attention achieved and the terminal term
@@ -635,7 +637,7 @@ def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s
     norm = LogNorm(vmin=weights.min(), vmax=max(weights.max(), weights.min() * 10))
     colours = ScalarMappable(norm=norm, cmap="viridis")
     pos = lambda x: max(x, 1e-12)  # a log axis: an exactly zero error is drawn at the floor
-    ylabel = f"terminal error at T ({'hand position, ' if u == 'mm' else ''}{u})"
+    ylabel = f"{error_label} at T ({u})"
 
     def front(axis, size: float) -> None:
         for key, marker, ls in (("error_nominal", "o", "-"), ("error_cloud_p95", "s", "--")):
@@ -721,6 +723,6 @@ def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s
     bx.legend(fontsize=7.5, loc="best")
     fig.suptitle(f"Attention sweep of {s['config']} ({s['system']}, {s['particles']} particles, warm start "
                  f"{s['warm_start']}): s multiplies both attention terms, s = 1 is the configuration", fontsize=10)
-    from .plots import _save
+    from ..figures.base import _save
 
     return _save(fig, out, ATTENTION_SWEEP_FIGURE, dpi=130)  # atomic, like every figure

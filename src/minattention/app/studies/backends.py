@@ -1,11 +1,11 @@
 """How ``sweep`` runs its cases: ``auto`` (:func:`resolve_backend`), ``batch`` (one batched Gauss–Newton program for all cases,
 :func:`~minattention.solve_batch`), ``sequential`` (one ``run_experiment`` after another, the
-baseline) and ``ray`` (cases on long-lived Ray actors, :mod:`minattention._sweep_ray`).
+baseline) and ``ray`` (cases on long-lived Ray actors, :mod:`minattention.app.studies.ray_backend`).
 
 Every backend receives what it runs from its caller (it imports no study): ``run_case(case,
 base, particles, max_iterations, method) -> row`` (sequential, ray), or ``case_config`` (the
 same arguments -> the case's configuration) and ``case_result(case, run, warnings) -> row``
-(batch), e.g. :func:`minattention.sweep.run_case`. Every backend returns the same rows: a case's
+(batch), e.g. :func:`minattention.app.studies.goals.run_case`. Every backend returns the same rows: a case's
 iterations, status and law are those of its sequential solve (η to rounding), whichever
 backend solved it. A case that raises is recorded with its error and the others go on.
 """
@@ -61,11 +61,13 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
                     case_result: Callable[..., dict], batch_size: int | None = None) -> list[dict]:
     """Initial laws per case, then every Gauss–Newton solve in one :func:`solve_batch`; the
     other solvers (``--method paper``, L-BFGS, descent) run one after another."""
-    from . import initial_law
-    from ._solve import GaussNewton, solve, solve_batch
-    from .errors import InputValueError
-    from .experiments import build_experiment
-    from .run import RunResult, Trajectories
+    import jax
+
+    from ..._initial_law import initial_law
+    from ..._solve import GaussNewton, solve, solve_batch
+    from ...errors import InputValueError
+    from ...experiments import build_experiment
+    from ..run import RunResult, Trajectories
 
     rows: list[dict | None] = [None] * len(cases)
     ready = []  # (k, cfg, built, init, initial_law_s, warnings)
@@ -99,10 +101,13 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
     batched = [it for it in ready if type(it[2].solve_kwargs["solver"]) is GaussNewton]
     others = [it for it in ready if type(it[2].solve_kwargs["solver"]) is not GaussNewton]
     groups: dict[tuple, list] = {}
-    for it in batched:  # one batch per (tolerance, max_iterations, solver options)
+    for it in batched:  # one batch per (tolerance, max_iterations, solver options, problem structure)
         kw = it[2].solve_kwargs
-        groups.setdefault((kw["tolerance"], kw["max_iterations"], kw["solver"]), []).append(it)
-    for (tol, max_it, solver), items in groups.items():
+        # problems stack only with equal static parts (their system's parameters among them: a
+        # parameter sweep's cases are batches of their own)
+        structure = jax.tree_util.tree_structure(it[2].problem)
+        groups.setdefault((kw["tolerance"], kw["max_iterations"], kw["solver"], structure), []).append(it)
+    for (tol, max_it, solver, _), items in groups.items():
         try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")

@@ -1,38 +1,42 @@
-"""Sweeps: many random reachable goals (:func:`run_sweep`), and the attention–accuracy trade-off
-of one configured problem over the attention weight (:func:`run_attention_sweep`, implemented in
-:mod:`minattention._sweep_attention`; its docstring defines the weight s and the warm-start order).
+"""Sweeps: many random goals (:func:`run_sweep`), one physical parameter over a range
+(:func:`run_parameter_sweep`), and the attention–accuracy trade-off of one configured problem
+over the attention weight (:func:`run_attention_sweep`, implemented in
+:mod:`minattention.app.studies.attention`; its docstring defines the weight s and the warm-start order).
 
-**Goal sweep** (robustness): many random goals, how many converge. ``run_sweep(..., config=CFG)``
-sweeps any configuration (:func:`goal_cases`: its x_init, goals uniform in its ``[study]``
-region or from its system's ``sample_goals`` hook); without one, Experiment 1 as below.
+**Goal sweep** (robustness): many random goals of any configuration, how many converge.
+``run_sweep(..., config=CFG)`` draws its cases with
+:func:`~minattention.experiments.goal_cases` (its x_init, goals uniform in its ``[study]``
+region or from its system's ``sample_goals`` hook; the paper's arm without ``[study]``: start and
+goal pairs in its reachable annulus); without a configuration, Experiment 1's.
 
-Cases are drawn with ``numpy.random.default_rng(seed)``; case ``i`` uses the ``"down"`` elbow
-for even ``i`` and ``"up"`` for odd ``i``:
+**Parameter sweep**: ``run_parameter_sweep(name, values, ..., config=CFG)`` solves the
+configuration once per value, with its system's physical parameter ``name`` set to the value
+(:func:`~minattention.experiments.parameter_cases`).
 
-* start hand position at distance r ~ U(0.15, 0.58) m from the shoulder (inside the reachable
-  annulus 0.03 < r < 0.63 m of the default arm, away from its edges) and angle ~ U(−π, π); the
-  initial state ``x_init = (q1, q2, 0, 0)`` is its inverse kinematics on the case's elbow;
-* goal ``φ_f = (X, Y, 0, 0)`` drawn the same way, redrawn until it is at least 0.1 m from the
-  start hand position.
-
-Every other setting is Experiment 1's (``experiment1.toml``), with fewer particles and an
-iteration cap so the sweep runs in minutes. Writes ``sweep.json`` (every case and a summary),
-``sweep.md`` (a markdown table) and ``sweep.png``/``sweep.pdf`` (goals on the workspace coloured
-by the terminal error, and the errors per case).
+Every other setting is the configuration's, with fewer particles and an iteration cap so the
+sweep runs in minutes. What a row holds and how the table and figure show it come from the
+configuration's :class:`~minattention.experiments.GoalStudy` (its
+:class:`~minattention.experiments.Report`: units, scale, threshold). Writes ``sweep.json``
+(every case and a summary), ``sweep.md`` (a markdown table) and ``sweep.png``/``sweep.pdf``
+(the cases in the output plane coloured by the terminal error, and the errors per case; a
+parameter sweep: the errors and η against the parameter).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
-from ._progress import eta_text
-from ._sweep_attention import (
+from ..._progress import eta_text
+from ...errors import InputValueError
+from ...experiments._studies import draw_cases  # noqa: F401  (moved; the name stays importable here)
+from .attention import (
     ATTENTION_SWEEP_CSV,
     ATTENTION_SWEEP_FILE,
     ATTENTION_SWEEP_LAWS,
@@ -45,102 +49,53 @@ from ._sweep_attention import (
     run_attention_sweep,
     scaled_attention_problem,
 )
-from .results import POSITION_THRESHOLD_MM, versions, write_json
+from ..files import write_json
+from ..metrics import versions
 
-__all__ = ["draw_cases", "goal_cases", "run_case", "case_config", "case_result", "run_sweep", "SWEEP_FILE", "SWEEP_TABLE",
+__all__ = ["goal_cases", "run_case", "case_config", "case_result", "run_sweep", "run_parameter_sweep",
+           "parse_parameter_range", "PARAMETER_RANGE_FORM", "SWEEP_FILE", "SWEEP_TABLE",
            "run_attention_sweep", "parse_attention_weights", "scaled_attention_problem", "AttentionSweep",
            "AttentionPoint", "ATTENTION_WEIGHTS_FORM", "WARM_STARTS", "ATTENTION_SWEEP_FILE", "ATTENTION_SWEEP_CSV",
            "ATTENTION_SWEEP_TABLE", "ATTENTION_SWEEP_LAWS"]
 
 SWEEP_FILE = "sweep.json"
 SWEEP_TABLE = "sweep.md"
-R_RANGE = (0.15, 0.58)
-MIN_HAND_TRAVEL = 0.1
-
-
-def _hand_in_annulus(rng: np.random.Generator) -> np.ndarray:
-    r, a = rng.uniform(*R_RANGE), rng.uniform(-np.pi, np.pi)
-    return np.array([r * np.cos(a), r * np.sin(a)])
-
-
-def _inverse_kinematics(hand: np.ndarray, elbow: str, L1: float, L2: float) -> np.ndarray:
-    c2 = (hand @ hand - L1**2 - L2**2) / (2 * L1 * L2)
-    q2 = np.arccos(np.clip(c2, -1.0, 1.0)) * (1.0 if elbow == "down" else -1.0)
-    q1 = np.arctan2(hand[1], hand[0]) - np.arctan2(L2 * np.sin(q2), L1 + L2 * np.cos(q2))
-    return np.array([q1, q2])
-
-
-def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[dict[str, Any]]:
-    """``num`` seeded random cases ``{"case", "x_init", "goal", "elbow"}`` (module docstring)."""
-    rng = np.random.default_rng(seed)
-    cases = []
-    for i in range(num):
-        elbow = "down" if i % 2 == 0 else "up"
-        start = _hand_in_annulus(rng)
-        q = _inverse_kinematics(start, elbow, L1, L2)
-        while True:
-            goal = _hand_in_annulus(rng)
-            if np.linalg.norm(goal - start) >= MIN_HAND_TRAVEL:
-                break
-        cases.append({
-            "case": i,
-            "x_init": [float(q[0]), float(q[1]), 0.0, 0.0],
-            "goal": [float(goal[0]), float(goal[1]), 0.0, 0.0],
-            "elbow": elbow,
-        })
-    return cases
+#: The accepted form of a parameter range, as every error message states it.
+PARAMETER_RANGE_FORM = ("NAME=LO:HI:N (N values evenly spaced from LO to HI, both included, absolute values in the "
+                        "system's units; LO <= HI, N an integer >= 1; e.g. mass=0.8:1.2:3)")
 
 
 def goal_cases(cfg, num: int, seed: int) -> list[dict[str, Any]]:
-    """``num`` seeded cases ``{"case", "x_init", "goal"}`` of the configuration ``cfg``: its own
-    ``x_init``, the goal drawn with ``numpy.random.default_rng(seed)`` uniformly in its
-    ``[study]`` region, else from its system's ``sample_goals(rng, num) -> [num, p]`` hook. The
-    arm without ``[study]``: today's start/goal pairs (:func:`draw_cases`, the case's elbow too).
+    """The cases of a goal sweep of ``cfg``: :func:`minattention.experiments.goal_cases`."""
+    from ...experiments import goal_cases as cases_of
 
-    Raises:
-        InputValueError: no region (one line naming both ways to give one), or a hook whose
-            goals are not [num, p] finite numbers.
-    """
-    from .errors import InputValueError
-    from .experiments._config import system_of
-
-    study = cfg.study
-    if study.goal_lower is None and cfg.system.is_arm:
-        return draw_cases(num, seed, cfg.arm.L1, cfg.arm.L2)
-    p = len(cfg.task.goal)
-    rng = np.random.default_rng(seed)
-    if study.goal_lower is not None:
-        goals = rng.uniform(np.asarray(study.goal_lower), np.asarray(study.goal_upper), size=(num, p))
-    else:
-        system = system_of(cfg)
-        hook = getattr(system, "sample_goals", None)
-        if hook is None:
-            raise InputValueError(
-                f"{cfg.source}: sweep --goals needs a goal region: add a [study] table with goal_lower and goal_upper "
-                f"([{p}] bounds in output space) or give {type(system).__name__} a sample_goals(rng, num) -> [num, {p}] method")
-        goals = np.asarray(hook(rng, num), dtype=float)
-        if goals.shape != (num, p) or not np.all(np.isfinite(goals)):
-            raise InputValueError(f"{type(system).__name__}.sample_goals(rng, {num}) returned an array of shape "
-                                  f"{goals.shape}; expected [{num}, {p}] finite numbers")
-    x_init = [float(v) for v in cfg.task.x_init]
-    return [{"case": i, "x_init": list(x_init), "goal": [float(v) for v in g]} for i, g in enumerate(goals)]
+    return cases_of(cfg, num, seed)
 
 
+def _study(cfg):
+    from ...experiments import goal_study
+
+    return goal_study(cfg)
+
+
+# ------------------------------------------------------------------------------------ one case
 def case_config(case: dict, base, particles: int, max_iterations: int, method: str):
-    """``base`` with the case's start, goal (and elbow, the arm's pairs), particles, cap and method."""
+    """``base`` with the case's overrides (start, goal, ...), parameters, particles, cap and method."""
     import dataclasses
 
-    from .experiments import with_overrides
+    from ...experiments import with_overrides, with_parameter_values
 
-    cfg = with_overrides(base, f"sweep case {case['case']}", x_init=case["x_init"], goal=case["goal"],
-                         elbow=case.get("elbow"), particles=particles, max_iterations=max_iterations, method=method)
+    overrides = {k: v for k, v in case.items() if k not in ("case", "parameters")}
+    cfg = with_parameter_values(base, case.get("parameters") or {})
+    cfg = with_overrides(cfg, f"sweep case {case['case']}", **overrides, particles=particles,
+                         max_iterations=max_iterations, method=method)
     return dataclasses.replace(cfg, name=f"sweep{case['case']:03d}")
 
 
 def run_case(case: dict, base_config, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
     """Solve one case of any configuration end to end (``run_experiment``, nothing written) and
     return its row (:func:`case_result`): the case function every backend receives."""
-    from .run import run_experiment
+    from ..run import run_experiment
 
     cfg = case_config(case, base_config, particles, max_iterations, method)
     with warnings.catch_warnings(record=True) as caught:
@@ -150,13 +105,16 @@ def run_case(case: dict, base_config, particles: int, max_iterations: int, metho
 
 
 def case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
-    """The sweep's row of one case from its :class:`~minattention.run.RunResult`: status,
-    iterations, η, the nominal terminal output error (the arm: hand position and velocity errors)."""
+    """The sweep's row of one case from its :class:`~minattention.app.run.RunResult`: status,
+    iterations, η, and the nominal terminal errors of the configuration's
+    :class:`~minattention.experiments.GoalStudy` (of the solved law and of the initial law; the
+    headline error also over the particles, and against the report's threshold)."""
+    study = _study(run.config)
+    report = study.report
     out = dict(case)
     out["initial_law_s"] = run.runtime_s["initial_law"]
     out["solve_s"] = run.runtime_s["solve"]
-    arm = run.config.system.is_arm
-    if arm:
+    if report.joint_checks:
         out["extra_turn"] = bool(run.initial.extra_turn)
     out["warnings"] = caught
     sol = run.solution
@@ -167,19 +125,17 @@ def case_result(case: dict, run, caught: list[str]) -> dict[str, Any]:
         iterations=int(sol.iterations), eta_initial=float(eta[0]), eta_final=float(eta[-1]),
         cost_fell_every_iteration=bool(np.all(np.diff(eta) < 0)) if eta.size > 1 else None,
     )
-    if arm:
-        out.update(
-            position_error_mm=1e3 * err["position"], velocity_error_mps=err["velocity"],
-            particle_mean_position_error_mm=1e3 * float(err["cloud_position"].mean()),
-            initial_law_position_error_mm=1e3 * err0["position"], initial_law_velocity_error_mps=err0["velocity"],
-            within_threshold=bool(1e3 * err["position"] <= POSITION_THRESHOLD_MM),
-        )
-    else:
-        out.update(output_error=err["output"], particle_mean_output_error=float(err["cloud_output"].mean()),
-                   initial_law_output_error=err0["output"])
+    head = study.headline
+    for e in study.errors:
+        out[e.key] = e.scale * err[e.part]
+    out[f"particle_mean_{head.key}"] = head.scale * float(err[f"cloud_{head.part}"].mean())
+    for e in study.errors:
+        out[f"initial_law_{e.key}"] = e.scale * err0[e.part]
+    out["within_threshold"] = bool(out[head.key] <= report.threshold)
     return out
 
 
+# ------------------------------------------------------------------------------------- summary
 def _claim(cases: list[dict]) -> dict[str, Any]:
     """The all_converged claim, from every case's status (a case that raised did not converge)."""
     return {"holds": all(c.get("converged", False) for c in cases), "solves": len(cases),
@@ -187,47 +143,41 @@ def _claim(cases: list[dict]) -> dict[str, Any]:
                               for c in cases if not c.get("converged", False)]}
 
 
-def _general_summary(cases: list[dict], settings: dict) -> dict[str, Any]:
-    """The summary of a goal sweep of a system other than the arm (output errors, no elbows)."""
-    ok = [c for c in cases if "error" not in c]
-    conv = [c for c in ok if c["converged"]]
-    err = np.array([c["output_error"] for c in ok])
-    err_conv = np.array([c["output_error"] for c in conv])
-    stat = lambda a, f: float(f(a)) if a.size else None
-    return {
-        "cases": len(cases), "failed_with_error": len(cases) - len(ok),
-        "converged": len(conv), "not_converged": len(ok) - len(conv),
-        "output_error_median": stat(err, np.median), "output_error_max": stat(err, np.max),
-        "output_error_median_converged": stat(err_conv, np.median), "output_error_max_converged": stat(err_conv, np.max),
-        "all_converged": _claim(cases),
-        **settings,
-    }
+def _default_config():
+    from ...experiments import experiment_config
+
+    return experiment_config(1)
 
 
-def _summary(cases: list[dict], settings: dict, arm: bool = True) -> dict[str, Any]:
-    if not arm:
-        return _general_summary(cases, settings)
+def _summary(cases: list[dict], settings: dict, study=None) -> dict[str, Any]:
+    """Counts, the headline error's median and max (all cases, converged ones) and the claim;
+    ``study``: the configuration's :class:`~minattention.experiments.GoalStudy` (None: Experiment 1's,
+    the default configuration of a sweep)."""
+    study = _study(_default_config()) if study is None else study
+    key = study.headline.key
     ok = [c for c in cases if "error" not in c]
     conv = [c for c in ok if c["converged"]]
-    err = np.array([c["position_error_mm"] for c in ok]) if ok else np.array([])
-    err_conv = np.array([c["position_error_mm"] for c in conv]) if conv else np.array([])
+    err = np.array([c[key] for c in ok])
+    err_conv = np.array([c[key] for c in conv])
     stat = lambda a, f: float(f(a)) if a.size else None
-    return {
+    out = {
         "cases": len(cases), "failed_with_error": len(cases) - len(ok),
         "converged": len(conv), "not_converged": len(ok) - len(conv),
-        "within_threshold": int(sum(c["within_threshold"] for c in ok)), "threshold_mm": POSITION_THRESHOLD_MM,
-        "position_error_mm_median": stat(err, np.median), "position_error_mm_max": stat(err, np.max),
-        "position_error_mm_median_converged": stat(err_conv, np.median),
-        "position_error_mm_max_converged": stat(err_conv, np.max),
-        "extra_turns": int(sum(c.get("extra_turn", False) for c in ok)),
-        "all_converged": _claim(cases),
-        "by_elbow": {
-            e: {"cases": sum(c["elbow"] == e for c in cases),
-                "converged": sum(c["elbow"] == e and c.get("converged", False) for c in cases)}
-            for e in ("down", "up")
-        },
-        **settings,
+        "within_threshold": int(sum(c["within_threshold"] for c in ok)), study.threshold_key: study.report.threshold,
+        f"{key}_median": stat(err, np.median), f"{key}_max": stat(err, np.max),
+        f"{key}_median_converged": stat(err_conv, np.median), f"{key}_max_converged": stat(err_conv, np.max),
     }
+    if study.report.joint_checks:
+        out["extra_turns"] = int(sum(c.get("extra_turn", False) for c in ok))
+    out["all_converged"] = _claim(cases)
+    if study.group is not None:
+        g = study.group
+        out[f"by_{g}"] = {
+            v: {"cases": sum(c.get(g) == v for c in cases),
+                "converged": sum(c.get(g) == v and c.get("converged", False) for c in cases)}
+            for v in study.group_values
+        }
+    return {**out, **settings}
 
 
 def not_converged_line(summary: dict[str, Any]) -> str | None:
@@ -240,175 +190,267 @@ def not_converged_line(summary: dict[str, Any]) -> str | None:
     return f"{len(claim['not_converged'])} of {claim['solves']} cases did not converge: {names}"
 
 
-def _general_markdown(cases: list[dict], summary: dict) -> str:
-    s = summary
-    region = s["goal_region"]
+# ------------------------------------------------------------------------------------ markdown
+def _fmt(fmt: str, x) -> str:
+    return "n/a" if x is None else fmt.format(x)
+
+
+def _unit(study) -> str:
+    return study.report.error_unit
+
+
+def _goal_text(case: dict, study) -> str:
+    goal = case["goal"] if study.goal_shown is None else case["goal"][:study.goal_shown]
+    return ", ".join(f"{v:+.3f}" for v in goal)
+
+
+def _what(s: dict, study) -> str:
+    """What the sweep's cases are, for its title."""
+    if "parameter" in s:
+        p = s["parameter"]
+        return f"values of {p['name']} from {p['lower']:g} to {p['upper']:g} of {s.get('config', study.config.name)}"
+    region = s.get("goal_region")
+    if region is None:
+        return study.title
     where = (f"in [{', '.join(f'{v:g}' for v in region['lower'])}] .. [{', '.join(f'{v:g}' for v in region['upper'])}]"
              if "lower" in region else f"from {region['sampler']}")
+    return f"goals of {s.get('config', study.config.name)} {where}"
+
+
+def _markdown(cases: list[dict], summary: dict, study=None) -> str:
+    """The table of a sweep (one implementation; units and formats from the study's report)."""
+    study = _study(_default_config()) if study is None else study
+    s, head = summary, study.headline
+    unit = _unit(study)
+    seed = f"seed {s['seed']}, " if "seed" in s else ""
+    groups = ""
+    if study.group is not None and f"by_{study.group}" in s:
+        by = s[f"by_{study.group}"]
+        groups = " (" + ", ".join(f"{v} {study.group} {by[v]['converged']}/{by[v]['cases']}" for v in study.group_values) + ")"
     lines = [
-        f"# Sweep: {s['cases']} goals of {s['config']} {where} (seed {s['seed']}, {s['particles']} particles, "
-        f"max {s['max_iterations']} iterations, method {s['method']}, backend {s['backend']})",
-        "",
-        f"Converged: **{s['converged']} / {s['cases']}**; nominal terminal output error ‖φ(x_T) − φ_f‖ median "
-        f"{_g(s['output_error_median'])}, max {_g(s['output_error_max'])}; errors raised: {s['failed_with_error']}; "
-        f"wall time {s['wall_time_s']:.0f} s.",
-        "",
-        "| case | goal φ_f | converged | iterations | η start → final | output error (initial law) | "
-        "particle mean output error | time s |",
-        "|---:|:---:|:---:|---:|:---:|---:|---:|---:|",
-    ]
-    for c in cases:
-        head = f"| {c['case']} | ({', '.join(f'{v:+.3f}' for v in c['goal'])}) |"
-        if "error" in c:
-            lines.append(head + f" error: {c['error']} | | | | | |")
-            continue
-        lines.append(
-            head + f" {'yes' if c['converged'] else 'no'} | {c['iterations']} | {c['eta_initial']:.4g} → "
-            f"{c['eta_final']:.4g} | {c['output_error']:.4g} ({c['initial_law_output_error']:.4g}) | "
-            f"{c['particle_mean_output_error']:.4g} | {c['initial_law_s'] + c['solve_s']:.1f} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def _g(x) -> str:
-    return "n/a" if x is None else f"{x:.4g}"
-
-
-def _markdown(cases: list[dict], summary: dict, arm: bool = True) -> str:
-    if not arm:
-        return _general_markdown(cases, summary)
-    s = summary
-    lines = [
-        f"# Sweep: {s['cases']} random reachable goals (seed {s['seed']}, {s['particles']} particles, "
+        f"# Sweep: {s['cases']} {_what(s, study)} ({seed}{s['particles']} particles, "
         f"max {s['max_iterations']} iterations, method {s['method']}, backend {s.get('backend', 'sequential')})",
         "",
-        f"Converged: **{s['converged']} / {s['cases']}** (down elbow {s['by_elbow']['down']['converged']}/"
-        f"{s['by_elbow']['down']['cases']}, up elbow {s['by_elbow']['up']['converged']}/{s['by_elbow']['up']['cases']}); "
-        f"nominal hand error within {s['threshold_mm']:g} mm: {s['within_threshold']} / {s['cases']}; "
-        f"median error {_f(s['position_error_mm_median'])} mm, max {_f(s['position_error_mm_max'])} mm; "
-        f"errors raised: {s['failed_with_error']}; wall time {s['wall_time_s']:.0f} s.",
+        f"Converged: **{s['converged']} / {s['cases']}**{groups}; "
+        f"nominal {study.error_name} within {s[study.threshold_key]:g} {unit}: {s['within_threshold']} / {s['cases']}; "
+        f"median error {_fmt(head.format, s[head.key + '_median'])} {unit}, max {_fmt(head.format, s[head.key + '_max'])} "
+        f"{unit}; errors raised: {s['failed_with_error']}; wall time {s['wall_time_s']:.0f} s.",
         "",
-        "| case | elbow | x_init (q1, q2) rad | goal (X, Y) m | converged | iterations | η start → final | "
-        "hand error mm (initial law) | velocity error m/s | particle mean error mm | time s |",
-        "|---:|:---:|:---:|:---:|:---:|---:|:---:|---:|---:|---:|---:|",
     ]
+    names = [s["parameter"]["name"]] if "parameter" in s else []
+    headers = (["case"] + names + [c.header for c in study.columns] + [study.goal_header, "converged", "iterations",
+               "η start → final", f"{head.header} (initial law)"] + [e.header for e in study.errors[1:]]
+               + [study.particle_header, "time s"])
+    aligns = (["---:"] + ["---:"] * len(names) + [c.align for c in study.columns] + [":---:", ":---:", "---:", ":---:"]
+              + ["---:"] * len(study.errors) + ["---:", "---:"])
+    lines += ["| " + " | ".join(headers) + " |", "|" + "|".join(aligns) + "|"]
+    after = len(headers) - 2 - len(names) - len(study.columns)  # the cells after the goal's
     for c in cases:
-        q, g = c["x_init"], c["goal"]
-        head = f"| {c['case']} | {c['elbow']} | ({q[0]:+.2f}, {q[1]:+.2f}) | ({g[0]:+.3f}, {g[1]:+.3f}) |"
+        cells = [str(c["case"])] + [f"{c['parameters'][n]:.6g}" for n in names] + [col.cell(c) for col in study.columns]
+        cells.append(f"({_goal_text(c, study)})")
+        head_cells = "| " + " | ".join(cells) + " |"
         if "error" in c:
-            lines.append(head + f" error: {c['error']} | | | | | | |")
+            lines.append(head_cells + f" error: {c['error']} |" + " |" * (after - 1))
             continue
-        lines.append(
-            head + f" {'yes' if c['converged'] else 'no'} | {c['iterations']} | {c['eta_initial']:.4g} → "
-            f"{c['eta_final']:.4g} | {c['position_error_mm']:.3f} ({c['initial_law_position_error_mm']:.3f}) | "
-            f"{c['velocity_error_mps']:.4f} | {c['particle_mean_position_error_mm']:.3f} | "
-            f"{c['initial_law_s'] + c['solve_s']:.1f} |"
-        )
+        row = [("yes" if c["converged"] else "no"), str(c["iterations"]), f"{c['eta_initial']:.4g} → {c['eta_final']:.4g}",
+               f"{head.format.format(c[head.key])} ({head.format.format(c['initial_law_' + head.key])})"]
+        row += [e.format.format(c[e.key]) for e in study.errors[1:]]
+        row += [head.format.format(c["particle_mean_" + head.key]), f"{c['initial_law_s'] + c['solve_s']:.1f}"]
+        lines.append(head_cells + " " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 
 
-def _f(x) -> str:
-    return "n/a" if x is None else f"{x:.3f}"
-
-
-def _figure(cases: list[dict], out_dir: Path, L1: float, L2: float) -> list[Path]:
+# -------------------------------------------------------------------------------------- figure
+def _figure(cases: list[dict], out_dir: Path, study, summary: dict) -> list[Path]:
+    """Goal sweep: (a) each case's start φ(x_init) (circle) → goal φ_f (box) in the output plane
+    (its first two coordinates; one: against the case), coloured by the terminal headline error,
+    with the study's workspace; (b) the errors per case, initial law and after the solve.
+    Parameter sweep: (a) those errors and (b) η against the parameter's value."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import LogNorm
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11.0, 4.6), layout="constrained")
-    FigureCanvasAgg(fig)
-    ax, bx = fig.subplots(1, 2)
-    th = np.linspace(0, 2 * np.pi, 200)
-    for r in (abs(L1 - L2), L1 + L2):
-        ax.plot(r * np.cos(th), r * np.sin(th), "-", color="0.6", lw=0.8)
-    ok = [c for c in cases if "error" not in c]
-    errs = np.array([max(c["position_error_mm"], 1e-3) for c in ok])
-    norm = LogNorm(vmin=max(errs.min(), 1e-3), vmax=max(errs.max(), errs.min() * 10)) if ok else None
-    for c in cases:
-        q = c["x_init"]
-        start = (L1 * np.cos(q[0]) + L2 * np.cos(q[0] + q[1]), L1 * np.sin(q[0]) + L2 * np.sin(q[0] + q[1]))
-        ax.plot([start[0], c["goal"][0]], [start[1], c["goal"][1]], "-", color="0.8", lw=0.7, zorder=1)
-        ax.plot(*start, "o", mfc="none", mec="0.4", ms=5, zorder=2)
-    if ok:
-        sc = ax.scatter([c["goal"][0] for c in ok], [c["goal"][1] for c in ok], c=errs, norm=norm, cmap="viridis",
-                        marker="s", s=[60 if c["converged"] else 25 for c in ok],
-                        edgecolors=["k" if c["converged"] else "r" for c in ok], zorder=3)
-        fig.colorbar(sc, ax=ax, label="hand error (mm)", pad=0.01)
-    ax.set_aspect("equal")
-    ax.set_xlabel("X (m)")
-    ax.set_ylabel("Y (m)")
-    ax.set_title("(a) start hand (circle) → goal (box; black edge: converged, red: not)", fontsize=9)
-    ax.grid(alpha=0.3)
-    idx = np.arange(len(ok))
-    if ok:
-        bx.semilogy(idx, [max(c["initial_law_position_error_mm"], 1e-4) for c in ok], "o", color="#d62728",
-                    mfc="none", label="initial law")
-        bx.semilogy(idx, [max(c["position_error_mm"], 1e-4) for c in ok], "s", color="#1f77b4", label="after solve")
-        bx.axhline(POSITION_THRESHOLD_MM, color="0.5", ls="--", lw=0.8, label=f"{POSITION_THRESHOLD_MM:g} mm")
-        bx.set_xticks(idx, [f"{c['case']}{c['elbow'][0]}" for c in ok], fontsize=6, rotation=90)
-    bx.set_xlabel("case (d: down elbow, u: up elbow)")
-    bx.set_ylabel("nominal hand error at T (mm)")
-    bx.set_title("(b) terminal hand error per case", fontsize=9)
-    bx.grid(alpha=0.3, which="both")
-    bx.legend(fontsize=8)
-    from .plots import _save
-
-    return _save(fig, out_dir, "sweep", dpi=130)  # atomic, like every figure
-
-
-def _general_figure(cases: list[dict], out_dir: Path) -> list[Path]:
-    """Goals (first two output coordinates; one: against the case) coloured by the terminal
-    output error, and the errors per case (initial law, after the solve)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.colors import LogNorm
-    from matplotlib.figure import Figure
-
+    r, head = study.report, study.headline
+    unit, name = _unit(study), study.error_name
+    floor = 1e-12 * head.scale
     fig = Figure(figsize=(11.0, 4.6), layout="constrained")
     FigureCanvasAgg(fig)
     ax, bx = fig.subplots(1, 2)
     ok = [c for c in cases if "error" not in c]
     bad = [c for c in cases if "error" in c]
-    two = bool(cases) and len(cases[0]["goal"]) >= 2
-    xy = lambda c: (c["goal"][0], c["goal"][1]) if two else (c["case"], c["goal"][0])
-    if ok:
-        errs = np.array([max(c["output_error"], 1e-12) for c in ok])
-        norm = LogNorm(vmin=errs.min(), vmax=max(errs.max(), errs.min() * 10))
-        sc = ax.scatter([xy(c)[0] for c in ok], [xy(c)[1] for c in ok], c=errs, norm=norm, cmap="viridis",
-                        marker="s", s=[60 if c["converged"] else 25 for c in ok],
-                        edgecolors=["k" if c["converged"] else "r" for c in ok], zorder=3)
-        fig.colorbar(sc, ax=ax, label="terminal output error", pad=0.01)
-    if bad:
-        ax.plot([xy(c)[0] for c in bad], [xy(c)[1] for c in bad], "rx", label="error raised")
+    edges = lambda rows: ["k" if c["converged"] else "r" for c in rows]
+    if "parameter" in summary:
+        pname = summary["parameter"]["name"]
+        xs = [c["parameters"][pname] for c in ok]
+        ax.semilogy(xs, [max(c["initial_law_" + head.key], floor) for c in ok], "o-", color="#d62728", mfc="none",
+                    lw=0.8, label="initial law")
+        ax.semilogy(xs, [max(c[head.key], floor) for c in ok], "-", color="#1f77b4", lw=0.8)
+        ax.scatter(xs, [max(c[head.key], floor) for c in ok], marker="s", color="#1f77b4", edgecolors=edges(ok),
+                   zorder=3, label="after solve (black edge: converged, red: not)")
+        ax.axhline(r.threshold, color="0.5", ls="--", lw=0.8, label=f"{r.threshold:g} {unit}")
+        for c in bad:
+            ax.axvline(c["parameters"][pname], color="r", ls=":", lw=0.8)
+        ax.set_xlabel(pname)
+        ax.set_ylabel(f"nominal {name} at T ({unit})")
+        ax.set_title(f"(a) terminal {name} against {pname}", fontsize=9)
+        ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
-    ax.set_xlabel("goal φ_f[0]" if two else "case")
-    ax.set_ylabel("goal φ_f[1]" if two else "goal φ_f[0]")
-    ax.set_title("(a) goals (box; black edge: converged, red: not)", fontsize=9)
-    ax.grid(alpha=0.3)
-    idx = np.arange(len(ok))
-    if ok:
-        bx.semilogy(idx, [max(c["initial_law_output_error"], 1e-12) for c in ok], "o", color="#d62728",
-                    mfc="none", label="initial law")
-        bx.semilogy(idx, [max(c["output_error"], 1e-12) for c in ok], "s", color="#1f77b4", label="after solve")
-        bx.set_xticks(idx, [str(c["case"]) for c in ok], fontsize=6, rotation=90)
-        bx.legend(fontsize=8)
-    bx.set_xlabel("case")
-    bx.set_ylabel("nominal output error ‖φ(x_T) − φ_f‖")
-    bx.set_title("(b) terminal output error per case", fontsize=9)
-    bx.grid(alpha=0.3, which="both")
-    from .plots import _save
+        if ok:
+            bx.semilogy(xs, [c["eta_initial"] for c in ok], "o-", color="#d62728", mfc="none", lw=0.8, label="η initial law")
+            bx.semilogy(xs, [c["eta_final"] for c in ok], "s-", color="#1f77b4", lw=0.8, label="η after solve")
+            bx.legend(fontsize=8)
+        bx.set_xlabel(pname)
+        bx.set_ylabel("η")
+        bx.set_title(f"(b) η against {pname}", fontsize=9)
+        bx.grid(alpha=0.3, which="both")
+    else:
+        if study.workspace is not None:
+            study.workspace(ax)
+        two = bool(cases) and len(cases[0]["goal"]) >= 2
+        point = lambda c, y: (y[0], y[1]) if two else (c["case"], y[0])
+        for c in cases:
+            start, goal = point(c, study.start_output(c)), point(c, c["goal"])
+            ax.plot([start[0], goal[0]], [start[1], goal[1]], "-", color="0.8", lw=0.7, zorder=1)
+            ax.plot(*start, "o", mfc="none", mec="0.4", ms=5, zorder=2)
+        if ok:
+            errs = np.array([max(c[head.key], floor) for c in ok])
+            norm = LogNorm(vmin=errs.min(), vmax=max(errs.max(), errs.min() * 10))
+            sc = ax.scatter([point(c, c["goal"])[0] for c in ok], [point(c, c["goal"])[1] for c in ok], c=errs,
+                            norm=norm, cmap="viridis", marker="s", s=[60 if c["converged"] else 25 for c in ok],
+                            edgecolors=edges(ok), zorder=3)
+            fig.colorbar(sc, ax=ax, label=f"{name} ({unit})", pad=0.01)
+        if bad:
+            ax.plot([point(c, c["goal"])[0] for c in bad], [point(c, c["goal"])[1] for c in bad], "rx",
+                    label="error raised")
+            ax.legend(fontsize=8)
+        if r.equal_aspect and two:
+            ax.set_aspect("equal")
+        plane = study.plane or (("output φ[0]", "output φ[1]") if two else ("case", "output φ[0]"))
+        ax.set_xlabel(plane[0])
+        ax.set_ylabel(plane[1])
+        ax.set_title(f"(a) {study.start_label} (circle) → goal (box; black edge: converged, red: not)", fontsize=9)
+        ax.grid(alpha=0.3)
+        idx = np.arange(len(ok))
+        g = study.group
+        if ok:
+            bx.semilogy(idx, [max(c["initial_law_" + head.key], floor) for c in ok], "o", color="#d62728",
+                        mfc="none", label="initial law")
+            bx.semilogy(idx, [max(c[head.key], floor) for c in ok], "s", color="#1f77b4", label="after solve")
+            bx.axhline(r.threshold, color="0.5", ls="--", lw=0.8, label=f"{r.threshold:g} {unit}")
+            bx.set_xticks(idx, [f"{c['case']}{str(c[g])[0] if g in c else ''}" if g else str(c["case"]) for c in ok],
+                          fontsize=6, rotation=90)
+            bx.legend(fontsize=8)
+        bx.set_xlabel("case" + (" (" + ", ".join(f"{v[0]}: {v} {g}" for v in study.group_values) + ")" if g else ""))
+        bx.set_ylabel(f"nominal {name} at T ({unit})")
+        bx.set_title(f"(b) terminal {name} per case", fontsize=9)
+        bx.grid(alpha=0.3, which="both")
+    from ..figures.base import _save
 
     return _save(fig, out_dir, "sweep", dpi=130)  # atomic, like every figure
+
+
+# ---------------------------------------------------------------------------------------- runs
+def parse_parameter_range(spec: str, option: str = "--param") -> tuple[str, tuple[float, ...]]:
+    """``"NAME=LO:HI:N"`` → ``(NAME, N values evenly spaced from LO to HI)``, both ends exact
+    (each value rounded to 15 significant digits, so 0.8:1.2:5 gives 0.9, not 0.9000000000000001).
+
+    Raises:
+        InputValueError: one line naming the bad value and the accepted form (:data:`PARAMETER_RANGE_FORM`).
+    """
+    def bad(why: str):
+        return InputValueError(f"{option} {spec!r}: {why}; accepted: {PARAMETER_RANGE_FORM}")
+
+    name, sep, rng = str(spec).partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise bad("expected NAME=LO:HI:N")
+    parts = rng.split(":")
+    if len(parts) != 3:
+        raise bad(f"the range has three fields LO:HI:N, got {len(parts)}")
+
+    def number(text: str, what: str) -> float:
+        try:
+            value = float(text.strip())
+        except ValueError:
+            raise bad(f"{what} = {text.strip()!r} is not a number") from None
+        if not math.isfinite(value):
+            raise bad(f"{what} = {text.strip()!r} is not a finite number")
+        return value
+
+    lo, hi = number(parts[0], "LO"), number(parts[1], "HI")
+    try:
+        count = int(parts[2].strip())
+    except ValueError:
+        raise bad(f"N = {parts[2].strip()!r} is not an integer") from None
+    if count < 1:
+        raise bad(f"N = {count} must be >= 1")
+    if lo > hi:
+        raise bad(f"LO = {lo:g} must be <= HI = {hi:g}")
+    values = np.linspace(lo, hi, count)
+    return name, tuple(float(f"{v:.15g}") for v in values)
+
+
+def _progress_line(res: dict, study) -> str:
+    head = study.headline
+    g = study.group
+    label = f"case {res['case']:3d}" + (f" ({res[g]:4s})" if g and g in res else "")
+    if res.get("parameters"):
+        label += " " + ", ".join(f"{k} = {v:.6g}" for k, v in res["parameters"].items())
+    if "error" in res:
+        return f"{label}: ERROR {res['error']}"
+    return (f"{label} goal ({_goal_text(res, study)}): {'converged' if res['converged'] else 'NOT converged'} in "
+            f"{res['iterations']} it, {study.error_name} {head.format.format(res[head.key])} {_unit(study)} "
+            f"(initial law {head.format.format(res['initial_law_' + head.key])}), "
+            f"{res['initial_law_s'] + res['solve_s']:.1f} s")
+
+
+def _run_cases(base, cases: list[dict], settings: dict, out_dir: Path, *, backend: str, address, workers,
+               batch_size, ray_progress) -> dict[str, Any]:
+    """Solve ``cases`` of ``base`` on ``backend`` and write the sweep's files (one implementation
+    for goal and parameter sweeps)."""
+    from .backends import run_cases_batch, run_cases_sequential
+
+    study = _study(base)
+    particles, max_iterations, method = settings["particles"], settings["max_iterations"], settings["method"]
+    results: list[dict] = []
+    start = time.perf_counter()
+
+    def record(res: dict) -> None:
+        results.append(res)
+        done = sorted(results, key=lambda c: c["case"])
+        print(f"[{len(done)}/{len(cases)}, {eta_text(len(done), len(cases), time.perf_counter() - start)}] "
+              f"{_progress_line(res, study)}", file=sys.stderr, flush=True)
+        summary = _summary(done, {**settings, "wall_time_s": time.perf_counter() - start}, study)
+        write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": done, "versions": versions(),
+                                          "complete": len(results) == len(cases)})
+
+    args = (cases, base, particles, max_iterations, method, record)
+    if backend == "sequential":
+        rows = run_cases_sequential(*args, run_case=run_case)
+    elif backend == "batch":
+        rows = run_cases_batch(*args, case_config=case_config, case_result=case_result, batch_size=batch_size)
+    else:
+        from .ray_backend import run_cases_ray
+
+        rows = run_cases_ray(*args, run_case=run_case, address=address, workers=workers, progress=ray_progress)
+    results = sorted(rows, key=lambda c: c["case"])
+    summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start}, study)
+    markdown = _markdown(results, summary, study)
+    (out_dir / SWEEP_TABLE).write_text(markdown)
+    figure = _figure(results, out_dir, study, summary)
+    files = [out_dir / SWEEP_FILE, out_dir / SWEEP_TABLE] + figure
+    write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(), "complete": True})
+    return {"summary": summary, "cases": results, "markdown": markdown, "files": files}
 
 
 def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: int = 64,
               max_iterations: int = 150, method: str = "gradient", quiet: bool = False,
               backend: str = "auto", address: str | None = None, workers: int | None = None,
               batch_size: int | None = None, ray_progress=None, config=None) -> dict[str, Any]:
-    """Run the sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``.
+    """Run the goal sweep into ``out_dir``; return ``{"summary", "cases", "markdown", "files"}``.
 
     ``config``: the :class:`~minattention.experiments.ExperimentConfig` whose goals are swept
-    (:func:`goal_cases`; None: Experiment 1, today's arm start/goal pairs). ``backend``:
+    (:func:`~minattention.experiments.goal_cases`; None: Experiment 1). ``backend``:
     ``"auto"`` (default: ``"batch"`` on an accelerator, ``"sequential"`` on a
     CPU, where the batch measured slower), ``"batch"`` (every Gauss–Newton solve in one batched program,
     :func:`~minattention.solve_batch`, ``batch_size`` slots at once), ``"sequential"`` (one
@@ -418,67 +460,51 @@ def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: 
     each receives the case function (:func:`run_case`, or :func:`case_config` and
     :func:`case_result` for the batch).
     """
-    from ._checks import check_choice
-    from ._sweep_backends import BACKENDS, resolve_backend, run_cases_batch, run_cases_sequential
-    from .experiments import experiment_config
+    from ..._checks import check_choice
+    from .backends import BACKENDS, resolve_backend
 
     backend = resolve_backend(check_choice(backend, "backend", BACKENDS))
     out_dir = Path(out_dir)
-    base = experiment_config(1) if config is None else config
-    arm = base.system.is_arm
+    base = _default_config() if config is None else config
     cases = goal_cases(base, num_goals, seed)
-    settings = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method, backend=backend)
+    settings: dict[str, Any] = dict(seed=seed, particles=particles, max_iterations=max_iterations, method=method,
+                                    backend=backend)
     if config is not None:
         settings["config"] = base.name
-    if not arm:
-        settings["goal_region"] = ({"lower": list(base.study.goal_lower), "upper": list(base.study.goal_upper)}
-                                   if base.study.active else {"sampler": f"{type(_system(base)).__name__}.sample_goals"})
-    results: list[dict] = []
-    start = time.perf_counter()
-
-    def report(res: dict) -> None:
-        results.append(res)
-        case = res
-        label = f"case {case['case']:3d}" + (f" ({case['elbow']:4s})" if "elbow" in case else "")
-        goal = ", ".join(f"{v:+.3f}" for v in (case["goal"][:2] if arm else case["goal"]))
-        if "error" in res:
-            line = f"{label}: ERROR {res['error']}"
-        elif arm:
-            line = (f"{label} goal ({goal}): "
-                    f"{'converged' if res['converged'] else 'NOT converged'} in {res['iterations']} it, hand error "
-                    f"{res['position_error_mm']:.3f} mm (initial law {res['initial_law_position_error_mm']:.3f}), "
-                    f"{res['initial_law_s'] + res['solve_s']:.1f} s")
-        else:
-            line = (f"{label} goal ({goal}): {'converged' if res['converged'] else 'NOT converged'} in "
-                    f"{res['iterations']} it, output error {res['output_error']:.4g} (initial law "
-                    f"{res['initial_law_output_error']:.4g}), {res['initial_law_s'] + res['solve_s']:.1f} s")
-        done = sorted(results, key=lambda c: c["case"])
-        print(f"[{len(done)}/{len(cases)}, {eta_text(len(done), len(cases), time.perf_counter() - start)}] {line}",
-              file=sys.stderr, flush=True)
-        summary = _summary(done, {**settings, "wall_time_s": time.perf_counter() - start}, arm)
-        write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": done, "versions": versions(),
-                                          "complete": len(results) == len(cases)})
-
-    args = (cases, base, particles, max_iterations, method, report)
-    if backend == "sequential":
-        rows = run_cases_sequential(*args, run_case=run_case)
-    elif backend == "batch":
-        rows = run_cases_batch(*args, case_config=case_config, case_result=case_result, batch_size=batch_size)
-    else:
-        from ._sweep_ray import run_cases_ray
-
-        rows = run_cases_ray(*args, run_case=run_case, address=address, workers=workers, progress=ray_progress)
-    results = sorted(rows, key=lambda c: c["case"])
-    summary = _summary(results, {**settings, "wall_time_s": time.perf_counter() - start}, arm)
-    markdown = _markdown(results, summary, arm)
-    (out_dir / SWEEP_TABLE).write_text(markdown)
-    figure = _figure(results, out_dir, base.arm.L1, base.arm.L2) if arm else _general_figure(results, out_dir)
-    files = [out_dir / SWEEP_FILE, out_dir / SWEEP_TABLE] + figure
-    write_json(out_dir / SWEEP_FILE, {"summary": summary, "cases": results, "versions": versions(), "complete": True})
-    return {"summary": summary, "cases": results, "markdown": markdown, "files": files}
+    region = _study(base).region()
+    if region is not None:
+        settings["goal_region"] = region
+    return _run_cases(base, cases, settings, out_dir, backend=backend, address=address, workers=workers,
+                      batch_size=batch_size, ray_progress=ray_progress)
 
 
-def _system(cfg):
-    from .experiments._config import system_of
+def run_parameter_sweep(name: str, values: Sequence[float], out_dir: str | Path, *, particles: int = 64,
+                        max_iterations: int = 150, method: str = "gradient", quiet: bool = False,
+                        backend: str = "auto", address: str | None = None, workers: int | None = None,
+                        batch_size: int | None = None, ray_progress=None, config=None) -> dict[str, Any]:
+    """Solve ``config`` (None: Experiment 1) once per value, with its system's physical parameter
+    ``name`` set to the value (absolute, the system's units;
+    :func:`~minattention.experiments.parameter_cases`); write and return it as :func:`run_sweep`
+    does. The summary's ``parameter`` holds the name, range and values; the table a column of them.
 
-    return system_of(cfg)
+    Raises:
+        InputValueError: an unknown parameter (the message lists the accepted ones), or a value
+            the system refuses (one line naming it), before anything is solved.
+    """
+    from ..._checks import check_choice
+    from ...experiments import parameter_cases
+    from .backends import BACKENDS, resolve_backend
+
+    backend = resolve_backend(check_choice(backend, "backend", BACKENDS))
+    values = tuple(float(v) for v in values)
+    if not values:
+        raise InputValueError(f"parameter sweep of {name!r}: no values given")
+    base = _default_config() if config is None else config
+    cases = parameter_cases(base, name, values)
+    settings: dict[str, Any] = dict(particles=particles, max_iterations=max_iterations, method=method, backend=backend)
+    if config is not None:
+        settings["config"] = base.name
+    settings["parameter"] = {"name": name, "lower": min(values), "upper": max(values),
+                             "count": len(values), "values": list(values)}
+    return _run_cases(base, cases, settings, Path(out_dir), backend=backend, address=address, workers=workers,
+                      batch_size=batch_size, ray_progress=ray_progress)

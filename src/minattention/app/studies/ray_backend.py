@@ -2,7 +2,7 @@
 
 Each actor is one process that imports the library once and solves case after case with the
 case function it was given (``run_case``, a top-level function Ray pickles by reference, e.g.
-:func:`minattention.sweep.run_case`: the sequential path), so its compiled programs stay warm: only its first
+:func:`minattention.app.studies.goals.run_case`: the sequential path), so its compiled programs stay warm: only its first
 case pays for tracing and compilation (the persistent compilation cache, when the node has
 one, shortens even that). Without an ``address`` a local Ray is started here (and shut down
 at the end); with one (``HOST:PORT`` of a running cluster's head, or ``"auto"``) the actors run
@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any, Callable
 
-from .errors import InputValueError
+from ...errors import InputValueError
 
 __all__ = ["run_cases_ray"]
 
@@ -44,7 +44,7 @@ class _Worker:
         self.done = 0
 
     def run(self, case: dict) -> tuple[dict, dict]:
-        from ._sweep_backends import _error_row
+        from .backends import _error_row
 
         t0 = time.perf_counter()
         try:
