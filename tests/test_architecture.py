@@ -74,3 +74,19 @@ def test_no_module_outside_the_arm_files_names_the_arm_in_its_code():
             if ARM_WORDS.search(word):
                 found.append(f"{rel}:{line}: {word[:60]!r}")
     assert not found, "\n".join(found)
+
+
+def test_every_import_inside_a_function_says_why():
+    """Imports sit at the top of their module; one inside a function (start-up time, an optional
+    dependency, the figure helper's jax-free imports) carries its one-line reason as a comment."""
+    src = ROOT / "src" / "minattention"
+    silent = []
+    for path in sorted(src.rglob("*.py")):
+        text = path.read_text()
+        lines = text.splitlines()
+        for fn in ast.walk(ast.parse(text)):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                for node in ast.walk(fn):
+                    if isinstance(node, (ast.Import, ast.ImportFrom)) and "#" not in lines[node.end_lineno - 1]:
+                        silent.append(f"{path.relative_to(src)}:{node.lineno}: {lines[node.lineno - 1].strip()}")
+    assert not silent, "\n".join(sorted(set(silent)))

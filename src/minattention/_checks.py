@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .errors import InputValueError, ShapeError
 
 
 def _is_tracer(value: Any) -> bool:
-    import jax
 
     return isinstance(value, jax.core.Tracer)
 
@@ -19,8 +20,6 @@ def pytree_shape_key(tree: Any) -> tuple | None:
     """A hashable key of ``tree``'s structure (treedef, static parts included) and its leaves'
     shapes and dtypes: what a check that only traces on shapes depends on. None when some part is
     unhashable (such a check is never remembered)."""
-    import jax
-    import jax.numpy as jnp
 
     try:
         leaves, treedef = jax.tree_util.tree_flatten(tree)
@@ -52,7 +51,6 @@ def as_float_array(value: Any, name: str, shape: tuple | None = None, *, finite:
     ``host`` a concrete value comes back as a NumPy array (no device transfer, for checks that
     go on in NumPy); the default is a JAX array.
     """
-    import jax.numpy as jnp
 
     if _is_tracer(value):
         arr = value
@@ -154,7 +152,6 @@ def check_seed(value: Any, name: str = "seed") -> int:
 def check_bound_pair(lower: Any, upper: Any, size: int, lower_name: str, upper_name: str, dim: str):
     """Bounds ``(lower [size], upper [size])`` as float arrays (None: ±inf everywhere). Entries may be
     ±inf (no bound on that component) but not NaN; lower < upper in every component."""
-    import jax.numpy as jnp
 
     out = []
     for value, name, fill in ((lower, lower_name, -np.inf), (upper, upper_name, np.inf)):

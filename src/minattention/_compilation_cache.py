@@ -126,8 +126,8 @@ def cache_key(jax_version: str | None = None, jaxlib_version: str | None = None,
               identity: str | None = None, machine: str | None = None) -> str:
     """Folder name ``jax<v>-jaxlib<v>-<arch>-<12 hex digits of the CPU identity's SHA-256>``."""
     if jax_version is None or jaxlib_version is None:
-        import jax
-        import jaxlib
+        import jax  # here: in configure's try, so a failing cache setup never breaks the import
+        import jaxlib  # here: as jax above
 
         jax_version = jax.__version__ if jax_version is None else jax_version
         jaxlib_version = jaxlib.__version__ if jaxlib_version is None else jaxlib_version
@@ -163,7 +163,7 @@ def _warn(message: str) -> None:
 
 
 def _enable(path: Path) -> None:
-    import jax
+    import jax  # here: in configure's try, so a failing cache setup never breaks the import
 
     # Cache every program: minattention compiles many small ones (JAX's defaults skip programs
     # that compile in under 1 s, which is nearly all of them).
@@ -176,7 +176,7 @@ def _enable(path: Path) -> None:
     jax.config.update("jax_compilation_cache_dir", str(path))
     # If something was compiled before ``import minattention``, JAX has already decided that this
     # process has no cache; start its bookkeeping again so that the folder is used.
-    from jax.experimental.compilation_cache import compilation_cache as _cc
+    from jax.experimental.compilation_cache import compilation_cache as _cc  # here: as jax above
 
     _cc.reset_cache()
 
@@ -191,7 +191,7 @@ def configure(environ: Mapping[str, str] | None = None) -> Path | None:
     problem = None
     path = None
     try:
-        import jax
+        import jax  # here: in configure's try, so a failing cache setup never breaks the import
 
         if jax.config.jax_compilation_cache_dir:
             return None  # the user configured JAX's cache directly
@@ -207,7 +207,7 @@ def configure(environ: Mapping[str, str] | None = None) -> Path | None:
     except Exception as exc:  # noqa: BLE001 - a cache problem must never break the import
         problem = f"compilation cache off ({type(exc).__name__}: {exc})"
         try:
-            import jax
+            import jax  # here: in configure's try, so a failing cache setup never breaks the import
 
             jax.config.update("jax_compilation_cache_dir", None)
         except Exception:  # noqa: BLE001

@@ -49,7 +49,8 @@ import numpy as np
 from jax.scipy.linalg import cho_solve
 from jax.tree_util import Partial
 
-from ._checks import as_float_array, check_positive, check_spd, pytree_shape_key, remembered_check
+from ._checks import (as_float_array, check_bound_pair, check_positive, check_spd, pytree_shape_key,
+                      remembered_check)
 from ._program_store import stored_jit
 from .errors import InputValueError, ShapeError, SolveError
 from .law import check_time_grid
@@ -639,7 +640,6 @@ def ilqr(
     problem = _build_problem(system, ts, x0, terminal_cost, control_cost_weight, running_state_cost)
     U0 = _check_controls(controls_init, problem, "controls_init")
     if control_lower is not None or control_upper is not None:
-        from ._checks import check_bound_pair
 
         lower, upper = check_bound_pair(control_lower, control_upper, problem.R.shape[0], "control_lower", "control_upper", "m")
         problem = problem._replace(control_lower=lower, control_upper=upper)

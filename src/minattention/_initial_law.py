@@ -86,13 +86,13 @@ import numpy as np
 from jax.tree_util import Partial
 
 from ._checks import as_float_array, check_positive, check_spd
-from ._ilqr import ilqr
+from ._ilqr import ilqr, open_loop_rollout
 from ._threads import single_threaded_blas
 from .errors import InputValueError, ShapeError
 from .law import check_time_grid
 from .lqr import tvlqr
-from .simulate import held_step
-from .systems import full_state, validate_system
+from .simulate import held_step, rollout
+from .systems import full_state, scaled_terminal_matrix, validate_system
 from .systems._protocol import NotTraceableError
 
 __all__ = [
@@ -396,7 +396,6 @@ def general_initial_law(
         box = (np.asarray(as_float_array(box[0], "state_box lower", (n,))),
                np.asarray(as_float_array(box[1], "state_box upper", (n,))))
     if terminal_weight is None:
-        from .systems import scaled_terminal_matrix
 
         W = DEFAULT_TERMINAL_WEIGHT * (np.eye(p) if box is None else scaled_terminal_matrix(system, phi, *box))
     else:
@@ -437,7 +436,6 @@ def general_initial_law(
 
     err = np.asarray(phi(X[-1])) - goal
     if X_start is None:
-        from ._ilqr import open_loop_rollout
 
         X_start = np.asarray(open_loop_rollout(system, ts, x_init, u_init, substeps=substeps))
     return InitialLawResult(
@@ -464,7 +462,6 @@ def default_ilqr_iterations(num_intervals: int) -> int:
 
 def _cloud_escapes(system, law, cloud, box, substeps) -> int:
     """How many particles of ``cloud`` [N, n] leave the finite numbers (or the box) under ``law``."""
-    from .simulate import rollout
 
     states = np.asarray(rollout(system, law, cloud, substeps=substeps).states)
     bad = ~np.all(np.isfinite(states), axis=(1, 2))

@@ -59,6 +59,9 @@ from jax._src import config as _jax_config  # trace_context(): what jax.jit keys
 from ._checks import _is_tracer
 from ._compilation_cache import _OFF_VALUES
 from ._io import atomic_write
+from . import _compilation_cache
+import jaxlib
+from jax import export
 
 __all__ = ["ENV_VAR", "stored_jit", "store_folder", "statistics", "program_key", "Unkeyable"]
 
@@ -101,7 +104,6 @@ def _folder_for(cache_dir: str | None, setting: str) -> Path | None:
 def store_folder() -> Path | None:
     """The folder programs are stored in (``<compilation cache folder>/programs``), or None when
     the compilation cache or the store is off."""
-    from . import _compilation_cache
 
     cache = _compilation_cache.cache_dir
     # the folder JAX actually uses (a test or user may have turned JAX's cache off since import)
@@ -134,7 +136,6 @@ def _package_digest() -> str:
 
 def _environment() -> str:
     """Versions, platform and JAX settings: what, besides the package, shapes a traced program."""
-    import jaxlib
 
     device = _default_device()
     flags = sorted((k, v) for k, v in jax.config.values.items() if not k.startswith(_FLAGS_IGNORED))
@@ -247,7 +248,6 @@ def _read(path: Path, name: str, key: str):
         payload = pickle.loads(data)
         if payload["format"] != FORMAT or payload["name"] != name or payload["key"] != key:
             raise ValueError("another program")
-        from jax import export
 
         return export.deserialize(bytearray(payload["exported"])), payload["out_tree"]
     except Exception as exc:  # noqa: BLE001 - a bad file is replaced, never fatal
@@ -374,7 +374,6 @@ class _StoredFunction:
             return tuple(result_leaves)
 
         flat.__name__ = flat.__qualname__ = self._fun.__name__
-        from jax import export
 
         exported = export.export(jax.jit(flat))(*leaves)
         return exported, out["tree"]

@@ -17,7 +17,7 @@ def single_threaded_blas():
     """Context manager limiting every loaded BLAS library to one thread (a no-op without
     threadpoolctl)."""
     try:
-        from threadpoolctl import threadpool_limits
+        from threadpoolctl import threadpool_limits  # here: a missing threadpoolctl only turns the limit off
     except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
         return contextlib.nullcontext()
     return threadpool_limits(limits=1, user_api="blas")

@@ -48,11 +48,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._checks import as_float_array, check_choice, check_positive, check_seed, check_shape, psd_sqrt
+from ._checks import (as_float_array, check_bound_pair, check_choice, check_positive, check_seed,
+                      check_shape, psd_sqrt)
 from ._resources import check_run_memory
+from .density import StateGrid
 from .errors import InputValueError, ShapeError
 from .law import check_time_grid
 from .simulate import _validate
+from .systems import full_state, scaled_terminal_matrix
 
 __all__ = ["AttentionProblem", "ATTENTION_DOMAINS", "TIME_DERIVATIVES", "TIME_STENCILS"]
 
@@ -254,7 +257,6 @@ class AttentionProblem:
             # the rule of minattention.initialization.resolve_output: the system's output, else the state
             output = _SystemOutput(self.system, "output") if getattr(self.system, "output", None) else None
             if output is None and target is None:
-                from .systems import full_state
 
                 output = full_state  # no output map: the goal is a state [n]
         set_("output", output)
@@ -332,7 +334,6 @@ class AttentionProblem:
         set_("goal", as_float_array(self.goal, "goal", (p,)))
         set_("terminal_weight", check_positive(self.terminal_weight, "terminal_weight (gamma)"))
         if self.terminal_matrix is None:  # the default fits the system: diag(1/s²), s the output's scale
-            from .systems import scaled_terminal_matrix
 
             W = jnp.asarray(scaled_terminal_matrix(self.system, output, self.state_lower, self.state_upper))
         else:
@@ -345,7 +346,6 @@ class AttentionProblem:
 
     def _check_bounds(self, set_) -> None:
         """Validate the control and state bounds; absent ones become ±inf arrays."""
-        from ._checks import check_bound_pair
 
         m, n = self.control_dim, self.state_dim
         cl, cu = check_bound_pair(self.control_lower, self.control_upper, m, "control_lower", "control_upper", "m")
@@ -491,7 +491,6 @@ class AttentionProblem:
     @property
     def grid(self):
         """The :class:`~minattention.density.StateGrid` on the state box with ``grid_cells``."""
-        from .density import StateGrid
 
         return StateGrid(np.asarray(self.state_lower), np.asarray(self.state_upper), self.grid_cells)
 

@@ -25,7 +25,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._checks import as_float_array, check_choice, check_positive, check_shape, pytree_shape_key, remembered_check
+from ._checks import (as_float_array, check_bound_pair, check_choice, check_positive, check_shape,
+                      pytree_shape_key, remembered_check)
 from ._program_store import stored_jit
 from .errors import InputValueError, ShapeError
 from .law import AffineLaw
@@ -402,7 +403,6 @@ def rollout(
             f"{type(system).__name__} has none: use path='auto' or 'generic'"
         )
     if control_limits is not None:
-        from ._checks import check_bound_pair
 
         if not isinstance(control_limits, (tuple, list)) or len(control_limits) != 2:
             raise InputValueError(

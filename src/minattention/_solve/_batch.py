@@ -19,6 +19,7 @@ slots idle. Shapes: B slots, Z variables per problem.
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from functools import partial
 from typing import Callable, Sequence
@@ -34,6 +35,7 @@ from ..cost import attention_terms
 from ..errors import InputValueError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
+from ._driver import _judge_bounds
 from ._gauss_newton import (
     _damped_step,
     damping_diagonal,
@@ -42,8 +44,8 @@ from ._gauss_newton import (
     increased_damping,
     cut_short_text,
 )
-from ._runner import search_failure, stopping_rule
 from ._objective import Objective, _normal_equations_jit, _value, auto_basis_sizes, check_law, choose_start, spline_basis_matrix
+from ._runner import search_failure, stopping_rule
 from ._solution import GaussNewtonModel, GaussNewtonRecord, Solution
 from ._solvers import GaussNewton
 from ._status import Status
@@ -157,7 +159,6 @@ def _make_emitter(progress):
         if callable(progress):
             progress(index, record)
         elif progress:
-            import sys
 
             print(f"[problem {index}] {record.line()}", file=sys.stderr, flush=True)
 
@@ -401,7 +402,6 @@ def _solution(c: _Case, solver: GaussNewton, basis_np) -> Solution:
         matrix=c.gn if c.linearized_at_z else None,
         warm_up=lambda z=z: jax.block_until_ready(obj.value_and_grad(z)[2]),
     )
-    from ._driver import _judge_bounds
 
     return _judge_bounds(c.problem, Solution(
         law=AffineLaw(c.problem.ts, K, v), initial_law=c.law, solver=solver, result=c.result, detail=c.detail,

@@ -19,11 +19,13 @@ import time
 from pathlib import Path
 from typing import Callable
 
+import jax
 import numpy as np
 
 from .. import _signals
 from .._checks import check_positive
 from .._threads import single_threaded_blas
+from ..cost import bound_violations
 from ..errors import InputValueError, SolveError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
@@ -276,7 +278,6 @@ HELD_OUT_SEED_OFFSET = 1
 def held_out_particles(problem: AttentionProblem) -> np.ndarray:
     """N fresh initial states [N, n] from ρ0 with the seed after the problem's (the same N: the
     compiled rollout is reused)."""
-    import jax
 
     seed = (int(problem.seed) + HELD_OUT_SEED_OFFSET) % (2**63)
     return np.asarray(problem.initial_density.sample(jax.random.PRNGKey(seed), problem.num_particles))
@@ -288,7 +289,6 @@ def _judge_bounds(problem: AttentionProblem, solution):
     (in the bound's units, :func:`bound_scale`); the detail gives the measured maximum, the
     tolerance and the fraction of particle-times that violate, on the held-out and the solve's
     own particles."""
-    from ..cost import bound_violations
 
     if not solution.result.converged or not (problem.has_control_penalty or problem.has_state_bounds):
         return solution

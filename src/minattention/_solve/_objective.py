@@ -19,12 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..cost import AttentionTerms, evaluate, evaluate_residuals, rollout_problem
+from .._program_store import stored_jit
+from ..cost import AttentionTerms, attention_terms, evaluate, evaluate_residuals, rollout_problem
 from ..errors import InputValueError, ShapeError
 from ..law import AffineLaw
 from ..linearization import causal_segments, normal_equations, residual_jacobian
 from ..problem import AttentionProblem
-from .._program_store import stored_jit
 
 __all__ = ["Objective", "spline_basis_matrix", "exact_gradient", "check_law", "gain_scale", "project_law",
            "StartChoice", "choose_start", "auto_basis_sizes", "AUTO_START_RATIO"]
@@ -98,7 +98,7 @@ _jacobian_jit = jax.jit(_residuals_and_jacobian, static_argnames=("reference",))
 def spline_basis_matrix(ts: Any, num_basis: int) -> np.ndarray:
     """Clamped cubic B-spline basis Φ [T+1, b] on ``ts``: K(t) = Φ C is C² in t (the paper's
     existence result is for C² laws) with ``num_basis`` = b coefficients per entry."""
-    from scipy.interpolate import BSpline
+    from scipy.interpolate import BSpline  # here: 0.6 s to import, for spline solves only (start-up)
 
     ts = np.asarray(ts, dtype=float)
     degree = 3
@@ -163,7 +163,6 @@ def choose_start(problem: AttentionProblem, law: AffineLaw, spline_basis) -> Sta
         InputValueError: one line naming the stage that blows up: the given law itself (what
             to change in the initial law) or its projection on a fixed basis (use "auto").
     """
-    from ..cost import attention_terms
 
     given = attention_terms(problem, law).as_dict()
     if not np.isfinite(given["total"]):

@@ -8,6 +8,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .._terms import format_terms
 from .._threads import single_threaded_blas
 from ..law import AffineLaw
 from ._status import Status
@@ -45,7 +46,6 @@ class IterationRecord:
     def line(self) -> str:
         """One progress line: η and every non-zero term beyond the paper's three (bounds,
         effort), so the printed terms add up to η."""
-        from .._terms import format_terms
 
         flag = "" if self.accepted else "  (rejected)"
         return (

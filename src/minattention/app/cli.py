@@ -47,7 +47,9 @@ the same command can be rerun without ``--overwrite``); 130/143 interrupted by S
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -56,6 +58,19 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
+
+from .. import _signals
+from .._checks import check_seed
+from .._progress import Reporter
+from .._resources import check_run_memory
+from .._solve import GaussNewton, StartRecord
+from .._solve._checkpoint import read_checkpoint
+from ..errors import ConfigError, InputValueError, MinAttentionError, ShapeError, SolveError
+from ..experiments import build_solver, experiment_config, load_config, parameter_cases, with_overrides
+from ..experiments._reference import template_for
+from .files import (CONFIG_FILE, FolderError, FolderLock, LOCK_FILE, SWEEP_MARKERS, check_out_argument,
+                    claim_folder)
+from .metrics import CHECKPOINT_FILE, LAW_FILE, RESULT_FILE, format_claims
 
 __all__ = ["main", "build_parser", "UsageError", "RunFailed"]
 
@@ -257,7 +272,6 @@ def _info(msg: str, quiet: bool = False) -> None:
 
 def prepare_out_dir(path: str | os.PathLike) -> Path:
     """Create ``path`` (and parents) and check that files can be written there."""
-    from .files import check_out_argument
 
     out = check_out_argument(path)
     try:
@@ -296,7 +310,6 @@ def _missing_root(path: str | os.PathLike) -> Path | None:
 def _input_errors() -> tuple[type, ...]:
     """The failures on input (exit status 2) after which a run or sweep leaves nothing in ``--out``.
     A folder error is not one of them: it may name a folder that another process is writing."""
-    from ..errors import ConfigError, InputValueError, ShapeError
 
     return (UsageError, ConfigError, InputValueError, ShapeError)
 
@@ -308,9 +321,7 @@ def _leave_nothing_on_input_error(out: Path, started_files: Sequence[str], start
     rerun without ``--overwrite``. Not when the work had started: ``started()`` (a solver iteration
     was reported) or the block wrote one of ``started_files`` (a checkpoint, law, result or sweep
     file): such a run keeps its files, as a run that did not converge does."""
-    import shutil
 
-    from .files import LOCK_FILE
 
     before = set(os.listdir(out))
     try:
@@ -363,7 +374,6 @@ def _overrides(args) -> dict[str, Any]:
 
 def _check_seed_option(args) -> None:
     """One rule for every seed (:func:`minattention._checks.check_seed`), named as typed."""
-    from .._checks import check_seed
 
     if getattr(args, "seed", None) is not None:
         check_seed(args.seed, "--seed")
@@ -371,9 +381,6 @@ def _check_seed_option(args) -> None:
 
 def _check_memory(cfg, args) -> None:
     """Refuse, before anything is built, a run whose estimated memory exceeds the machine's."""
-    from .._resources import check_run_memory
-    from .._solve import GaussNewton
-    from ..experiments import build_solver
 
     solver = build_solver(cfg.solver)
     T = cfg.task.intervals
@@ -385,7 +392,6 @@ def _check_memory(cfg, args) -> None:
 
 
 def _run_options(args, out: Path, created: Path | None = None) -> RunOptions:
-    from .files import check_out_argument
 
     check_out_argument(args.out)
     if args.resume and args.overwrite:
@@ -416,20 +422,13 @@ def run_config(cfg, opts: RunOptions) -> dict:
     blows up) removes what it created in ``opts.out`` (the folder too when ``opts.created``) and
     re-raises; an interrupted run keeps its files.
     """
-    from .. import _signals
-    from .._progress import Reporter
-    from .files import FolderLock, claim_folder
-    from .files import CONFIG_FILE
-    from .metrics import CHECKPOINT_FILE, LAW_FILE, RESULT_FILE, format_claims
-    from .run import run_experiment
+    from .run import run_experiment  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     name = cfg.name
     rep = Reporter(sys.stderr, quiet=opts.quiet)
     iterated = []  # a record was reported: the solve iterates, and the run keeps its files
 
     def progress(record):
-        from .._solve import StartRecord
-
         if not isinstance(record, StartRecord):  # the start line comes before any iteration
             iterated.append(True)
         rep.line(f"[{name}] {record.line()}")
@@ -472,7 +471,6 @@ def run_config(cfg, opts: RunOptions) -> dict:
 
 # ---------------------------------------------------------------------------------- commands
 def _cmd_reproduce(args) -> int:
-    from ..experiments import experiment_config, with_overrides
 
     numbers = (1, 2) if args.experiment == "all" else (int(args.experiment),)
     _check_seed_option(args)
@@ -496,7 +494,6 @@ def _cmd_reproduce(args) -> int:
 
 def _check_run(cfg, args, out: Path) -> None:
     """Every check of one run before anything is created: options, memory, the folder's state."""
-    from .files import claim_folder
 
     _run_options(args, out)
     _check_memory(cfg, args)
@@ -507,7 +504,6 @@ def _check_run(cfg, args, out: Path) -> None:
 
 
 def _cmd_solve(args) -> int:
-    from ..experiments import load_config, with_overrides
 
     _check_seed_option(args)
     cfg = with_overrides(load_config(args.config), **_overrides(args))
@@ -521,8 +517,6 @@ def _cmd_solve(args) -> int:
 def _check_resumable(cfg, out: Path) -> None:
     """--resume: the folder must hold a checkpoint (checked again, with the configuration, by
     :func:`minattention.app.run.run_experiment`)."""
-    from .._solve._checkpoint import read_checkpoint
-    from .metrics import CHECKPOINT_FILE
 
     if not (out / CHECKPOINT_FILE).is_file():
         raise UsageError(f"--resume: no checkpoint {str(out / CHECKPOINT_FILE)!r} (run without --resume first)")
@@ -530,10 +524,8 @@ def _check_resumable(cfg, out: Path) -> None:
 
 
 def _cmd_plot(args) -> int:
-    from .figures.redraw import redraw_atomically
-    from .run import figure_inputs
-    from .files import check_out_argument
-    from .metrics import LAW_FILE, RESULT_FILE
+    from .figures.redraw import redraw_atomically  # here: matplotlib and the solver's modules load only for the commands that draw or solve
+    from .run import figure_inputs  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     check_out_argument(args.dir, "DIR")
 
@@ -559,8 +551,6 @@ def _sweep_folder(args, study) -> Any:
     """Claim ``--out`` for a sweep (refused if it holds one, unless ``--overwrite``), hold its lock
     while ``study(out)`` runs; return what it returned. A study that fails on input before its
     first result file removes what it created, as a run does (:func:`run_config`)."""
-    from .. import _signals
-    from .files import SWEEP_MARKERS, FolderLock, claim_folder
 
     out = Path(args.out)
     if out.is_dir() and not args.overwrite:
@@ -581,9 +571,7 @@ def _sweep_folder(args, study) -> Any:
 
 def _cmd_attention_sweep(args) -> int:
     """``sweep CONFIG --attention-weights SPEC``: every check before anything is created."""
-    from .files import check_out_argument
-    from ..experiments import load_config, with_overrides
-    from .studies.goals import parse_attention_weights, run_attention_sweep
+    from .studies.goals import parse_attention_weights, run_attention_sweep  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     check_out_argument(args.out)
     weights = parse_attention_weights(args.attention_weights, "--attention-weights")
@@ -607,7 +595,7 @@ def _cmd_attention_sweep(args) -> int:
     result = _sweep_folder(args, lambda out: run_attention_sweep(
         cfg, weights, out, warm_start=args.warm_start or "law", quiet=args.quiet))
     print(result.markdown, flush=True)
-    from .studies.attention import not_converged_line
+    from .studies.attention import not_converged_line  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     failed = not_converged_line(result.summary)
     if failed:  # every file is written: exit 1 as `solve` does
@@ -616,10 +604,7 @@ def _cmd_attention_sweep(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .._checks import check_seed
-    from .._resources import check_run_memory
-    from .files import check_out_argument
-    from .studies.goals import run_sweep
+    from .studies.goals import run_sweep  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     if args.goals is None and args.attention_weights is None and args.param is None:
         args.sweep_parser.error("one of the arguments --goals --attention-weights is required, or --param "
@@ -631,7 +616,7 @@ def _cmd_sweep(args) -> int:
         raise UsageError("--warm-start applies to --attention-weights only")
     parameter = None
     if args.param is not None:
-        from .studies.goals import parse_parameter_range
+        from .studies.goals import parse_parameter_range  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
         parameter = parse_parameter_range(args.param, "--param")
         if args.seed is not None:
@@ -655,19 +640,16 @@ def _cmd_sweep(args) -> int:
         raise UsageError(f"--address applies to --backend ray only, got --backend {args.backend}")
     config = None
     if args.config is not None:
-        from ..experiments import load_config
 
         config = load_config(args.config)
     if parameter is not None:  # the parameter and its values are checked before --out is claimed
-        from ..errors import ConfigError, InputValueError
-        from ..experiments import experiment_config, parameter_cases
 
         try:
             parameter_cases(experiment_config(1) if config is None else config, *parameter)
         except (ConfigError, InputValueError) as exc:
             raise InputValueError(f"--param {args.param!r}: {exc}") from None
     elif config is not None:  # its goal region is checked before --out is claimed
-        from .studies.goals import goal_cases
+        from .studies.goals import goal_cases  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
         goal_cases(config, 1, args.seed)
     n, m = (4, 2) if config is None else (len(config.task.x_init), len(config.initial_law.R))
@@ -679,11 +661,11 @@ def _cmd_sweep(args) -> int:
     if parameter is None:
         summary = _sweep_folder(args, lambda out: run_sweep(args.goals, out, seed=args.seed, **options))
     else:
-        from .studies.goals import run_parameter_sweep
+        from .studies.goals import run_parameter_sweep  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
         summary = _sweep_folder(args, lambda out: run_parameter_sweep(*parameter, out, **options))
     print(summary["markdown"], flush=True)
-    from .studies.goals import not_converged_line
+    from .studies.goals import not_converged_line  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     failed = not_converged_line(summary["summary"])
     if failed:  # every file is written: exit 1 as `solve` does
@@ -693,7 +675,6 @@ def _cmd_sweep(args) -> int:
 
 def _parse_params(items: list[str]) -> dict[str, float]:
     """``--param NAME=SCALE`` values as {name: scale}; one line naming a malformed one."""
-    import math
 
     scales: dict[str, float] = {}
     for item in items:
@@ -714,10 +695,8 @@ def _parse_params(items: list[str]) -> dict[str, float]:
 
 
 def _cmd_evaluate(args) -> int:
-    import math
 
-    from .files import check_out_argument
-    from .evaluate import evaluate_run, write_evaluation
+    from .evaluate import evaluate_run, write_evaluation  # here: matplotlib and the solver's modules load only for the commands that draw or solve
 
     check_out_argument(args.dir, "DIR")
     if args.out is not None:
@@ -745,7 +724,6 @@ def _cmd_evaluate(args) -> int:
 
 
 def _cmd_config(args) -> int:
-    from ..experiments._reference import template_for
 
     sys.stdout.write(template_for(args.system, args.experiment))
     sys.stdout.flush()
@@ -759,7 +737,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     SIGINT/SIGTERM (:mod:`minattention._signals`): exit status 130/143 with one line, whatever
     phase they land in; SIGTERM ends the process within about a second even mid-iteration.
     """
-    from .. import _signals
 
     with _signals.Guard():
         debug = "--debug" in (sys.argv[1:] if argv is None else list(argv))
@@ -787,8 +764,6 @@ def _interrupted(exc: BaseException, debug: bool) -> int:
 
 
 def _dispatch(args, debug: bool) -> int:
-    from .files import FolderError
-    from ..errors import ConfigError, InputValueError, MinAttentionError, ShapeError, SolveError
 
     try:
         return int(args.func(args))

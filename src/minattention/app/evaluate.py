@@ -40,7 +40,22 @@ import numpy as np
 __all__ = ["LawEvaluation", "EvaluationResult", "evaluate_run", "write_evaluation", "EVALUATE_FILE",
            "EVALUATE_FIGURE"]
 
-from .files import EVALUATION_FILES
+from .files import CONFIG_FILE, EVALUATION_FILES, FolderError, FolderLock, load_run
+from ..problem import _SystemOutput
+from ..systems._base import _parameter_owners
+import jax
+import jax.numpy as jnp
+from .._checks import check_positive, check_seed
+from ..cost import attention_terms, bound_violations
+from ..errors import InputValueError
+from ..experiments import build_experiment, config_from_saved, report_of
+from ..law import AffineLaw
+from .run import terminal_output_errors
+from ..simulate import rollout
+from ..systems import variable_names, with_scaled_parameters
+from .metrics import _jsonable, variable_labels, variable_labels as _labels, versions, write_json
+from .figures.base import BLUE, RED, _new_figure, _save, _title
+from .._terms import PAPER_TERMS
 
 EVALUATE_FILE, EVALUATE_FIGURE = EVALUATION_FILES
 #: The draw of the control noise: key ``fold_in(PRNGKey(seed), NOISE_STREAM)`` (the particles use
@@ -180,7 +195,6 @@ class EvaluationResult:
 
     def to_json(self) -> dict[str, Any]:
         """The content of ``evaluate.json``, JSON-ready."""
-        from .metrics import _jsonable, versions
 
         return _jsonable({
             "run": str(self.run_dir),
@@ -231,7 +245,6 @@ class EvaluationResult:
              f"{100 * i.within(self.threshold):.1f} %"),
             ("eta (nominal model)", f"{c.eta['total']:.5g}", f"{i.eta['total']:.5g}"),
         ]
-        from .._terms import PAPER_TERMS
 
         for key in c.eta:  # every term of η (a zero term beyond the paper's three left out)
             if key == "total" or (key not in PAPER_TERMS and not (c.eta[key] or i.eta.get(key, 0.0))):
@@ -269,7 +282,6 @@ def _vec(values) -> str:
 def _output_for(output, nominal, plant):
     """The output map of ``plant`` matching the problem's ``output`` of the ``nominal`` system:
     a system's own method is re-bound to the plant (a longer link moves the real hand)."""
-    from ..problem import _SystemOutput
 
     if plant is nominal:
         return output
@@ -282,7 +294,6 @@ def _output_for(output, nominal, plant):
 
 def _parameter_values(system, plant, names) -> dict[str, list]:
     """{name: [nominal value, perturbed value]} of the scaled parameters."""
-    from ..systems._base import _parameter_owners
 
     before, after = _parameter_owners(system), _parameter_owners(plant)
     return {k: [np.asarray(getattr(before[k][1], k)).tolist(), np.asarray(getattr(after[k][1], k)).tolist()]
@@ -315,20 +326,7 @@ def evaluate_run(
         InputValueError: a bad option (an unknown parameter lists the accepted names).
         ConfigError: a ``config.json`` that is no longer a valid configuration.
     """
-    import jax
-    import jax.numpy as jnp
 
-    from .._checks import check_positive, check_seed
-    from .files import FolderError, load_run
-    from ..cost import attention_terms, bound_violations
-    from ..errors import InputValueError
-    from ..experiments import build_experiment, config_from_saved
-    from ..law import AffineLaw
-    from ..experiments import report_of
-    from .files import CONFIG_FILE
-    from .run import terminal_output_errors
-    from ..simulate import rollout
-    from ..systems import with_scaled_parameters
 
     t0 = time.perf_counter()
     particles = check_positive(particles, "particles", integer=True)
@@ -413,14 +411,11 @@ def evaluate_run(
     if report.equal_aspect:
         plot = {"output_labels": list(report.output_labels)}
     else:
-        from .metrics import variable_labels
 
         info = result.get("system") or {}
         n = problem.state_dim
         names = variable_labels(result, "state", n)  # "name (unit)", else x1..xn
         plot = {"state_names": list(names), "plot_coordinates": list(info.get("plot_coordinates") or (0, min(1, n - 1)))}
-    from .metrics import variable_labels as _labels
-    from ..systems import variable_names
 
     named = {"system": variable_names(system)}  # the table's per-component rows: "name (unit)"
     plot.update(control_labels=_labels(named, "control", problem.control_dim),
@@ -452,7 +447,6 @@ def draw_evaluation(ev: EvaluationResult, out_dir: str | Path) -> Path:
     """``evaluate.png``: (a) the terminal-error histograms of both laws on common bins, (b, c) the
     fresh cloud's paths under each law (the arm: hand paths in the plane; others: the two plotted
     state coordinates), at most 200 particles drawn. Returns the path."""
-    from .figures.base import BLUE, RED, _new_figure, _save, _title
 
     fig = _new_figure(15.0, 4.9)
     ax, bx, cx = fig.subplots(1, 3)
@@ -527,8 +521,6 @@ def write_evaluation(ev: EvaluationResult, out: str | Path | None = None, *, fig
     """Write ``evaluate.json`` (and ``evaluate.png``) into ``out`` (default the run folder), each
     atomically, holding the folder's lock (:class:`~minattention.app.files.FolderLock`) while
     writing. Returns the paths written."""
-    from .files import FolderLock
-    from .metrics import write_json
 
     out = Path(ev.run_dir if out is None else out)
     paths = []

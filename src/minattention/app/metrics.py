@@ -35,11 +35,11 @@ interrupted run never leaves a half-written file.
 from __future__ import annotations
 
 import platform
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .._terms import format_terms
 from .files import (CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, LAW_KEYS, RESULT_FILE, _jsonable, read_json,
                     read_law, write_json, write_npz)
 
@@ -78,12 +78,12 @@ def variable_labels(result: dict, kind: str, count: int) -> list[str]:
 
 def versions() -> dict[str, str]:
     """Versions of minattention, jax, jaxlib, numpy, scipy, matplotlib and Python."""
-    import jax
-    import jaxlib
-    import matplotlib
-    import scipy
+    import jax  # here: the figure helper imports this module and never jax
+    import jaxlib  # here: as jax
+    import matplotlib  # here: as jax
+    import scipy  # here: as jax
 
-    from .. import __version__
+    from .. import __version__  # here: the package's __init__ imports jax
 
     return {
         "minattention": __version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
@@ -242,7 +242,6 @@ def eta_line(label: str, terms: dict[str, Any]) -> str:
     """``"  eta  LABEL  total (terminal ..., attn_x ..., attn_t ..., bounds ...)"``: η and every
     term of it (an ``AttentionTerms`` dict; a zero term beyond the paper's three left out), so
     the printed terms add up to the total."""
-    from .._terms import format_terms
 
     total = float("nan") if terms.get("total") is None else float(terms["total"])
     return f"  eta  {label:<24} {total:.5e} ({format_terms(terms)})"

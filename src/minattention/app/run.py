@@ -14,6 +14,7 @@ Shapes: T intervals (T+1 grid points), n states, m controls, N particles.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -25,7 +26,19 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._initial_law import initial_law
+from .._progress import log_reporter
+from .._solve import solve
+from ..cost import violation_report
 from ..errors import InputValueError
+from ..experiments import (build_experiment, config_from_saved, config_hash, config_to_dict, report_of,
+                           system_of)
+from ..simulate import rollout
+from ..systems import variable_names
+from .figures.helper import draw_steps, start_helper
+from .figures.plots import figure_steps, pose_data
+from .metrics import (CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, _jsonable, about_goal,
+                      feedforward_feedback, measure_claims, read_json, versions, write_json, write_npz)
 
 __all__ = ["Trajectories", "RunResult", "run_experiment", "write_run", "terminal_output_errors", "figure_inputs"]
 
@@ -46,7 +59,6 @@ class Trajectories:
     @classmethod
     def of(cls, problem, law, x_init) -> "Trajectories":
         """One rollout of [x_init; particles] under ``law`` (one compiled shape for every law)."""
-        from ..simulate import rollout
 
         starts = np.concatenate([np.asarray(x_init, float)[None], np.asarray(problem.particles)], axis=0)
         res = rollout(problem.system, law, starts, substeps=problem.substeps, control_limits=problem.control_limits)
@@ -124,8 +136,6 @@ class RunResult:
 
     def to_json(self) -> dict[str, Any]:
         """The content of ``result.json`` (see :mod:`minattention.app.metrics`), JSON-ready."""
-        from ..experiments import config_to_dict
-        from .metrics import _jsonable, about_goal, feedforward_feedback, measure_claims, versions
 
         sol, init, problem, cfg, report = self.solution, self.initial, self.built.problem, self.config, self.report
         law, law0 = sol.law.to_numpy(), init.law.to_numpy()
@@ -181,7 +191,6 @@ class RunResult:
         result["initial_law"] = initial
         result[report.goal_key] = xg
         if problem.has_bounds:
-            from ..cost import violation_report
 
             report = violation_report(problem, sol.law, self.final.cloud_states)  # the kept rollouts
             report0 = violation_report(problem, init.law, self.start.cloud_states)
@@ -216,8 +225,6 @@ def figure_inputs(law: dict, config, report=None, system=None) -> dict[str, Any]
     the run's configuration (an :class:`~minattention.experiments.ExperimentConfig` or a saved
     ``config.json`` dict): its report's ``figure_set`` and ``labels``, and for the ``"poses"`` set
     the poses of ``law``'s paths from the system's ``link_positions`` hook (``data``)."""
-    from ..experiments import config_from_saved, report_of, system_of
-    from .figures.plots import pose_data
 
     if isinstance(config, dict):
         config = config_from_saved(config)
@@ -251,7 +258,6 @@ def terminal_output_errors(problem, config, nominal_final, cloud_final, *, outpu
     The goal is ``problem.goal`` (a density target: ``config.task.goal``); φ is ``output`` if
     given (e.g. the output map of a perturbed plant), else ``problem.output``; the parts are the
     ``report``'s (default :func:`~minattention.experiments.report_of` the configuration)."""
-    from ..experiments import report_of
 
     report = report_of(config) if report is None else report
     output = problem.output if output is None else output
@@ -277,7 +283,6 @@ def _plot_info(system, travel, n: int) -> dict[str, Any]:
     the system's ``state_names``, ``state_units``, ``control_names``, ``control_units`` /
     ``plot_coordinates`` if it has them, else x1..xn, u1..um, no units and the two states that
     travel furthest (:func:`~minattention.systems.variable_names`)."""
-    from ..systems import variable_names
 
     coords = getattr(system, "plot_coordinates", None)
     if coords is None:
@@ -288,8 +293,6 @@ def _plot_info(system, travel, n: int) -> dict[str, Any]:
 
 def _check_resume(cfg, out: Path) -> None:
     """A clear error unless ``out`` holds a checkpoint written for this configuration."""
-    from ..experiments import config_from_saved, config_hash
-    from .metrics import CHECKPOINT_FILE, CONFIG_FILE, read_json
 
     ckpt = out / CHECKPOINT_FILE
     if not ckpt.exists():
@@ -312,7 +315,6 @@ def _check_resume(cfg, out: Path) -> None:
 
 
 def _config_diff(old, new) -> str:
-    from ..experiments import config_to_dict
 
     a, b = config_to_dict(old), config_to_dict(new)
     diffs = []
@@ -359,8 +361,6 @@ def run_experiment(
     Raises:
         SolveInterrupted: on SIGINT/SIGTERM, after the checkpoint was written.
     """
-    from ..experiments import build_experiment, config_hash, config_to_dict
-    from .metrics import CHECKPOINT_FILE, CONFIG_FILE, LAW_FILE, RESULT_FILE, write_json
 
     say = log or (lambda line: None)
     out = None if out is None else Path(out)
@@ -377,7 +377,6 @@ def run_experiment(
         write_json(out / CONFIG_FILE, {"hash": config_hash(config), "source": config.source, **config_to_dict(config)})
     helper = None
     if out is not None and figures:
-        from .figures.helper import start_helper
 
         helper = start_helper(figure_helper, lambda line: say(f"[{config.name}] {line}"))
     try:
@@ -391,8 +390,6 @@ def run_experiment(
 
 def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every, resume, figures, gif,
                     reporter, helper) -> RunResult:
-    from .._initial_law import initial_law
-    from .._solve import solve
 
     name = config.name
     say(f"[{name}] initial law for {config.system.label}: iLQR reference to phi_f = {list(config.task.goal)}"
@@ -438,7 +435,6 @@ def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every
     solve_kwargs = built.solve_kwargs
     if presolve is not None and presolve.spline_basis is not None and getattr(solver, "spline_basis", None) == "auto":
         # the first stage's law lies in its own basis: the second keeps that basis (an exact start)
-        import dataclasses
 
         solve_kwargs = dict(solve_kwargs, solver=dataclasses.replace(solver, spline_basis=presolve.spline_basis))
     t1 = time.perf_counter()
@@ -462,12 +458,7 @@ def write_run(run: RunResult, out: str | Path, *, figures: bool = True, gif: boo
     """Write ``law.npz``, (optionally) the figures, and last ``result.json`` of ``run`` into
     ``out``; returns the run with ``files`` and ``runtime_s["figures"]`` filled in. ``helper``:
     a started ``minattention.app.figures.helper.FigureHelper`` that draws some of the figures."""
-    import dataclasses
 
-    from .figures.helper import draw_steps
-    from .._progress import log_reporter
-    from .figures.plots import figure_steps
-    from .metrics import LAW_FILE, RESULT_FILE, write_json, write_npz
 
     out = Path(out)
     arrays = run.arrays()

@@ -7,8 +7,13 @@ from typing import Any
 
 import numpy as np
 
-from ._schema import ExperimentConfig, SolverConfig
+from .._initial_law import default_ilqr_iterations, resolve_output
+from .._solve import LBFGS, Descent, GaussNewton, PaperAlgorithm1
+from ..density import GaussianDensity, SmoothedDelta
+from ..problem import AttentionProblem
+from ..systems import ArmParams, scaled_terminal_matrix
 from ._report import OUTPUT_REPORT, Report, report_of
+from ._schema import ExperimentConfig, SolverConfig
 from ._system import load_system
 
 __all__ = ["BuiltExperiment", "build_experiment", "build_solver", "build_target", "arm_params"]
@@ -43,7 +48,6 @@ class BuiltExperiment:
 
 
 def arm_params(cfg: ExperimentConfig):
-    from ..systems import ArmParams
 
     a = cfg.arm
     return ArmParams(
@@ -59,7 +63,6 @@ def system_of(cfg: ExperimentConfig):
 
 def build_solver(s: SolverConfig):
     """The solver object of a ``[solver]`` table (:class:`~minattention.GaussNewton`, ...)."""
-    from .._solve import LBFGS, Descent, GaussNewton, PaperAlgorithm1
 
     basis = None if s.spline_basis == "none" else s.spline_basis
     if s.method == "paper":
@@ -76,7 +79,6 @@ def build_solver(s: SolverConfig):
 def build_target(cfg: ExperimentConfig):
     """ψ of ``[target]`` (a :class:`~minattention.density.GaussianDensity` or
     :class:`~minattention.density.SmoothedDelta`), or None for ``density = "none"``."""
-    from ..density import GaussianDensity, SmoothedDelta
 
     t = cfg.target
     if t.density == "none":
@@ -100,10 +102,6 @@ def build_experiment(cfg: ExperimentConfig) -> BuiltExperiment:
     other than the arm, ``[initial_law] R`` is the control weight of both iLQR and TV-LQR, and
     ``P_f = "output"`` is checked against the problem's cloud (docs/systems.md#defaults).
     """
-    from .._initial_law import default_ilqr_iterations, resolve_output
-    from ..systems import scaled_terminal_matrix
-    from ..density import SmoothedDelta
-    from ..problem import AttentionProblem
 
     system = system_of(cfg)
     arm = cfg.system.is_arm

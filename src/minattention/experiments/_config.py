@@ -60,9 +60,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .._initial_law import resolve_output
 from ..errors import ConfigError
 from ._build import BuiltExperiment, arm_params, build_experiment, build_solver, system_of
-from ._system import SystemConfig, load_system, parse_system, system_to_dict
 from ._schema import (
     ALIASES,
     GENERAL_CELLS,
@@ -85,6 +85,7 @@ from ._schema import (
     _fmt,
     _keys,
 )
+from ._system import SystemConfig, load_system, parse_system, system_to_dict
 
 __all__ = [
     "ExperimentConfig",
@@ -220,7 +221,6 @@ def _general_schema(data: Mapping[str, Any], sc, source: str):
     """(schema, defaults, required) of a system other than the arm: vector lengths from its n,
     m, p; the box from its ``state_box``; cells 64; P_f "output", R = I; horizon and intervals
     required; the arm-only [arm] and [task] elbow refused."""
-    from .._initial_law import resolve_output
 
     if "arm" in data:
         raise ConfigError(f"{source}: [arm] applies to the arm only, not to system {sc.label}; "
@@ -509,7 +509,6 @@ _OVERRIDES = {
 def _schema_of(cfg: ExperimentConfig):
     if cfg.system.is_arm:
         return _SCHEMA
-    from .._initial_law import resolve_output
 
     system = system_of(cfg)
     return schema_for(system.state_dim, system.control_dim, resolve_output(system)[1], arm=False)

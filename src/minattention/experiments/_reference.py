@@ -11,11 +11,20 @@ asks for an entry for every key.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import re
+from pathlib import Path
 from typing import Any
 
-from ._schema import _SCHEMA, ALIASES, ExperimentConfig
+import numpy as np
+
+from .._initial_law import resolve_output
+from ..errors import ConfigError, InputValueError
+from ..systems import variable_names
+from ._config import _toml_value, config_to_dict, experiment_config
+from ._schema import ALIASES, ExperimentConfig, GENERAL_CELLS, _SCHEMA, schema_for
+from ._system import LIBRARY_NAMES, load_system, parse_system, system_to_dict
 
 __all__ = ["KEY_DOCS", "config_template", "config_reference_markdown", "system_config_template", "parse_system_spec"]
 
@@ -157,7 +166,6 @@ def config_template(cfg: ExperimentConfig | None = None) -> str:
     """A commented TOML configuration that :func:`~minattention.experiments.load_config` reads
     back to ``cfg`` (default: Experiment 1). Every key of every table is written with its value,
     what it means and what is accepted; keys whose value is resolved on load are commented out."""
-    from ._config import _toml_value, config_to_dict, experiment_config
 
     cfg = cfg if cfg is not None else experiment_config(1)
     data = config_to_dict(cfg)
@@ -194,7 +202,6 @@ def _md(text: str) -> str:
 
 
 def _code(value: Any) -> str:
-    from ._config import _toml_value
 
     if value is dataclasses.MISSING:
         return "required"
@@ -241,8 +248,6 @@ def parse_system_spec(spec: str):
     """The :class:`SystemConfig` of ``minattention config --template --system SPEC``: a library
     name (``pendulum``, ...), ``FILE.py:CLASS`` (a path, absolute or relative to the current
     folder) or ``MODULE:CLASS``. A ConfigError line otherwise."""
-    from ..errors import ConfigError
-    from ._system import LIBRARY_NAMES, parse_system
 
     spec = str(spec).strip()
     if spec in LIBRARY_NAMES:
@@ -252,14 +257,12 @@ def parse_system_spec(spec: str):
         raise ConfigError(
             f"--system {spec!r}: expected a library system ({', '.join(LIBRARY_NAMES)}), FILE.py:CLASS or MODULE:CLASS"
         )
-    from pathlib import Path
 
     key = "file" if where.endswith(".py") or Path(where).is_file() else "module"
     return parse_system({key: where, "class": cls}, "command line")
 
 
 def _vector_text(values) -> str:
-    from ._config import _toml_value
 
     return _toml_value([float(v) for v in values])
 
@@ -276,11 +279,6 @@ def system_config_template(sc, source: str = "--system") -> str:
     with its default, so the loader's defaults for the system apply until it is uncommented.
     Uncommenting x_init and goal gives a file that :func:`~minattention.experiments.load_config`
     reads."""
-    from .._initial_law import resolve_output
-    from ..systems import variable_names
-    from ._config import _toml_value
-    from ._schema import GENERAL_CELLS, schema_for
-    from ._system import load_system, system_to_dict
 
     if sc.is_arm:
         return config_template()
@@ -334,7 +332,6 @@ def system_config_template(sc, source: str = "--system") -> str:
     if sc.name is not None:
         label = sc.name
     else:
-        from pathlib import Path
 
         label = Path(sc.file).stem if sc.file else str(sc.module).rpartition(".")[2]
     plural = lambda k, word: f"{k} {word}{'' if k == 1 else 's'}"
@@ -392,7 +389,6 @@ def _is_full_state(output, n: int, p: int) -> bool:
     """Whether φ(x) = x (the goal is a state), checked at one point."""
     if p != n:
         return False
-    import numpy as np
 
     x = np.linspace(0.3, 0.7, n) * np.arange(1, n + 1)
     try:
@@ -404,9 +400,7 @@ def _is_full_state(output, n: int, p: int) -> bool:
 def _param_lines(system, given: dict) -> list[str]:
     """Commented ``name = default`` lines of the system class's constructor parameters whose
     defaults TOML can write (numbers, booleans, strings, lists of numbers)."""
-    import inspect
 
-    from ._config import _toml_value
 
     out = []
     try:
@@ -429,8 +423,6 @@ def template_for(system_spec: str | None = None, experiment: int | None = None) 
     """The text of ``minattention config --template [--system SPEC] [--experiment N]``: the
     template of a system given as ``SPEC`` (:func:`system_config_template`), else of the paper's
     Experiment ``N`` (default 1; :func:`config_template`)."""
-    from ..errors import InputValueError
-    from ._config import experiment_config
 
     if system_spec is not None:
         sc = parse_system_spec(system_spec)

@@ -30,8 +30,15 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
+import jax.numpy as jnp
 import numpy as np
 
+from .._initial_law import resolve_output
+from ..errors import InputValueError
+from ..systems import ArmParams, TwoLinkArm
+from ..systems._base import with_parameters
+from ._build import system_of
+from ._config import config_from_dict, config_to_dict
 from ._report import ARM_REPORT, Report, report_of
 
 __all__ = ["GoalStudy", "CaseColumn", "StudyError", "goal_study", "goal_cases", "draw_cases", "parameter_cases",
@@ -125,17 +132,12 @@ class GoalStudy:
             return {"lower": list(study.goal_lower), "upper": list(study.goal_upper)}
         if self.config.system.is_arm:
             return None
-        from ._build import system_of
 
         return {"sampler": f"{type(system_of(self.config)).__name__}.sample_goals"}
 
     def start_output(self, case: Mapping[str, Any]) -> np.ndarray:
         """φ(x_init) [p] of a case: the output its start is at (its parameters applied)."""
-        import jax.numpy as jnp
 
-        from .._initial_law import resolve_output
-        from ..systems._base import with_parameters
-        from ._build import system_of
 
         system = system_of(self.config)
         if case.get("parameters"):
@@ -185,7 +187,6 @@ def goal_study(cfg) -> GoalStudy:
 def draw_cases(num: int, seed: int, L1: float = 0.30, L2: float = 0.33) -> list[dict[str, Any]]:
     """``num`` seeded random cases ``{"case", "x_init", "goal", "elbow"}`` of the arm with link
     lengths ``L1``, ``L2`` in its reachable annulus (module docstring)."""
-    from ..systems import ArmParams, TwoLinkArm
 
     arm = TwoLinkArm(ArmParams(L1=L1, L2=L2))
     rng = np.random.default_rng(seed)
@@ -228,8 +229,6 @@ def goal_cases(cfg, num: int, seed: int) -> list[dict[str, Any]]:
         InputValueError: no region (one line naming both ways to give one), or a hook whose
             goals are not [num, p] finite numbers.
     """
-    from ..errors import InputValueError
-    from ._build import system_of
 
     study = cfg.study
     if study.goal_lower is None and cfg.system.is_arm:
@@ -264,10 +263,6 @@ def with_parameter_values(cfg, values: Mapping[str, Any]):
         InputValueError: an unknown name (the message lists the accepted ones), a bad value, or
             a parameter the configuration cannot set (one not a keyword of the system's class).
     """
-    from ..errors import InputValueError
-    from ..systems._base import with_parameters
-    from ._build import system_of
-    from ._config import config_from_dict, config_to_dict
 
     values = dict(values)
     if not values:

@@ -27,7 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+from .._initial_law import resolve_output
 from ..errors import ConfigError
+from ..systems import LIBRARY, TwoLinkArm, validate_system
 
 __all__ = ["SystemConfig", "parse_system", "load_system", "system_to_dict", "LIBRARY_NAMES"]
 
@@ -129,7 +131,6 @@ _CACHE: dict = {}
 
 def _load_class(sc: SystemConfig, source: str):
     if sc.name is not None:
-        from ..systems import LIBRARY
 
         return LIBRARY[sc.name], f"[system] name = {sc.name!r}"
     if sc.module:
@@ -188,7 +189,6 @@ def load_system(sc: SystemConfig, source: str, arm_params=None):
     Equal tables (and an unchanged file) give the same object within a process, so a
     configuration loaded twice shares compiled code.
     """
-    from ..systems import TwoLinkArm, validate_system
 
     if sc.is_arm:
         return TwoLinkArm(arm_params)
@@ -212,7 +212,6 @@ def load_system(sc: SystemConfig, source: str, arm_params=None):
     except TypeError:
         raise ConfigError(f"{source}: {where}: {label} is not hashable (systems are static arguments of compiled "
                           "code); use @dataclass(frozen=True) or a plain class") from None
-    from .._initial_law import resolve_output
 
     try:
         resolve_output(obj)

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import InputValueError
 from ._base import check_params, static_system
 from ._protocol import LinearSystem
 
@@ -43,7 +44,6 @@ class DoubleIntegrator:
 
     def __post_init__(self) -> None:
         if isinstance(self.dimension, bool) or not isinstance(self.dimension, int) or self.dimension < 1:
-            from ..errors import InputValueError
 
             raise InputValueError(f"DoubleIntegrator.dimension must be an integer >= 1, got {self.dimension!r}")
         check_params(self, positive=("mass", "position_limit", "velocity_limit"))

@@ -16,6 +16,7 @@ import numpy as np
 
 from .._checks import as_float_array
 from ..errors import InputValueError
+from ._base import full_state
 
 __all__ = ["output_scale", "scaled_terminal_matrix"]
 
@@ -39,7 +40,6 @@ def output_scale(system: Any, output: Callable, lower: Any, upper: Any) -> np.nd
                 f"(the size of an output error that matters), got {own!r}"
             )
         return s
-    from ._base import full_state
 
     if output is full_state:
         return 0.5 * (upper - lower)

@@ -8,11 +8,11 @@ Only matplotlib's object API (``Figure`` + Agg canvas) is used: no pyplot state,
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from PIL import Image
 
 from ..metrics import variable_labels
 
@@ -246,7 +246,6 @@ def _write_gif(path: Path, frames: list[np.ndarray], fps: int) -> None:
     256 colours the frames use most (the flat colours, exact), every other pixel mapped to its
     nearest palette colour (antialiasing shades). Quantising every frame on its own, as
     matplotlib's PillowWriter does, cost ~20 ms a frame."""
-    from PIL import Image
 
     stack = np.stack(frames)  # [F, H, W, 3]
     keys = (stack[..., 0].astype(np.uint32) << 16) | (stack[..., 1].astype(np.uint32) << 8) | stack[..., 2]

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from matplotlib import colormaps
 
 from .base import (BLUE, RED, _FORMATS, _draw_control_bounds, _held, _new_figure, _save, _title, control_bounds,
                     control_kind, feedforward_feedback_terms, fig3, variable_labels)
@@ -163,7 +164,6 @@ def cloud_figure(law: dict, result: dict, snapshots: int = 6):
     ks = np.unique(np.linspace(0, t.shape[0] - 1, snapshots).round().astype(int))
     fig = _new_figure(10.0, 4.6)
     axes = fig.subplots(1, 2, sharex=True, sharey=True)
-    from matplotlib import colormaps
 
     cmap = colormaps["viridis"]
     for ax, key, path_key, color, name in ((axes[0], "particles0", "x0", RED, "initial law"),

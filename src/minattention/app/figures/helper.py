@@ -22,8 +22,11 @@ killed half-way leaves no partial figure under its final name.
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import pickle
 import signal
+import site
 import subprocess
 import sys
 import threading
@@ -67,8 +70,6 @@ def start_helper(wanted: bool | None = None, say: Callable[[str], None] = lambda
 def _child_env() -> dict:
     """The helper's environment: the parent's, and where minattention was imported from a
     folder outside the site directories (a source tree), that folder first on PYTHONPATH."""
-    import importlib.util
-    import site
 
     env = dict(os.environ)
     root = str(Path(importlib.util.find_spec("minattention").origin).resolve().parent.parent)
@@ -106,7 +107,6 @@ def _serve(conn) -> None:
 
 
 def _picklable(exc: BaseException) -> BaseException:
-    import pickle
 
     try:
         pickle.loads(pickle.dumps(exc))

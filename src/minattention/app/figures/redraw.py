@@ -8,6 +8,8 @@ import tempfile
 from pathlib import Path
 
 from ..files import FolderError, load_run
+from .helper import draw_steps, start_helper
+from .plots import check_formats, figure_steps
 
 __all__ = ["redraw_atomically"]
 
@@ -20,8 +22,6 @@ def redraw_atomically(folder: str | os.PathLike, *, gif: bool = True, formats: t
     figures in a second process, started first so that its imports overlap the loading).
     ``inputs(result, law, cfg) -> {"figure_set", "data", "labels"}``: what the figure set needs
     beyond the files (:func:`minattention.app.run.figure_inputs`; default: the general set)."""
-    from .helper import start_helper
-    from .plots import check_formats
 
     formats = check_formats(formats)
     folder = Path(folder)
@@ -34,8 +34,6 @@ def redraw_atomically(folder: str | os.PathLike, *, gif: bool = True, formats: t
 
 
 def _redraw(folder: Path, gif: bool, formats: tuple[str, ...], helper, inputs) -> list[Path]:
-    from .helper import draw_steps
-    from .plots import figure_steps
 
     result, law, cfg = load_run(folder)
     tmp = Path(tempfile.mkdtemp(prefix=".redraw-", dir=folder))

@@ -80,10 +80,22 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
+from ..._checks import check_choice
+from ..._initial_law import initial_law
 from ..._progress import eta_text
+from ..._solve import GaussNewton, solve
+from ...cost import attention_terms
 from ...errors import InputValueError
+from ...experiments import build_experiment, load_config, with_overrides
+from ..figures.base import _save
 from ..metrics import versions, write_json, write_npz
+from ..run import RunResult, Trajectories
 
 __all__ = [
     "AttentionPoint", "AttentionSweep", "ATTENTION_WEIGHTS_FORM", "WARM_STARTS", "ATTENTION_SWEEP_FILE",
@@ -385,13 +397,6 @@ def run_attention_sweep(config, weights: str | Sequence[float], out_dir: str | P
     Returns:
         an :class:`AttentionSweep`.
     """
-    from ..._initial_law import initial_law
-    from ..._solve import solve
-    from ..._checks import check_choice
-    from ..._solve import GaussNewton
-    from ...cost import attention_terms
-    from ...experiments import build_experiment, load_config, with_overrides
-    from ..run import RunResult, Trajectories
 
     weights = parse_attention_weights(weights)
     check_choice(warm_start, "warm_start", WARM_STARTS)
@@ -622,11 +627,6 @@ def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s
     usually far from the front's), (b) the front alone, each point labelled with s, and the
     configured problem solved from TV-LQR, (c) the attention achieved and the terminal term
     against s. Colour: s; hollow: not converged."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import LogNorm
-    from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
 
     u = s["error_unit"]
     ok = [p for p in points if p.error is None]
@@ -723,6 +723,5 @@ def _figure(points: Sequence[AttentionPoint], conf: AttentionPoint, ref: dict, s
     bx.legend(fontsize=7.5, loc="best")
     fig.suptitle(f"Attention sweep of {s['config']} ({s['system']}, {s['particles']} particles, warm start "
                  f"{s['warm_start']}): s multiplies both attention terms, s = 1 is the configuration", fontsize=10)
-    from ..figures.base import _save
 
     return _save(fig, out, ATTENTION_SWEEP_FIGURE, dpi=130)  # atomic, like every figure

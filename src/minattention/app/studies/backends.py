@@ -16,7 +16,14 @@ import time
 import warnings
 from typing import Any, Callable
 
+import jax
 import numpy as np
+
+from ..._initial_law import initial_law
+from ..._solve import GaussNewton, solve, solve_batch
+from ...errors import InputValueError
+from ...experiments import build_experiment
+from ..run import RunResult, Trajectories
 
 __all__ = ["BACKENDS", "resolve_backend", "run_cases_sequential", "run_cases_batch"]
 
@@ -31,7 +38,6 @@ def resolve_backend(backend: str) -> str:
     on a GPU the stacked problems run in parallel."""
     if backend != "auto":
         return backend
-    import jax
 
     return "sequential" if jax.default_backend() == "cpu" else "batch"
 
@@ -61,13 +67,7 @@ def run_cases_batch(cases: list[dict], base, particles: int, max_iterations: int
                     case_result: Callable[..., dict], batch_size: int | None = None) -> list[dict]:
     """Initial laws per case, then every Gauss–Newton solve in one :func:`solve_batch`; the
     other solvers (``--method paper``, L-BFGS, descent) run one after another."""
-    import jax
 
-    from ..._initial_law import initial_law
-    from ..._solve import GaussNewton, solve, solve_batch
-    from ...errors import InputValueError
-    from ...experiments import build_experiment
-    from ..run import RunResult, Trajectories
 
     rows: list[dict | None] = [None] * len(cases)
     ready = []  # (k, cfg, built, init, initial_law_s, warnings)

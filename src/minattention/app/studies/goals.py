@@ -51,6 +51,17 @@ from .attention import (
 )
 from ..files import write_json
 from ..metrics import versions
+from ...experiments import (experiment_config, goal_cases as cases_of, goal_study, parameter_cases,
+                            with_overrides, with_parameter_values)
+import dataclasses
+from ..run import run_experiment
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+from ..figures.base import _save
+from .backends import BACKENDS, resolve_backend, run_cases_batch, run_cases_sequential
+from ..._checks import check_choice
+from .ray_backend import run_cases_ray
 
 __all__ = ["goal_cases", "run_case", "case_config", "case_result", "run_sweep", "run_parameter_sweep",
            "parse_parameter_range", "PARAMETER_RANGE_FORM", "SWEEP_FILE", "SWEEP_TABLE",
@@ -67,13 +78,11 @@ PARAMETER_RANGE_FORM = ("NAME=LO:HI:N (N values evenly spaced from LO to HI, bot
 
 def goal_cases(cfg, num: int, seed: int) -> list[dict[str, Any]]:
     """The cases of a goal sweep of ``cfg``: :func:`minattention.experiments.goal_cases`."""
-    from ...experiments import goal_cases as cases_of
 
     return cases_of(cfg, num, seed)
 
 
 def _study(cfg):
-    from ...experiments import goal_study
 
     return goal_study(cfg)
 
@@ -81,9 +90,7 @@ def _study(cfg):
 # ------------------------------------------------------------------------------------ one case
 def case_config(case: dict, base, particles: int, max_iterations: int, method: str):
     """``base`` with the case's overrides (start, goal, ...), parameters, particles, cap and method."""
-    import dataclasses
 
-    from ...experiments import with_overrides, with_parameter_values
 
     overrides = {k: v for k, v in case.items() if k not in ("case", "parameters")}
     cfg = with_parameter_values(base, case.get("parameters") or {})
@@ -95,7 +102,6 @@ def case_config(case: dict, base, particles: int, max_iterations: int, method: s
 def run_case(case: dict, base_config, particles: int, max_iterations: int, method: str) -> dict[str, Any]:
     """Solve one case of any configuration end to end (``run_experiment``, nothing written) and
     return its row (:func:`case_result`): the case function every backend receives."""
-    from ..run import run_experiment
 
     cfg = case_config(case, base_config, particles, max_iterations, method)
     with warnings.catch_warnings(record=True) as caught:
@@ -144,7 +150,6 @@ def _claim(cases: list[dict]) -> dict[str, Any]:
 
 
 def _default_config():
-    from ...experiments import experiment_config
 
     return experiment_config(1)
 
@@ -266,9 +271,6 @@ def _figure(cases: list[dict], out_dir: Path, study, summary: dict) -> list[Path
     (its first two coordinates; one: against the case), coloured by the terminal headline error,
     with the study's workspace; (b) the errors per case, initial law and after the solve.
     Parameter sweep: (a) those errors and (b) η against the parameter's value."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.colors import LogNorm
-    from matplotlib.figure import Figure
 
     r, head = study.report, study.headline
     unit, name = _unit(study), study.error_name
@@ -344,7 +346,6 @@ def _figure(cases: list[dict], out_dir: Path, study, summary: dict) -> list[Path
         bx.set_ylabel(f"nominal {name} at T ({unit})")
         bx.set_title(f"(b) terminal {name} per case", fontsize=9)
         bx.grid(alpha=0.3, which="both")
-    from ..figures.base import _save
 
     return _save(fig, out_dir, "sweep", dpi=130)  # atomic, like every figure
 
@@ -408,7 +409,6 @@ def _run_cases(base, cases: list[dict], settings: dict, out_dir: Path, *, backen
                batch_size, ray_progress) -> dict[str, Any]:
     """Solve ``cases`` of ``base`` on ``backend`` and write the sweep's files (one implementation
     for goal and parameter sweeps)."""
-    from .backends import run_cases_batch, run_cases_sequential
 
     study = _study(base)
     particles, max_iterations, method = settings["particles"], settings["max_iterations"], settings["method"]
@@ -430,7 +430,6 @@ def _run_cases(base, cases: list[dict], settings: dict, out_dir: Path, *, backen
     elif backend == "batch":
         rows = run_cases_batch(*args, case_config=case_config, case_result=case_result, batch_size=batch_size)
     else:
-        from .ray_backend import run_cases_ray
 
         rows = run_cases_ray(*args, run_case=run_case, address=address, workers=workers, progress=ray_progress)
     results = sorted(rows, key=lambda c: c["case"])
@@ -460,8 +459,6 @@ def run_sweep(num_goals: int, out_dir: str | Path, *, seed: int = 0, particles: 
     each receives the case function (:func:`run_case`, or :func:`case_config` and
     :func:`case_result` for the batch).
     """
-    from ..._checks import check_choice
-    from .backends import BACKENDS, resolve_backend
 
     backend = resolve_backend(check_choice(backend, "backend", BACKENDS))
     out_dir = Path(out_dir)
@@ -491,9 +488,6 @@ def run_parameter_sweep(name: str, values: Sequence[float], out_dir: str | Path,
         InputValueError: an unknown parameter (the message lists the accepted ones), or a value
             the system refuses (one line naming it), before anything is solved.
     """
-    from ..._checks import check_choice
-    from ...experiments import parameter_cases
-    from .backends import BACKENDS, resolve_backend
 
     backend = resolve_backend(check_choice(backend, "backend", BACKENDS))
     values = tuple(float(v) for v in values)

@@ -22,13 +22,14 @@ import time
 from typing import Any, Callable
 
 from ...errors import InputValueError
+from .backends import _error_row
 
 __all__ = ["run_cases_ray"]
 
 
 def _ray():
     try:
-        import ray
+        import ray  # here: ray is optional (the ray extra) and slow to import
     except ImportError as exc:
         raise InputValueError('--backend ray needs Ray, which is not installed: pip install "minattention[ray]"') from exc
     return ray
@@ -44,7 +45,6 @@ class _Worker:
         self.done = 0
 
     def run(self, case: dict) -> tuple[dict, dict]:
-        from .backends import _error_row
 
         t0 = time.perf_counter()
         try:
