@@ -6,9 +6,13 @@ imports as ``_common`` without any path manipulation. It uses the public API of 
 only.
 
 * the machine and its load: :func:`machine_info`, :func:`loadavg`, :func:`cpu_flags`;
-* timing and output: :func:`timed_call`, :func:`write_json`, :func:`fit_exponent`,
-  :data:`RESULTS`;
-* Experiment 1 (:data:`X_INIT`, :data:`GOAL`, from :mod:`minattention.paper`);
+* timing and output: :func:`timed_call` (a repeated call: the first call apart, then the
+  median of warm calls), :func:`timed_once` (one call: a long run, one phase of a run, a
+  subprocess), :func:`write_json`, :func:`fit_exponent`, :data:`RESULTS`. The scripts time
+  with these two only;
+* Experiment 1 (:data:`X_INIT`, :data:`GOAL`: copies of :mod:`minattention.paper`'s
+  ``EXPERIMENT1_X_INIT`` and ``EXPERIMENT1_GOAL``, read on first use, so that importing this
+  module does not import minattention);
 * the reference the library is measured against: the two-link arm in plain NumPy, one state
   at a time (:func:`numpy_dynamics`, :func:`numpy_rollout`, :class:`NumpyArm`), and
   :func:`check_same_dynamics` (e.g. the jnp-trig arm ``minattention.systems.LibmTrigArm``
@@ -26,7 +30,6 @@ records the folder in use (None: off). ``MINATTENTION_CACHE_DIR=/path`` measures
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import platform
@@ -35,6 +38,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -48,9 +52,21 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 ROOT = HERE.parent
 
-#: Experiment 1 of the paper: from rest at q = 0 to the hand state (X, Y, Ẋ, Ẏ) (m, m/s).
-X_INIT = np.array([0.0, 0.0, 0.0, 0.0])
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+#: Experiment 1 of the paper (:mod:`minattention.paper`): from rest at q = 0 (``X_INIT``) to the
+#: hand state (X, Y, Ẋ, Ẏ) (``GOAL``, m, m/s). Read on first use (module ``__getattr__``), so
+#: that ``import _common`` stays light: a script that times ``import minattention`` (end_to_end's
+#: worker) reads them after that.
+_PAPER_CONSTANTS = {"X_INIT": "EXPERIMENT1_X_INIT", "GOAL": "EXPERIMENT1_GOAL"}
+
+
+def __getattr__(name: str):
+    if name in _PAPER_CONSTANTS:
+        from minattention import paper
+
+        value = np.array(getattr(paper, _PAPER_CONSTANTS[name]), dtype=float)  # a copy
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -130,31 +146,66 @@ def machine_info() -> dict:
 # timing and output
 
 
-def timed_call(fn, reps: int = 5, min_time: float = 0.0) -> dict:
+class Timed(NamedTuple):
+    """What :func:`timed_once` measured: the call's result, its wall time and its CPU time (s)."""
+
+    value: Any
+    wall_s: float
+    cpu_s: float
+
+
+def timed_once(fn, keep: bool = True) -> Timed:
+    """Time one call ``fn()`` (which must block until its result is ready): ``(value, wall_s,
+    cpu_s)``, CPU time of all threads of this process (``time.process_time``; a subprocess's
+    CPU is not in it: read ``resource.getrusage(RUSAGE_CHILDREN)`` around the call).
+
+    For what is measured once: a single long run (a whole solve, a subprocess), one phase of
+    a run (several calls summed by the caller), a first call taken apart from the warm ones
+    by hand, or a call whose result is needed. A repeated call is :func:`timed_call`'s.
+
+    ``keep=False``: the result is dropped inside the timed interval (its deallocation is
+    timed, as for a call whose result nobody keeps; large arrays make that measurable) and
+    ``value`` is None; ``keep=True`` frees it only when the caller lets it go."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    if keep:
+        value = fn()
+    else:
+        fn()
+        value = None
+    return Timed(value, time.perf_counter() - t0, time.process_time() - c0)
+
+
+def timed_call(fn, reps: int = 5, min_time: float = 0.0, *, warmup: bool = True, samples: bool = False) -> dict:
     """Time ``fn()`` (which must block until its result is ready): the first call (compile +
     run), then ``reps`` warm calls (at least until ``min_time`` s have passed). Reports the
     median and minimum warm wall time, the median CPU time (all threads) and compile ≈ first −
-    median."""
-    c0, t0 = time.process_time(), time.perf_counter()
-    fn()
-    first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
+    median.
+
+    ``warmup=False``: no first call apart (``fn`` is warm already, or has nothing to compile):
+    every call is one of the ``reps`` and ``first_s``, ``first_cpu_s``, ``compile_s`` are left
+    out. ``samples=True`` adds every timed call's wall and CPU time (``walls_s``, ``cpus_s``)."""
+    out = {}
+    if warmup:
+        first = timed_once(fn, keep=False)
+        out = {"first_s": first.wall_s, "first_cpu_s": first.cpu_s}
     walls, cpus = [], []
     start = time.perf_counter()
     while len(walls) < reps or (time.perf_counter() - start < min_time and len(walls) < 1000):
-        c0, t0 = time.process_time(), time.perf_counter()
-        fn()
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
+        _, wall, cpu = timed_once(fn, keep=False)
+        walls.append(wall)
+        cpus.append(cpu)
     med = float(np.median(walls))
-    return {
-        "first_s": first,
-        "first_cpu_s": first_cpu,
-        "compile_s": max(first - med, 0.0),
+    if warmup:
+        out["compile_s"] = max(out["first_s"] - med, 0.0)
+    out.update({
         "median_s": med,
         "min_s": float(np.min(walls)),
         "cpu_s": float(np.median(cpus)),
         "reps": len(walls),
-    }
+    })
+    if samples:
+        out.update({"walls_s": walls, "cpus_s": cpus})
+    return out
 
 
 def _json_default(obj):

@@ -30,12 +30,11 @@ Writes ``benchmarks/results/baseline_numpy.json``.
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
 
-from _common import GOAL, RESULTS, X_INIT, NumpyArm, loadavg, machine_info, timed_call, write_json
+from _common import GOAL, RESULTS, X_INIT, NumpyArm, loadavg, machine_info, timed_call, timed_once, write_json
 
 
 # ---------------------------------------------------------------------------------------------
@@ -134,12 +133,6 @@ def _psd_sqrt(W):
     return (vec * np.sqrt(np.clip(val, 0, None))) @ vec.T
 
 
-def _timed(fn):
-    c0, t0 = time.process_time(), time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0, time.process_time() - c0
-
-
 # ---------------------------------------------------------------------------------------------
 
 
@@ -192,13 +185,9 @@ def main() -> None:
     r_lib, J_lib = obj.residuals_and_jacobian(z)
 
     # -- baseline η and residuals
-    eta_np, t_eta, c_eta = _timed(lambda: base.eta(K, v))
-    reps = [t_eta]
-    cpus = [c_eta]
-    for _ in range(2):
-        _, t, c = _timed(lambda: base.eta(K, v))
-        reps.append(t), cpus.append(c)
-    t_eta, c_eta = float(np.median(reps)), float(np.median(cpus))
+    baseline_eta = timed_call(lambda: base.eta(K, v), reps=3, warmup=False)  # median of 3 (NumPy: nothing to compile)
+    t_eta, c_eta = baseline_eta["median_s"], baseline_eta["cpu_s"]
+    eta_np = base.eta(K, v)
     r_np = base.residuals(K, v)
     rel_eta = abs(eta_np - eta_lib) / abs(eta_lib)
     rel_res = abs(float(r_np @ r_np) - eta_lib) / abs(eta_lib)
@@ -209,8 +198,8 @@ def main() -> None:
     ncol = args.columns if args.columns is not None else (12 if args.quick else Z)
     ncol = min(ncol, Z)
     columns = np.unique(np.linspace(0, Z - 1, ncol).round().astype(int))
-    (eta_fd0, g_fd), t_grad, c_grad = _timed(lambda: base.fd_gradient(z_np, columns))
-    (r0, J_fd), t_jac, c_jac = _timed(lambda: base.fd_jacobian(z_np, columns))
+    (eta_fd0, g_fd), t_grad, c_grad = timed_once(lambda: base.fd_gradient(z_np, columns))
+    (r0, J_fd), t_jac, c_jac = timed_once(lambda: base.fd_jacobian(z_np, columns))
     extrap = len(columns) < Z
     per_col_grad = (t_grad - t_eta) / len(columns)
     per_col_jac = (t_jac - t_eta) / len(columns)
@@ -220,7 +209,7 @@ def main() -> None:
     # JᵀJ of a full-size Jacobian, timed in NumPy (the straightforward matmul)
     J_full = np.zeros((r0.size, Z))
     J_full[:, columns] = J_fd
-    _, t_jtj, _ = _timed(lambda: (J_full.T @ J_full, J_full.T @ r0))
+    _, t_jtj, _ = timed_once(lambda: (J_full.T @ J_full, J_full.T @ r0))
     t_ne_full = t_jac_full + t_jtj
     # accuracy of the finite differences against the exact derivatives
     g_err = float(np.linalg.norm(g_fd - grad_lib[columns]) / np.linalg.norm(grad_lib[columns]))
@@ -259,7 +248,7 @@ def main() -> None:
         p2 = problem.replace(num_particles=N2)
         base2 = NumpyProblem(base.arm, base.ts, np.asarray(p2.particles), GOAL, base.gamma, base.W, base.a_x, base.a_t)
         base2.shape = K.shape
-        eta2, t_eta2, _ = _timed(lambda: base2.eta(K, v))
+        eta2, t_eta2, _ = timed_once(lambda: base2.eta(K, v))
         obj2 = ma.Objective(p2)
         z2 = obj2.pack(law.K, law.v)
         lib2 = {

@@ -10,7 +10,8 @@ fresh process times, after one untimed warm-up call each (compilation excluded):
 * ``rollout_1e4``: a rollout of 10⁴ particles over the 40-interval grid.
 
 The snippet uses only calls whose signature both sides share (``build_experiment`` gives the
-solve's keyword arguments in either API). Converged runs only: a side whose solve does not give
+solve's keyword arguments in either API), and times with this checkout's ``_common.timed_call``
+on both sides (``benchmarks/`` is on the child's ``PYTHONPATH`` after the side's ``src``). Converged runs only: a side whose solve does not give
 Experiment 1's 36 iterations is an error. Usage::
 
     python benchmarks/before_after.py --before 134fa7b [--rounds 5] [--out benchmarks/results/before_after.json]
@@ -27,10 +28,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 
 SNIPPET = r"""
-import json, time
+import json
+from _common import timed_call  # this checkout's benchmarks/_common.py, for both sides (first: cache off)
 import numpy as np
 import minattention as ma
 from minattention.experiments import build_experiment, experiment_config
@@ -42,11 +45,8 @@ moved = b.problem.replace(goal=goal + np.array([0.01, 0.0, 0.0, 0.0]))
 x0s = np.asarray(ma.paper_arm_initial_density().sample(__import__("jax").random.PRNGKey(1), 10_000))
 
 def timed(fn, repeats):
-    fn()  # warm-up: compiles
-    best = []
-    for _ in range(repeats):
-        t = time.perf_counter(); out = fn(); best.append(time.perf_counter() - t)
-    return min(best), out
+    out = fn()  # warm-up: compiles (deterministic: the timed calls return the same)
+    return timed_call(fn, reps=repeats, warmup=False)["min_s"], out
 
 t_solve, sol = timed(lambda: ma.solve(b.problem, init.law, **b.solve_kwargs), 2)
 assert sol.iterations == 36 and abs(sol.eta - 593.2339) < 1e-3, (sol.iterations, sol.eta)
@@ -60,7 +60,7 @@ print(json.dumps({"solve_exp1": t_solve, "resolve_1cm": t_resolve, "rollout_1e4"
 
 def run_side(src: Path, env: dict) -> dict:
     proc = subprocess.run([sys.executable, "-c", SNIPPET], capture_output=True, text=True, timeout=900,
-                          env={**env, "PYTHONPATH": str(src)})
+                          env={**env, "PYTHONPATH": os.pathsep.join([str(src), str(HERE)])})
     if proc.returncode != 0:
         raise RuntimeError(f"{src}: {proc.stderr[-2000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -17,14 +17,14 @@ Timings are wall seconds of warm solves in one process (each configuration runs 
 compile, then timed), so the ratio bounded / unbounded is meaningful; a saturated run's time
 includes its unbounded first stage. Absolute numbers depend on the machine's load.
 
-    .venv/bin/python benchmarks/bounds.py [--quick]   # --quick: the arm only
+    .venv/bin/python benchmarks/bounds.py [--quick] [--out FILE] [--figures DIR]   # --quick: the arm only
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
+from pathlib import Path
 
 import _common  # noqa: F401  (before minattention: compilation cache off)
 import jax
@@ -33,7 +33,7 @@ import numpy as np
 
 import minattention as ma
 from minattention.experiments import LimitsConfig, experiment_config, load_config
-from minattention.app.run import Trajectories, run_experiment
+from minattention.app.run import run_experiment
 
 FRACTION = 0.6
 FRESH = 10_000
@@ -83,9 +83,7 @@ def judge(run, fresh):
 def study(cfg, name: str, figure_path, unit: str):
     density = run_experiment(cfg).built.density  # (compiles everything once: not timed below)
     fresh = jnp.asarray(density.sample(jax.random.PRNGKey(FRESH_SEED), FRESH), jnp.float64)
-    t = time.perf_counter()
-    free = run_experiment(cfg)
-    free_wall = time.perf_counter() - t
+    free, free_wall, _ = _common.timed_once(lambda: run_experiment(cfg))
     u_free, _ = applied_controls(free.built.problem, free.solution.law, free.built.problem.particles)
     peak = np.abs(u_free).max(axis=(0, 1))
     bound = FRACTION * peak
@@ -103,9 +101,7 @@ def study(cfg, name: str, figure_path, unit: str):
         c = dataclasses.replace(cfg, limits=LimitsConfig(control_lower=tuple(-bound), control_upper=tuple(bound), method=method,
                                                          presolve=presolve))
         run_experiment(c)  # compiles the bounded programs (another static configuration): not timed
-        t = time.perf_counter()
-        run = run_experiment(c)
-        wall = time.perf_counter() - t
+        run, wall, _ = _common.timed_once(lambda: run_experiment(c))
         row, controls = judge(run, fresh)
         row["wall_s"] = wall
         row["solve_ratio_to_unbounded"] = row["solve_s"] / results["unbounded"]["solve_s"]
@@ -156,14 +152,17 @@ def draw(curves, bound, name, path, unit):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the arm only")
+    ap.add_argument("--out", type=Path, default=_common.RESULTS / "bounds.json")
+    ap.add_argument("--figures", type=Path, default=_common.ROOT / "docs" / "figures", help="folder of the figures")
     args = ap.parse_args()
     out = {"machine": _common.machine_info()}
-    figures = _common.ROOT / "docs" / "figures"
+    figures = args.figures
+    figures.mkdir(parents=True, exist_ok=True)
     out["experiment1"] = study(experiment_config(1), "Experiment 1 (arm)", figures / "bounds_experiment1.png", "N·m")
     if not args.quick:
         cfg = load_config(_common.ROOT / "examples" / "systems" / "pendulum.toml")
         out["pendulum"] = study(cfg, "pendulum swing-up", figures / "bounds_pendulum.png", "N·m")
-    _common.write_json(_common.RESULTS / "bounds.json", out)
+    _common.write_json(args.out, out)
 
 
 if __name__ == "__main__":

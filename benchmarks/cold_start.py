@@ -26,22 +26,20 @@ import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from _common import RESULTS, loadavg, machine_info
+from _common import RESULTS, loadavg, machine_info, timed_once
 
 
 def run_once(out_dir: Path, cache: str) -> dict:
     env = dict(os.environ, MINATTENTION_CACHE_DIR=cache)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load = loadavg()
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "minattention.app.cli", "reproduce", "--experiment", "1",
-                           "--out", str(out_dir)], env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+    proc, wall, _ = timed_once(lambda: subprocess.run([sys.executable, "-m", "minattention.app.cli", "reproduce",
+                                                       "--experiment", "1", "--out", str(out_dir)],
+                                                      env=env, capture_output=True, text=True))
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(f"reproduce failed (rc {proc.returncode}): {proc.stderr[-2000:]}")

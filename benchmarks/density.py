@@ -32,12 +32,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import _common  # noqa: F401  (first: it turns minattention's persistent compilation cache off)
+from _common import GOAL, timed_once  # first: it turns minattention's persistent compilation cache off
 import minattention as ma
 from minattention.density import characteristic_density, count_particles
 from minattention.paper import paper_arm_grid, paper_arm_initial_density, time_grid
 
-GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
 KP, KD = 150.0, 24.0
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
@@ -93,47 +92,49 @@ def bench(num: int, chunk: int, seed: int) -> dict:
     out.update(count_rss=0, char_rss=0, count_traced=0)
     compiled = set()
     parts, mean_log_rho_T, done, c = [], 0.0, 0, 0
+
+    def rollout_ready(x0s):
+        res = rollout_fn(x0s)
+        res.states.block_until_ready()
+        return res
+
+    def char_ready(x0s, ldc):
+        char = char_fn(x0s, ldc)
+        char.density.block_until_ready()
+        return char
+
     while done < num:
         m = min(chunk, num - done)
         x0s = rho0.sample(jax.random.fold_in(key, c), m)
         if m not in compiled:
-            t = time.perf_counter()
-            rollout_fn.lower(x0s).compile()
-            out["rollout_compile"] += time.perf_counter() - t
-        t = time.perf_counter()
-        res = rollout_fn(x0s)
-        res.states.block_until_ready()
-        out["rollout"] += time.perf_counter() - t
+            out["rollout_compile"] += timed_once(lambda: rollout_fn.lower(x0s).compile(), keep=False).wall_s
+        res, wall, _ = timed_once(lambda: rollout_ready(x0s))
+        out["rollout"] += wall
         states = np.asarray(res.states)
 
         tracemalloc.start()
         with PeakRSS() as mem:
-            t = time.perf_counter()
-            parts.append(count_particles(states, grid, np.asarray(law.ts)))
-            out["count"] += time.perf_counter() - t
+            counts, wall, _ = timed_once(lambda: count_particles(states, grid, np.asarray(law.ts)))
+            parts.append(counts)
+            out["count"] += wall
         out["count_traced"] = max(out["count_traced"], tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
         out["count_rss"] = max(out["count_rss"], mem.extra)
 
         if m not in compiled:
-            t = time.perf_counter()
-            char_fn.lower(x0s, res.log_density_change).compile()
-            out["char_compile"] += time.perf_counter() - t
+            out["char_compile"] += timed_once(lambda: char_fn.lower(x0s, res.log_density_change).compile(), keep=False).wall_s
             compiled.add(m)
         with PeakRSS() as mem:
-            t = time.perf_counter()
-            char = char_fn(x0s, res.log_density_change)
-            char.density.block_until_ready()
-            out["char"] += time.perf_counter() - t
+            char, wall, _ = timed_once(lambda: char_ready(x0s, res.log_density_change))
+            out["char"] += wall
         out["char_rss"] = max(out["char_rss"], mem.extra)
         mean_log_rho_T += float(jnp.sum(char.log_density[:, -1]))
         del res, states, char
         done += m
         c += 1
     tracemalloc.start()
-    t = time.perf_counter()
-    mc = parts[0].merge(*parts[1:]) if len(parts) > 1 else parts[0]
-    out["count"] += time.perf_counter() - t
+    mc, wall, _ = timed_once(lambda: parts[0].merge(*parts[1:]) if len(parts) > 1 else parts[0])
+    out["count"] += wall
     out["count_traced"] = max(out["count_traced"], tracemalloc.get_traced_memory()[1])
     tracemalloc.stop()
     out["occupied"] = int(mc.cells.size)

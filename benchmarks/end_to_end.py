@@ -33,22 +33,27 @@ Writes ``benchmarks/results/end_to_end.json``.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-from _common import RESULTS, describe_solution, loadavg, machine_info, write_json
+import _common
+from _common import RESULTS, describe_solution, loadavg, machine_info, timed_once, write_json
 
-X_INIT = [0.0, 0.0, 0.0, 0.0]  # Experiment 1 (as in experiment1.toml)
-GOAL = [-0.26, 0.40, 0.0, 0.0]
 SHIFT = [0.01, 0.0, 0.0, 0.0]  # the re-solve's goal: 1 cm along X
 GOALS = {"experiment1_warm_s": 10.0, "experiment1_cold_s": 30.0, "resolve_warm_s": 0.1}
 CONVERGED_KEY = {"experiment1_warm_s": "experiment1_warm_converged", "experiment1_cold_s": "experiment1_cold_converged",
                  "resolve_warm_s": "resolve_converged"}
 MARKER = "RESULT-JSON "
+
+
+def experiment1_start_and_goal() -> tuple[list, list]:
+    """Experiment 1's x_init and goal (``_common.X_INIT``, ``_common.GOAL``: minattention.paper's) as
+    lists. Reading them imports minattention: the worker does so only after timing its imports."""
+    return _common.X_INIT.tolist(), _common.GOAL.tolist()
 
 
 def parse_config(text: str) -> dict:
@@ -82,8 +87,9 @@ def experiment_config(cfg: dict):
     number of particles and parametrisation."""
     from minattention.experiments import config_from_dict, config_to_dict, experiment_config, with_overrides
 
+    x_init, goal = experiment1_start_and_goal()
     config = with_overrides(experiment_config(1), source="end_to_end", optimizer=cfg["optimizer"],
-                            particles=cfg["particles"], x_init=X_INIT, goal=GOAL)
+                            particles=cfg["particles"], x_init=x_init, goal=goal)
     if cfg["spline_basis"] != "default":
         data = config_to_dict(config)
         data["solver"]["spline_basis"] = "none" if cfg["spline_basis"] is None else cfg["spline_basis"]
@@ -91,22 +97,23 @@ def experiment_config(cfg: dict):
     return config
 
 
+def _imports() -> None:
+    """What a fresh process imports before its first run (timed by the worker)."""
+    for name in ("jax", "jax.numpy", "numpy", "minattention", "minattention.app.run"):
+        importlib.import_module(name)
+
+
 def worker(cfg: dict) -> dict:
     out: dict = {"config": cfg, "loadavg_start": loadavg()}
-    c0, t0 = time.process_time(), time.perf_counter()
-    import jax  # noqa: F401
-    import jax.numpy as jnp
+    _, out["import_s"], out["import_cpu_s"] = timed_once(_imports)
+    import jax.numpy as jnp  # imported above: binding the names costs nothing
     import numpy as np
 
     import minattention as ma
     from minattention.app.run import run_experiment
 
-    out["import_s"] = time.perf_counter() - t0
-    out["import_cpu_s"] = time.process_time() - c0
-
     arm = ma.TwoLinkArm()
-    x_init = np.array(X_INIT)
-    goal = np.array(GOAL)
+    x_init, goal = (np.array(a) for a in experiment1_start_and_goal())
     N = cfg["particles"]
     config = experiment_config(cfg)
 
@@ -114,11 +121,6 @@ def worker(cfg: dict) -> dict:
         end = ma.rollout(arm, law, jnp.asarray(x_init)).states[0, -1]
         err = np.asarray(arm.end_effector(end)) - goal_
         return 1e3 * float(np.linalg.norm(err[:2])), 1e3 * float(np.linalg.norm(err[2:]))
-
-    def timed(fn):
-        c, t = time.process_time(), time.perf_counter()
-        res = fn()
-        return res, time.perf_counter() - t, time.process_time() - c
 
     def describe(sol, goal_):
         pos, vel = nominal_error_mm(sol.law, goal_)
@@ -139,7 +141,7 @@ def worker(cfg: dict) -> dict:
         """One whole run of Experiment 1 (``run_experiment``: problem, initial law, solve, the
         rollouts of both laws); ``problem_s`` is what is left of its wall time once the initial
         law, the solve and the rollouts are taken out (building the problem and its particles)."""
-        run, wall, cpu = timed(lambda: run_experiment(config, figures=False, gif=False))
+        run, wall, cpu = timed_once(lambda: run_experiment(config, figures=False, gif=False))
         rt = run.runtime_s
         rec = {"initial_law_s": rt["initial_law"], "solve_s": rt["solve"], "rollouts_s": rt["rollouts"],
                "run_experiment_s": wall, "run_experiment_cpu_s": cpu}
@@ -176,7 +178,7 @@ def worker(cfg: dict) -> dict:
     solve_kwargs = run.built.solve_kwargs  # solver, tolerance, max_iterations of the config
     warm_kw = {}
     if isinstance(sol.solver, ma.GaussNewton) and sol.model is not None:
-        _, out["model_prepare_s"], _ = timed(sol.model.prepare)  # before the goal moves
+        _, out["model_prepare_s"], _ = timed_once(sol.model.prepare)  # before the goal moves
         warm_kw = {"warm_start": sol}
     resolves = []
     for _ in range(2):
@@ -184,8 +186,8 @@ def worker(cfg: dict) -> dict:
             if kind == "warm_start" and not warm_kw:
                 continue
 
-            p2, t_p, c_p = timed(lambda: problem.replace(goal=goal2))  # same particles (drawn once)
-            sol2, t_s, c_s = timed(lambda: ma.solve(p2, sol.law, **solve_kwargs, **extra))
+            p2, t_p, c_p = timed_once(lambda: problem.replace(goal=goal2))  # same particles (drawn once)
+            sol2, t_s, c_s = timed_once(lambda: ma.solve(p2, sol.law, **solve_kwargs, **extra))
             rec = {"kind": kind, "problem_s": t_p, "problem_cpu_s": c_p, "solve_s": t_s, "solve_cpu_s": c_s,
                    "total_s": t_p + t_s}
             rec.update(describe(sol2, goal2))
@@ -211,15 +213,13 @@ def run_config(cfg: dict, timeout: float) -> dict:
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
     env.update(cfg.get("env", {}))
-    t0 = time.perf_counter()
     try:
-        proc = subprocess.run(
+        proc, wall, _ = timed_once(lambda: subprocess.run(
             [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(cfg)],
             capture_output=True, text=True, timeout=timeout, env=env,
-        )
+        ))
     except subprocess.TimeoutExpired as exc:
         return {"config": cfg, "error": f"timed out after {timeout:.0f} s", "stderr_tail": (exc.stderr or "")[-2000:] if isinstance(exc.stderr, str) else ""}
-    wall = time.perf_counter() - t0
     sys.stderr.write(proc.stderr[-4000:])
     for line in reversed(proc.stdout.splitlines()):
         if line.startswith(MARKER):
@@ -270,8 +270,11 @@ def main() -> None:
         print(MARKER + json.dumps(res, default=float), flush=True)
         return
 
+    from minattention import paper
+
+    x_init, goal = experiment1_start_and_goal()
     record: dict = {"machine": machine_info(), "loadavg_start": loadavg(), "quick": args.quick,
-                    "experiment": {"x_init": X_INIT, "goal": GOAL, "tolerance": 5e-5, "seed": 0}}
+                    "experiment": {"x_init": x_init, "goal": goal, "tolerance": paper.EPSILON_TOL, "seed": 0}}
     m = record["machine"]
     print(f"# end_to_end: {m['cpu_model']}, {m['nproc']} CPUs, jax {m['jax']} ({m['backend']}), "
           f"load {record['loadavg_start']}", file=sys.stderr, flush=True)

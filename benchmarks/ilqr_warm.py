@@ -1,15 +1,18 @@
 """Warm ``ilqr`` and ``tvlqr`` on Experiment 1 from the minimum-jerk start: this checkout with
 the remembered system validation against the same code re-validating on every call (the
 behaviour before), alternating rounds in one process; and google/trajax's ``ilqr`` on the same
-problem when it can be imported (``--trajax DIR`` puts a source checkout on the path; it is not
-on PyPI under that name: PyPI's ``trajax`` is another project, an MPPI planner).
+problem when it can be imported: put a google/trajax source checkout on ``PYTHONPATH`` (the
+folder holding ``trajax/``, e.g. ``git clone https://github.com/google/trajax``); it is not on
+PyPI under that name: PyPI's ``trajax`` is another project, an MPPI planner. Without it the
+JSON says ``"trajax": {"available": false, ...}``.
 
-The problem: the paper's arm (g = 0), 40 intervals of 12.5 ms, x0 = 0, hand goal
-(-0.26, 0.40, 0, 0); cost Σ Δt uᵀRu + (φ(x_T) − φ_f)ᵀ 10⁶ I (φ(x_T) − φ_f), one RK4 step per
-interval, start U0 = the inverse dynamics of the minimum-jerk joint path to the goal (what
-``initial_law`` starts from).
+The problem, Experiment 1 with :mod:`minattention.paper`'s constants: the paper's arm (g = 0),
+its time grid (40 intervals of 12.5 ms), x0 = ``EXPERIMENT1_X_INIT`` (rest at q = 0), the hand
+goal ``EXPERIMENT1_GOAL``; cost Σ Δt uᵀRu + (φ(x_T) − φ_f)ᵀ γ I (φ(x_T) − φ_f) with the paper's
+R and γ = ``TERMINAL_WEIGHT``, one RK4 step per interval, start U0 = the inverse dynamics of the
+minimum-jerk joint path to the goal (what ``initial_law`` starts from).
 
-    python benchmarks/ilqr_warm.py [--rounds 15] [--trajax /path/to/trajax-src] [--out FILE]
+    PYTHONPATH=/path/to/trajax-src .venv/bin/python benchmarks/ilqr_warm.py [--rounds 15] [--quick] [--out FILE]
 """
 
 from __future__ import annotations
@@ -18,10 +21,10 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
+from _common import RESULTS, timed_call  # first: it turns minattention's persistent compilation cache off
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,22 +37,16 @@ from minattention.paper import hand_error_cost, inverse_dynamics_controls
 from minattention.simulate import held_step
 from minattention.systems import validate_system
 
-RESULTS = Path(__file__).parent / "results"
-
 
 def median_ms(fn, rounds):
-    out = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        jax.block_until_ready(jax.tree_util.tree_leaves(fn()))
-        out.append(1e3 * (time.perf_counter() - t0))
-    return float(np.median(out)), [round(x, 3) for x in out]
+    """Median and every one of ``rounds`` timed calls of ``fn`` (ms; all counted: no call apart)."""
+    t = timed_call(lambda: jax.block_until_ready(jax.tree_util.tree_leaves(fn())), reps=rounds, warmup=False, samples=True)
+    return 1e3 * t["median_s"], [round(1e3 * x, 3) for x in t["walls_s"]]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=15)
-    ap.add_argument("--trajax", default=None, help="a google/trajax source checkout (the folder holding trajax/)")
     ap.add_argument("--out", default=str(RESULTS / "ilqr_warm.json"))
     ap.add_argument("--quick", action="store_true", help="6 rounds")
     args = ap.parse_args()
@@ -99,12 +96,11 @@ def main() -> None:
         "minattention": {"iterations": int(ref.iterations), "cost": float(ref.cost), "status": ref.status,
                          "warm_ms": summary, "rounds_ms": rows},
     }
-    if args.trajax:
-        sys.path.insert(0, args.trajax)
     try:
         from trajax import optimizers as tx
     except ImportError as exc:
-        result["trajax"] = {"available": False, "why": f"{exc}; pass --trajax DIR (a google/trajax source checkout)"}
+        result["trajax"] = {"available": False,
+                            "why": f"{exc}; put a google/trajax source checkout (the folder holding trajax/) on PYTHONPATH"}
     else:
         T = ts.shape[0] - 1
         dts = jnp.asarray(np.diff(ts))
@@ -129,7 +125,8 @@ def main() -> None:
                               "cost": float(obj), "hand_error_mm": 1e3 * float(np.linalg.norm(err[:2]))}
         err = np.asarray(arm.end_effector(ref.states[-1])) - goal
         result["minattention"]["hand_error_mm"] = 1e3 * float(np.linalg.norm(err[:2]))
-        result["trajax"] = {"available": True, "source": args.trajax, **results}
+        source = str(Path(tx.__file__).resolve().parents[1])  # the checkout on PYTHONPATH
+        result["trajax"] = {"available": True, "source": source, **results}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps({k: v for k, v in result.items() if k != "machine"}, indent=1)[:3000])

@@ -12,7 +12,6 @@ density around x_init (cosine kernel, half-width 4 cells of 10/256 rad and 600/2
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
@@ -20,9 +19,10 @@ import numpy as np
 
 from jax.tree_util import Partial
 
-import _common  # noqa: F401  (first: it turns minattention's persistent compilation cache off)
+from _common import GOAL, X_INIT, timed_call  # first: it turns minattention's persistent compilation cache off
 import minattention as ma
 from minattention import paper
+from minattention.experiments import experiment_config
 from minattention.initialization import ilqr, initial_law
 from minattention.paper import P_F_READINGS, hand_error_cost, inverse_dynamics_controls
 from minattention.lqr import tvlqr
@@ -30,11 +30,13 @@ from minattention.lqr import tvlqr
 DEFAULT_TS = paper.time_grid()  # the paper's 40 intervals of 12.5 ms
 DEFAULT_TERMINAL_WEIGHT = paper.TERMINAL_WEIGHT * np.eye(4)  # initial_law's iLQR hand-error weight
 
+_EXPERIMENT2 = experiment_config(2).task  # the shipped experiment2.toml (= paper.EXPERIMENT2_X_INIT, EXPERIMENT2_GOAL)
 EXPERIMENTS = {
-    1: (np.array([0.0, 0.0, 0.0, 0.0]), np.array([-0.26, 0.40, 0.0, 0.0])),
-    2: (np.array([0.1, -0.1, 0.0, 0.0]), np.array([-0.32, 0.27, 0.0, 0.0])),
+    1: (X_INIT, GOAL),
+    2: (np.array(_EXPERIMENT2.x_init, dtype=float), np.array(_EXPERIMENT2.goal, dtype=float)),
 }
-HALF_WIDTH = np.array([4 * 10 / 256] * 2 + [4 * 600 / 256] * 2)  # rad, rad/s
+#: the paper's ρ0 kernel: half-width 4 cells of 10/256 rad and 600/256 rad/s
+HALF_WIDTH = paper.KERNEL_HALF_WIDTH * np.asarray(paper.paper_arm_grid().spacing)  # rad, rad/s
 
 
 def cosine_kernel_particles(x_center: np.ndarray, n: int, rng: np.random.Generator, scale: float = 1.0):
@@ -48,11 +50,11 @@ def cosine_kernel_particles(x_center: np.ndarray, n: int, rng: np.random.Generat
     return x_center + out[:n] * w
 
 
-def timed(fn, *args, **kwargs):
-    t0 = time.perf_counter()
-    out = fn(*args, **kwargs)
-    jax.block_until_ready(jax.tree_util.tree_leaves(out))
-    return out, time.perf_counter() - t0
+def first_and_run(fn) -> tuple[float, float]:
+    """Wall time of the first call of ``fn`` (tracing + compilation when new) and of a second
+    identical call (s), each until its result is ready."""
+    t = timed_call(lambda: jax.block_until_ready(jax.tree_util.tree_leaves(fn())), reps=1)
+    return t["first_s"], t["median_s"]
 
 
 def norms_at(values: np.ndarray) -> str:
@@ -78,11 +80,11 @@ def timing_section(arm) -> None:
             call = lambda: ilqr(
                 arm, DEFAULT_TS, x0, terminal_cost=term, control_cost_weight=paper.R, controls_init=u0
             )
-            _, t_first = timed(call)
-            ref, t_run = timed(call)
+            t_first, t_run = first_and_run(call)
+            ref = call()  # the result (the timed calls return the same)
             lq = lambda: tvlqr(arm, DEFAULT_TS, ref.states, ref.controls, P_f=paper.P_F_POSITION, R=paper.R)
-            _, tl_first = timed(lq)
-            law, tl_run = timed(lq)
+            tl_first, tl_run = first_and_run(lq)
+            law = lq()
             K = np.linalg.norm(np.asarray(law.law.K), axis=(1, 2))
             v = np.linalg.norm(np.asarray(law.law.v), axis=1)
             err = np.asarray(arm.end_effector(ref.states[-1])) - goal

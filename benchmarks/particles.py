@@ -22,7 +22,6 @@ Run: ``.venv/bin/python benchmarks/particles.py [--quick]``. Writes
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -35,6 +34,7 @@ from _common import (  # first: it turns minattention's compilation cache off
     fit_exponent,
     loadavg,
     machine_info,
+    timed_once,
     write_json,
 )
 import minattention as ma
@@ -71,9 +71,7 @@ def main() -> None:
                                          (basis.T @ np.asarray(gv)).ravel()]))
             if seed == seeds[0]:
                 ma.solve(problem, init.law, SIXTEEN, max_iterations=1)  # compile for this N outside the timing
-            t0 = time.perf_counter()
-            sol = ma.solve(problem, init.law, SIXTEEN)
-            wall = time.perf_counter() - t0
+            sol, wall, _ = timed_once(lambda: ma.solve(problem, init.law, SIXTEEN))
             end = ma.rollout(arm, sol.law, jnp.asarray(X_INIT)).states[0, -1]
             solves.append({
                 "seed": seed, "converged": bool(sol.converged), "iterations": int(sol.iterations),

@@ -48,6 +48,7 @@ def main() -> None:
 
     cases = draw_cases(args.goals, 0)
     events = []
+    # perf_counter, not _common (both timings below): they time Ray's own processes, and importing _common would turn off the cache --keep-cache keeps
     t0 = time.perf_counter()
     ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
     ray_start = time.perf_counter() - t0

@@ -37,19 +37,21 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import RESULTS, check_same_dynamics, loadavg, machine_info, numpy_rollout  # first: cache off
+from _common import (  # first: cache off
+    RESULTS, check_same_dynamics, loadavg, machine_info, numpy_rollout, timed_call, timed_once,
+)
 import minattention as ma
+from minattention import paper
 from minattention.fastmath import sincos
 from minattention.systems import LibmTrigArm as JnpTrigArm  # the arm before the fast path
 
-T_END, INTERVALS = 0.5, 40
+TS, INTERVALS = paper.time_grid(), paper.INTERVALS  # the paper's 40 intervals on [0, 0.5] s
 GAIN = -np.array([[2.0, 0.0, 0.2, 0.0], [0.0, 1.0, 0.0, 0.1]])
 FEEDFORWARD = np.array([0.5, -0.5])
 
@@ -84,29 +86,21 @@ def timed(fn, reps_for):
     """First call (trace + compile + run; the compile part from JAX's compile events), a
     warm-up call unless the first call already took a minute, then the median of timed calls
     (wall and process CPU time, after ``block_until_ready``)."""
+    ready = lambda: jax.block_until_ready(fn())
     before = _compile_seconds[0]
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
+    first = timed_once(ready, keep=False).wall_s
     compile_s = _compile_seconds[0] - before
     warm = first - compile_s
     if first < 60.0:
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        warm = time.perf_counter() - t0
-    walls, cpus = [], []
-    for _ in range(reps_for(warm)):
-        c0, t0 = time.process_time(), time.perf_counter()
-        jax.block_until_ready(fn())
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.process_time() - c0)
+        warm = timed_once(ready, keep=False).wall_s
+    t = timed_call(ready, reps=reps_for(warm), warmup=False, samples=True)  # warm already
     return {
         "first_call_s": first,
         "compile_s": compile_s,
-        "run_s": float(np.median(walls)),
-        "run_s_all": [float(w) for w in walls],
-        "cpu_s": float(np.median(cpus)),
-        "timed_runs": len(walls),
+        "run_s": t["median_s"],
+        "run_s_all": [float(w) for w in t["walls_s"]],
+        "cpu_s": t["cpu_s"],
+        "timed_runs": t["reps"],
     }
 
 
@@ -183,14 +177,8 @@ def elementwise_costs(arm, n: int = 2_000_000) -> dict:
     out = {}
     for name, fn in kernels.items():
         f = jax.jit(fn)
-        jax.block_until_ready(f(x))
-        wall, cpu = [], []
-        for _ in range(5):
-            c0, t0 = time.process_time(), time.perf_counter()
-            jax.block_until_ready(f(x))
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-        out[name] = {"wall_ns": 1e9 * float(np.median(wall)) / n, "cpu_ns": 1e9 * float(np.median(cpu)) / n}
+        t = timed_call(lambda: jax.block_until_ready(f(x)), reps=5)  # the first call compiles
+        out[name] = {"wall_ns": 1e9 * t["median_s"] / n, "cpu_ns": 1e9 * t["cpu_s"] / n}
     s, c = jax.jit(sincos)(x)
     xn = np.asarray(x)
     out["fastmath_sincos_max_ulp_error_vs_numpy"] = float(max(
@@ -208,11 +196,10 @@ def fault_profile(fn, reps_for) -> dict:
 
     jax.block_until_ready(fn())
     walls, faults = [], []
-    for _ in range(max(3, reps_for(0.0))):
-        f0, t0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt, time.perf_counter()
-        out = fn()
-        jax.block_until_ready(out)
-        walls.append(time.perf_counter() - t0)
+    for _ in range(max(3, reps_for(0.0))):  # one call at a time: the faults of each are counted around it
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        out, wall, _ = timed_once(lambda: jax.block_until_ready(fn()))
+        walls.append(wall)
         faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
         del out
     run = float(np.median(walls))
@@ -222,7 +209,7 @@ def fault_profile(fn, reps_for) -> dict:
 def _fault_child(n: int) -> None:
     """``--fault-child N``: the library rollout's fault profile at N, one JSON line."""
     arm = ma.TwoLinkArm()
-    law = ma.AffineLaw.constant(np.linspace(0.0, T_END, INTERVALS + 1), GAIN, FEEDFORWARD)
+    law = ma.AffineLaw.constant(TS, GAIN, FEEDFORWARD)
     rng = np.random.default_rng(0)
     x0s = jnp.asarray(np.concatenate([rng.uniform(-0.05, 0.05, (n, 2)), rng.uniform(-1.0, 1.0, (n, 2))], axis=1))
     e = fault_profile(lambda: ma.rollout(arm, law, x0s), reps_policy(True))
@@ -244,7 +231,7 @@ def main() -> None:
     reps_for = reps_policy(args.quick)
 
     arm = ma.TwoLinkArm()
-    ts = np.linspace(0.0, T_END, INTERVALS + 1)
+    ts = TS
     law = ma.AffineLaw.constant(ts, GAIN, FEEDFORWARD)
     rng = np.random.default_rng(0)
 
@@ -269,12 +256,9 @@ def main() -> None:
     x_py = np.asarray(particles(n_py))
     K_np, v_np = np.asarray(law.K), np.asarray(law.v)
     numpy_rollout(arm.params, ts, K_np, v_np, x_py[:2])  # warm-up
-    py_times = []
-    for _ in range(3 if not args.quick else 2):
-        t0 = time.perf_counter()
-        py_states = numpy_rollout(arm.params, ts, K_np, v_np, x_py)
-        py_times.append(time.perf_counter() - t0)
-    py_run = float(np.median(py_times))
+    py_run = timed_call(lambda: numpy_rollout(arm.params, ts, K_np, v_np, x_py), reps=3 if not args.quick else 2,
+                        warmup=False)["median_s"]
+    py_states = numpy_rollout(arm.params, ts, K_np, v_np, x_py)
     lib_states = np.asarray(ma.rollout(arm, law, x_py).states)
     py_agree = float(np.max(np.abs(py_states - lib_states)))
     py_rate = n_py * INTERVALS / py_run

@@ -22,8 +22,9 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-from _common import HERE, RESULTS, ROOT, loadavg, machine_info, write_json
+from _common import HERE, RESULTS, ROOT, loadavg, machine_info, timed_once, write_json
 
 
 # ---------------------------------------------------------------------------------------------
@@ -76,17 +77,22 @@ def run_one(name: str, quick: bool, timeout: float) -> dict:
             "loadavg_start": loadavg()}
     print(f"== {info['command']}", flush=True)
     start_wall = time.time()
-    t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-        info["returncode"] = proc.returncode
-        stdout, stderr = proc.stdout, proc.stderr
-    except subprocess.TimeoutExpired as exc:
+
+    def run():  # the process, or its timeout: wall_s is its wall time either way
+        try:
+            return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired as exc:
+            return exc
+
+    proc, info["wall_s"], _ = timed_once(run)
+    if isinstance(proc, subprocess.TimeoutExpired):
         info["returncode"] = None
         info["error"] = f"timed out after {timeout:.0f} s"
-        stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        stderr = exc.stderr.decode() if isinstance(exc.stderr, bytes) else (exc.stderr or "")
-    info["wall_s"] = time.perf_counter() - t0
+        stdout = proc.stdout.decode() if isinstance(proc.stdout, bytes) else (proc.stdout or "")
+        stderr = proc.stderr.decode() if isinstance(proc.stderr, bytes) else (proc.stderr or "")
+    else:
+        info["returncode"] = proc.returncode
+        stdout, stderr = proc.stdout, proc.stderr
     info["loadavg_end"] = loadavg()
     sys.stdout.write(stdout[-6000:])
     if info.get("returncode") not in (0, None):
@@ -273,19 +279,21 @@ def main() -> None:
     summary: dict = {"machine": machine_info(), "quick": args.quick, "benchmarks": []}
     print(f"# run_all: {summary['machine']['cpu_model']}, {summary['machine']['nproc']} CPUs, "
           f"jax {summary['machine']['jax']} ({summary['machine']['backend']}), load {summary['machine']['loadavg']}", flush=True)
-    t0 = time.perf_counter()
-    for name in names:
-        if args.collect:
-            json_name = KNOWN.get(name, (f"{name}.json", []))[0]
-            info = {"name": name, "command": "(collected)", "wall_s": 0.0}
-            if json_name and (RESULTS / json_name).exists():
-                info["json"] = f"benchmarks/results/{json_name}"
-                info["json_fresh"] = True
-                info["result"] = json.loads((RESULTS / json_name).read_text())
-            summary["benchmarks"].append(info)
-            continue
-        summary["benchmarks"].append(run_one(name, args.quick, timeout))
-    summary["wall_s"] = time.perf_counter() - t0
+
+    def run_all() -> None:
+        for name in names:
+            if args.collect:
+                json_name = KNOWN.get(name, (f"{name}.json", []))[0]
+                info = {"name": name, "command": "(collected)", "wall_s": 0.0}
+                if json_name and (RESULTS / json_name).exists():
+                    info["json"] = f"benchmarks/results/{json_name}"
+                    info["json_fresh"] = True
+                    info["result"] = json.loads((RESULTS / json_name).read_text())
+                summary["benchmarks"].append(info)
+                continue
+            summary["benchmarks"].append(run_one(name, args.quick, timeout))
+
+    _, summary["wall_s"], _ = timed_once(run_all)
     if args.collect:  # describe the machine the results were measured on, not the one collecting them
         for info in summary["benchmarks"]:
             mach = (info.get("result") or {}).get("machine")

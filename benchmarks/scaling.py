@@ -2,8 +2,8 @@
 against the number of particles N and of time steps T, and a profile of one GN iteration.
 
 Every point runs in a fresh subprocess (so that its memory is its own): the initial law of
-Experiment 1 on ``np.linspace(0, 0.5, T+1)`` (built once per T by the driver and passed in a
-file), ``AttentionProblem`` with N particles, then the jitted call of the point's kind in the
+Experiment 1 on ``minattention.paper.time_grid(intervals=T)`` (T intervals on the paper's
+[0, 0.5] s; built once per T by the driver and passed in a file), ``AttentionProblem`` with N particles, then the jitted call of the point's kind in the
 solvers' variables (``minattention.Objective``, the solvers' own: ``minattention.cost.evaluate`` and
 ``minattention.linearization.normal_equations``, unscaled), timed warm (first call = compile + run, then the median of repeated calls):
 
@@ -48,14 +48,14 @@ from pathlib import Path
 
 import numpy as np
 
+import _common  # X_INIT, GOAL: read where used (reading them imports minattention; rss_start comes before)
 from _common import (
-    GOAL,
     RESULTS,
-    X_INIT,
     fit_exponent,
     loadavg,
     machine_info,
     timed_call,
+    timed_once,
     write_json,
 )
 MARKER = "RESULT-JSON "
@@ -117,7 +117,7 @@ def _setup(point: dict):
     data = np.load(point["law_file"])
     ts = data["ts"]
     law = ma.AffineLaw(jnp.asarray(ts), jnp.asarray(data["K"]), jnp.asarray(data["v"]))
-    problem = ma.AttentionProblem(ma.TwoLinkArm(), law.ts, ma.paper_arm_initial_density(X_INIT), GOAL,
+    problem = ma.AttentionProblem(ma.TwoLinkArm(), law.ts, ma.paper_arm_initial_density(_common.X_INIT), _common.GOAL,
                                   num_particles=point["N"], seed=0)
     basis = None if point.get("basis") in (None, "grid") else ma.spline_basis_matrix(law.ts, int(point["basis"]))
     obj = ma.Objective(problem, basis=basis)
@@ -138,9 +138,7 @@ def worker_point(point: dict) -> dict:
     else:
         raise SystemExit(f"unknown kind {point['kind']!r}")
     out["rss_setup"] = rss_bytes()
-    c0, t0 = time.process_time(), time.perf_counter()
-    fn()  # compile + first run
-    out["first_s"], out["first_cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
+    _, out["first_s"], out["first_cpu_s"] = timed_once(fn, keep=False)  # compile + first run
     out["maxrss_after_compile"] = maxrss_bytes()
     with PeakRSS() as peak:
         t = timed_call(fn, reps=reps, min_time=0.5)
@@ -261,8 +259,8 @@ def build_laws(Ts, folder: Path) -> dict[int, str]:
 
     files = {}
     for T in Ts:
-        ts = np.linspace(0.0, 0.5, T + 1)
-        init = ma.initial_law(ma.TwoLinkArm(), X_INIT, GOAL, ts)
+        ts = ma.paper.time_grid(intervals=T)  # T intervals on the paper's horizon
+        init = ma.initial_law(ma.TwoLinkArm(), _common.X_INIT, _common.GOAL, ts)
         path = folder / f"law_T{T}.npz"
         np.savez(path, ts=np.asarray(init.law.ts), K=np.asarray(init.law.K), v=np.asarray(init.law.v))
         files[T] = str(path)

@@ -25,8 +25,9 @@ import tempfile
 import time
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
-SRC = Path(__file__).resolve().parent.parent / "src"
+from _common import RESULTS, ROOT, timed_call, timed_once  # first: it turns minattention's persistent compilation cache off
+
+SRC = ROOT / "src"
 
 
 def run_sweep(src: Path, backend: str | None, goals: int, particles: int, out: Path, cache: Path) -> dict:
@@ -34,9 +35,7 @@ def run_sweep(src: Path, backend: str | None, goals: int, particles: int, out: P
     cmd = [sys.executable, "-m", "minattention.app.cli", "sweep", "--goals", str(goals), "--particles", str(particles),
            "--out", str(out)] + ([] if backend is None else ["--backend", backend])
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.perf_counter() - t0
+    proc, wall, _ = timed_once(lambda: subprocess.run(cmd, capture_output=True, text=True, env=env))
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
@@ -64,18 +63,9 @@ def rollout_throughput() -> dict:
     out = {}
     for N in (10_000, 100_000):
         x0s = np.random.default_rng(0).normal(scale=0.1, size=(N, 4))
-        jax.block_until_ready(ma.rollout(arm, law, x0s).states)
-        best = min(_timed(lambda: ma.rollout(arm, law, x0s).states) for _ in range(5))
+        best = timed_call(lambda: jax.block_until_ready(ma.rollout(arm, law, x0s).states), reps=5)["min_s"]  # first call: warm-up
         out[str(N)] = {"run_s": best, "particle_steps_per_s": N * (ts.shape[0] - 1) / best}
     return out
-
-
-def _timed(fn) -> float:
-    import jax
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    return time.perf_counter() - t0
 
 
 def main() -> None:

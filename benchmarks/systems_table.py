@@ -14,10 +14,9 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT, timed_once  # first: it turns minattention's persistent compilation cache off
 CONFIGS = ["double_integrator", "pendulum", "cartpole", "unicycle", "planar_quadrotor"]
 
 
@@ -35,17 +34,14 @@ def main() -> None:
         if args.only and path.stem not in args.only:
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            t = time.perf_counter()
-            proc = subprocess.run([sys.executable, "-m", "minattention.app.cli", "solve", str(path), "--out", tmp,
-                                   "--quiet", "--no-gif"], capture_output=True, text=True)
-            cold = time.perf_counter() - t
+            proc, cold, _ = timed_once(lambda: subprocess.run([sys.executable, "-m", "minattention.app.cli", "solve", str(path),
+                                                               "--out", tmp, "--quiet", "--no-gif"],
+                                                              capture_output=True, text=True))
             if proc.returncode != 0:
                 raise SystemExit(f"{path}: exit {proc.returncode}: {proc.stderr[-500:]}")
         cfg = load_config(path)
-        run_experiment(cfg)
-        t = time.perf_counter()
-        run = run_experiment(cfg)
-        warm = time.perf_counter() - t
+        run_experiment(cfg)  # compiles: the warm run below is timed
+        run, warm, _ = timed_once(lambda: run_experiment(cfg))
         r = run.to_json()
         row = {"system": path.stem, "iterations": r["iterations"], "converged": r["converged"],
                "eta_initial": r["cost_history"][0], "eta_final": r["cost_history"][-1],

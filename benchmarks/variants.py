@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 
-from _common import GOAL, RESULTS, X_INIT, describe_solution, loadavg, machine_info, write_json  # first: cache off
+from _common import GOAL, RESULTS, X_INIT, describe_solution, loadavg, machine_info, timed_once, write_json  # first: cache off
 import minattention as ma
 
 
@@ -74,10 +73,9 @@ def main() -> None:
         ("grid/lbfgs", ma.LBFGS(spline_basis=None)),
         ("spline16/lbfgs", ma.LBFGS(spline_basis=16)),
     ):
-        t0 = time.perf_counter()
-        sol = ma.solve(base, init.law, solver, max_iterations=150 if args.quick else 400)
+        sol, wall, _ = timed_once(lambda: ma.solve(base, init.law, solver, max_iterations=150 if args.quick else 400))
         optimisers[label] = {
-            **describe_solution(sol), "wall_s": time.perf_counter() - t0,
+            **describe_solution(sol), "wall_s": wall,
             "eta_start": sol.initial_terms["total"], "final_terms": sol.final_terms,
             **hand_errors(arm, sol.law, base),
         }
@@ -88,10 +86,10 @@ def main() -> None:
     variants = {}
     for domain, deriv in (("density", "total"), ("density", "partial"), ("box", "partial")):
         problem = base.replace(attention_domain=domain, time_derivative=deriv)
-        t0 = time.perf_counter()
-        sol = ma.solve(problem, init.law, ma.GaussNewton(spline_basis=16), max_iterations=100 if args.quick else 300)
+        sol, wall, _ = timed_once(lambda: ma.solve(problem, init.law, ma.GaussNewton(spline_basis=16),
+                                                   max_iterations=100 if args.quick else 300))
         variants[f"{domain}/{deriv}"] = {
-            "iterations": sol.iterations, "converged": sol.converged, "wall_s": time.perf_counter() - t0,
+            "iterations": sol.iterations, "converged": sol.converged, "wall_s": wall,
             "initial_terms": sol.initial_terms, "final_terms": sol.final_terms,
             **hand_errors(arm, sol.law, problem),
         }

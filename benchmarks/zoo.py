@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from _common import ROOT, timed_once  # first: it turns minattention's persistent compilation cache off
 ZOO = ["examples/systems/double_integrator.toml", "examples/systems/pendulum.toml", "examples/systems/cartpole.toml",
        "examples/systems/unicycle.toml", "examples/systems/planar_quadrotor.toml", "tests/zoo/arm.toml",
        "tests/zoo/double_pendulum.toml", "tests/zoo/spring_chain.toml", "tests/zoo/van_der_pol.toml",
@@ -27,9 +26,7 @@ def row(relative: str) -> dict:
     from minattention.app.run import run_experiment
 
     cfg = load_config(ROOT / relative)
-    t = time.perf_counter()
-    run = run_experiment(cfg, None, figures=False)
-    wall = time.perf_counter() - t
+    run, wall, _ = timed_once(lambda: run_experiment(cfg, None, figures=False))
     res, problem = run.to_json(), run.built.problem
     x_T = np.asarray(run.final.nominal_states)[-1]
     error = float(np.linalg.norm(np.asarray(problem.output(x_T)) - np.asarray(problem.goal)))
