@@ -9,6 +9,7 @@ import pytest
 import minattention as ma
 from minattention import AttentionProblem, Descent, GaussNewton, LBFGS, PaperAlgorithm1
 from minattention.cost import evaluate_residuals
+from minattention._solve._driver import held_out_particles  # the held-out draw density_check uses
 from minattention.density import GaussianDensity, SmoothedDelta, StateGrid, characteristic_density, monte_carlo_density
 from minattention.errors import InputValueError, ShapeError
 from minattention.terminal_cost import density_matching_cost, density_matching_terminal
@@ -288,3 +289,45 @@ def test_config_target_errors(target, match):
 
     with pytest.raises(ConfigError, match=match):
         _config_with_target(**target)
+
+
+# ------------------------------------------------------------------ honest values (issue 26)
+def test_the_held_out_value_agrees_with_the_closed_form_and_the_in_sample_one_is_fitted():
+    """A solve's density_check: the final law's ∫(ρ_T − ψ)² on held-out particles is within 3 of
+    its standard errors of the closed form (ρ_T Gaussian for a linear system), while the value on
+    the solve's own particles, to which the law is fitted, is no more honest than that."""
+    problem = _problem(num_particles=256, target_density=PSI_NEAR)
+    sol = ma.solve(problem, _law(), LBFGS(), max_iterations=40)
+    check = sol.density_check
+    exact = _closed_form_mismatch(*_closed_form_final_gaussian(sol.law), psi=PSI_NEAR)
+    held = check["held_out"]
+    assert held["particles"] == 256 and len(check["held_out_history"]) == sol.iterations + 1
+    assert abs(held["value"] - exact) <= 3 * held["standard_error"], (held, exact)
+    # the estimator itself on fresh particles: the same number as density_check's
+    fresh = ma.density_target_estimate(problem, sol.law, held_out_particles(problem))
+    assert fresh["value"] == pytest.approx(held["value"], rel=1e-12)
+    inside = check["in_sample"]
+    assert inside["value"] == pytest.approx(sol.final_terms["terminal"] / float(problem.terminal_weight), rel=1e-9, abs=1e-12)
+    assert check["disagree"] == (check["disagreement_sigmas"] > 3.0)
+
+
+def test_a_goal_problem_has_no_density_check():
+    problem = AttentionProblem(ma.LinearSystem(A, B), TS, RHO0, np.array([0.5, 0.0]), num_particles=16, seed=0, **BOX)
+    assert ma.solve(problem, _law(), LBFGS(), max_iterations=2).density_check is None
+    with pytest.raises(InputValueError, match="density_target_estimate needs a density-target problem"):
+        ma.density_target_estimate(problem, _law())
+
+
+def test_a_solve_that_misses_psi_is_target_missed_not_converged():
+    """ψ far from where the law takes the cloud: the L2 match has no gradient towards it, the
+    solver spreads the cloud and its stopping rule holds, but the status says the target was
+    missed (held-out overlap ∫ρ_T ψ / ∫ψ² below 0.1)."""
+    far = GaussianDensity([3.0, -1.5], [[0.01, 0.0], [0.0, 0.01]])
+    problem = _problem(num_particles=64, target_density=far, state_lower=[-4, -4], state_upper=[4, 4])
+    sol = ma.solve(problem, _law(), LBFGS(), max_iterations=200)
+    assert sol.result is ma.Status.TARGET_MISSED and not sol.converged
+    assert sol.density_check["held_out"]["overlap"] < 1e-100
+    assert "overlap ∫ρ_T ψ / ∫ψ² is" in sol.detail and "< 0.1" in sol.detail
+    # the near target of the test above is reached: its overlap is of order one
+    near = ma.solve(_problem(num_particles=256, target_density=PSI_NEAR), _law(), LBFGS(), max_iterations=40)
+    assert near.density_check["held_out"]["overlap"] > 0.3

@@ -25,10 +25,11 @@ from .errors import (
 )
 from . import density, paper
 from .terminal_cost import density_matching_cost, expected_terminal_cost
-from .cost import AttentionTerms, attention_terms, bound_violations, grid_oscillation
+from .cost import AttentionTerms, attention_terms, bound_violations, density_target_estimate, grid_oscillation
 from .density import (
     EmpiricalDensity,
     GaussianDensity,
+    GaussianMixture,
     InitialDensity,
     SmoothedDelta,
     StateGrid,
@@ -115,6 +116,7 @@ __all__ = [
     "AttentionTerms",
     "attention_terms",
     "bound_violations",
+    "density_target_estimate",
     "grid_oscillation",
     "expected_terminal_cost",
     "density_matching_cost",
@@ -128,6 +130,7 @@ __all__ = [
     "InitialDensity",
     "SmoothedDelta",
     "GaussianDensity",
+    "GaussianMixture",
     "EmpiricalDensity",
     "StateGrid",
     "characteristic_density",

@@ -358,6 +358,7 @@ def general_initial_law(
     throw: bool = False,
     cloud: Any = None,
     state_box: Any = None,
+    score: Callable[[Any], float] | None = None,
 ):
     """iLQR reference to φ_f, then TV-LQR, for any system (module docstring); returns an
     :class:`InitialLawResult` with the specialisation-only fields ``joint_goal``,
@@ -379,6 +380,11 @@ def general_initial_law(
       the state box, P_f is divided by 10 (at most 10⁻⁶ of J_φᵀWJ_φ): high terminal gains are
       exact for the nominal path and can throw a wide cloud of a non-linear system away.
       ``P_f_scale`` of the result is the factor kept.
+    * ``score`` (a function of a law → a float, e.g. η of the problem the law starts) with
+      ``P_f="output"``: of the TV-LQR laws with P_f × 1, 0.1, …, 10⁻¹⁰ the one of the smallest
+      finite score is kept (in place of the cloud check). A density target needs it: the full
+      weight contracts the cloud to far below ψ's spread, and ∫(ρ_T − ψ)² of such a start is
+      ~10⁸ times the best factor's (the double integrator to a Gaussian of σ = 0.1).
     """
     validate_system(system)
     n, m = system.state_dim, system.control_dim
@@ -430,7 +436,10 @@ def general_initial_law(
             P_mat = check_spd(as_float_array(P_f, "P_f", (n, n)), "P_f", semi=True)
         lqr = tvlqr(system, ts, X, U, P_f=P_mat, R=R_lqr, Q=Q, method=lqr_method, substeps=substeps)
         P_f_scale = 1.0
-        if cloud is not None and isinstance(P_f, str):
+        if score is not None and isinstance(P_f, str):
+            lqr, P_f_scale = _best_scored_lqr(system, ts, X, U, P_mat, R_lqr, Q, lqr_method, substeps, score, lqr)
+            P_mat = P_f_scale * P_mat
+        elif cloud is not None and isinstance(P_f, str):
             lqr, P_f_scale = _cloud_safe_lqr(system, ts, X, U, P_mat, R_lqr, Q, lqr_method, substeps, cloud, box, lqr)
             P_mat = P_f_scale * P_mat
 
@@ -469,6 +478,22 @@ def _cloud_escapes(system, law, cloud, box, substeps) -> int:
         with np.errstate(invalid="ignore"):
             bad |= np.any((states < box[0]) | (states > box[1]), axis=(1, 2))
     return int(np.sum(bad))
+
+
+#: The factors on P_f = J_φᵀWJ_φ a ``score`` chooses from (1, 0.1, ..., 1e-10).
+SCORE_P_F_SCALES = tuple(10.0 ** -k for k in range(11))
+
+
+def _best_scored_lqr(system, ts, X, U, P_mat, R, Q, method, substeps, score, lqr):
+    """(TV-LQR result, factor on P_f) of the smallest finite ``score(law)`` over
+    :data:`SCORE_P_F_SCALES` (the full weight when no score is finite)."""
+    best = (np.inf, 1.0, lqr)
+    for scale in SCORE_P_F_SCALES:
+        trial = lqr if scale == 1.0 else tvlqr(system, ts, X, U, P_f=scale * P_mat, R=R, Q=Q, method=method, substeps=substeps)
+        value = float(score(trial.law))
+        if np.isfinite(value) and value < best[0]:
+            best = (value, scale, trial)
+    return best[2], best[1]
 
 
 def _cloud_safe_lqr(system, ts, X, U, P_mat, R, Q, method, substeps, cloud, box, lqr):

@@ -61,6 +61,7 @@ __all__ = [
     "bound_residuals",
     "effort_residuals",
     "bound_violations",
+    "density_target_estimate",
     "violation_report",
     "rollout_problem",
     "violation",
@@ -286,6 +287,35 @@ def attention_terms(problem: AttentionProblem, law: AffineLaw, x0s: Any | None =
     if x0s is not None:
         problem = problem.with_particles(x0s)
     return _terms_jit(problem, law.K, law.v)
+
+
+def density_target_estimate(problem: AttentionProblem, law: AffineLaw, x0s: Any | None = None) -> dict[str, float]:
+    """∫(ρ_T − ψ)² dx of a density-target problem under ``law`` (γ left out), estimated from a
+    cloud (default the problem's particles; fresh ``x0s`` [N', n] judge the law out of sample),
+    with its Monte Carlo standard error.
+
+    The estimator is η's (:func:`~minattention.terminal_cost.density_matching_terminal`):
+    ``∫ψ² + mean_i a_i`` with ``a_i = ρ_T(x_i) − 2 ψ(x_i)`` at the particles' final states; its
+    standard error is ``std(a) / sqrt(N)``. On the problem's own particles a solved law is fitted
+    to them (its value can be below the truth, even below 0); on fresh particles it is unbiased.
+
+    Returns: ``{"value", "standard_error", "particles", "overlap"}`` (floats; particles: N;
+    overlap: ∫ρ_T ψ / ∫ψ², estimated as ``mean_i ψ(x_i) / ∫ψ²``: 1 when ρ_T = ψ, near 0 when
+    the cloud misses ψ).
+    """
+    if not problem.has_target_density:
+        raise InputValueError("density_target_estimate needs a density-target problem (target_density=psi)")
+    if x0s is not None:
+        problem = problem.with_particles(x0s)
+    result = rollout_problem(problem, law, True)
+    final = np.asarray(result.states)[:, -1]
+    log_rho = np.asarray(problem.initial_log_density) + np.asarray(result.log_density_change)[:, -1]
+    psi = np.exp(np.asarray(problem.target_density.log_pdf(jnp.asarray(final))))
+    a = np.exp(log_rho) - 2.0 * psi
+    num = int(a.shape[0])
+    se = float(np.std(a, ddof=1) / np.sqrt(num)) if num > 1 else float("inf")
+    sq = float(problem.target_sq_integral)
+    return {"value": sq + float(np.mean(a)), "standard_error": se, "particles": num, "overlap": float(np.mean(psi)) / sq}
 
 
 def bound_violations(problem: AttentionProblem, law: AffineLaw, x0s: Any | None = None) -> dict[str, Any]:

@@ -25,7 +25,7 @@ import numpy as np
 from .. import _signals
 from .._checks import check_positive
 from .._threads import single_threaded_blas
-from ..cost import bound_violations
+from ..cost import bound_violations, density_target_estimate
 from ..errors import InputValueError, SolveError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
@@ -230,6 +230,9 @@ def solve(
     reason = (state.result, state.detail) if state.result is not None and state.result.converged else None
     try:
         with single_threaded_blas(), _signals.emergency(write_consistent):  # BLAS: see minattention._threads
+            held_out = _HeldOut(problem) if problem.has_target_density else None
+            if held_out is not None:
+                held_out.record(state)
             while reason is None:
                 if pending:
                     written = save()
@@ -241,6 +244,8 @@ def solve(
                     reason = state.iterate()
                 except Abandoned:
                     continue  # pending is set: the top of the loop writes the checkpoint and raises
+                if held_out is not None:
+                    held_out.record(state)
                 if consistent is not None:
                     consistent[0] = state.dump()
                 if state.iteration % checkpoint_every == 0 and reason is None:
@@ -256,9 +261,60 @@ def solve(
     solution = state.solution(time.perf_counter() - start, law, given)
     solution = dataclasses.replace(solution, spline_basis=num_basis, start_tried=start_choice.tried)
     solution = _judge_bounds(problem, solution)
+    if held_out is not None:
+        solution = held_out.judge(solution)
     if throw and not solution.converged:
         raise SolveError(f"solve did not converge: {solution.result.message} ({solution.detail})")
     return solution
+
+
+#: In-sample and held-out ∫(ρ_T − ψ)² disagree when they differ by more than this many combined
+#: standard errors (Solution.density_check["disagree"]).
+DISAGREEMENT_SIGMAS = 3.0
+#: A converged density-target solve whose held-out overlap ∫ρ_T ψ / ∫ψ² is below this is
+#: TARGET_MISSED.
+MIN_TARGET_OVERLAP = 0.1
+
+
+class _HeldOut:
+    """A density-target solve's honest value: ∫(ρ_T − ψ)² of each accepted iterate on held-out
+    particles (:func:`held_out_particles`), and the final law's in-sample value beside it."""
+
+    def __init__(self, problem: AttentionProblem) -> None:
+        self.problem, self.particles = problem, held_out_particles(problem)
+        self.history: list[dict] = []
+
+    def record(self, state) -> None:
+        if self.history and self.history[-1]["iteration"] == state.iteration:
+            return  # no new accepted iterate
+        K, v = state.obj.unpack(state.z)
+        estimate = density_target_estimate(self.problem, AffineLaw(self.problem.ts, K, v), self.particles)
+        self.history.append({"iteration": int(state.iteration), **estimate})
+
+    def judge(self, solution):
+        """``solution`` with ``density_check``: the final law's in-sample and held-out values, the
+        history, and whether they disagree (> DISAGREEMENT_SIGMAS standard errors; the detail then
+        says so: the law is fitted to its own particles)."""
+        inside = density_target_estimate(self.problem, solution.law)
+        outside = self.history[-1] if self.history and self.history[-1]["iteration"] == solution.iterations else \
+            {"iteration": solution.iterations, **density_target_estimate(self.problem, solution.law, self.particles)}
+        spread = float(np.hypot(inside["standard_error"], outside["standard_error"]))
+        sigmas = abs(inside["value"] - outside["value"]) / spread if spread > 0 else float("inf")
+        disagree = bool(sigmas > DISAGREEMENT_SIGMAS)
+        check = {"in_sample": inside, "held_out": {k: outside[k] for k in ("value", "standard_error", "particles", "overlap")},
+                 "disagreement_sigmas": sigmas, "disagree": disagree, "held_out_history": list(self.history)}
+        detail = solution.detail
+        if disagree:
+            detail += (f"; but ∫(ρ_T − ψ)² is {inside['value']:.4g} ± {inside['standard_error']:.2g} on the solve's "
+                       f"particles and {outside['value']:.4g} ± {outside['standard_error']:.2g} on "
+                       f"{outside['particles']} held-out ones ({sigmas:.1f} standard errors apart): the law is fitted "
+                       "to its particles; raise num_particles")
+        result = solution.result
+        if result.converged and outside["overlap"] < MIN_TARGET_OVERLAP:
+            result = Status.TARGET_MISSED
+            detail += (f"; but on {outside['particles']} held-out particles the overlap ∫ρ_T ψ / ∫ψ² is "
+                       f"{outside['overlap']:.3g} < {MIN_TARGET_OVERLAP:g}")
+        return dataclasses.replace(solution, result=result, detail=detail, density_check=check)
 
 
 def bound_scale(lower, upper) -> np.ndarray:

@@ -124,6 +124,12 @@ class Solution:
         spline_basis: the coefficients per entry the solve used (``"auto"`` resolved; None:
             grid values); start_tried: ((b, η of the projected start), ...) for every size
             ``"auto"`` tried, the last one used.
+        density_check: a density-target solve's honest value (None otherwise): ``in_sample`` and
+            ``held_out`` ∫(ρ_T − ψ)² of the final law (``value``, ``standard_error``,
+            ``particles``; held out: N fresh draws of ρ0 with the seed after the problem's),
+            ``held_out_history`` (each accepted iterate's held-out value), ``disagreement_sigmas``
+            and ``disagree`` (more than 3 standard errors apart: the law is fitted to its own
+            particles, and ``detail`` says so).
     """
 
     law: AffineLaw
@@ -145,6 +151,7 @@ class Solution:
     model: "GaussNewtonModel | None" = None
     spline_basis: int | None = None
     start_tried: tuple = ()
+    density_check: dict | None = None
 
     @property
     def converged(self) -> bool:

@@ -45,6 +45,13 @@ class Status(enum.Enum):
         "widen the bounds, lengthen the horizon, move the goal, raise bound_weight, or use "
         "control_bound_method='saturation'"
     )
+    TARGET_MISSED = (
+        "the stopping rule held but the cloud at T barely overlaps the target density psi (on "
+        "held-out particles the overlap integral rho_T psi is below a tenth of the integral of "
+        "psi^2): the least-squares match has almost no gradient towards psi there and the solver spread the "
+        "cloud instead; start from a law that heads for psi's mean (a configuration's initial law "
+        "does), lengthen the horizon, or widen psi"
+    )
     INTERRUPTED = (
         "interrupted by SIGINT/SIGTERM; the checkpoint (if one was asked for) holds the last "
         "consistent state: solve again with resume= to continue"

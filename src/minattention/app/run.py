@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._initial_law import initial_law
+from .._initial_law import initial_law, resolve_output
 from .._progress import log_reporter
 from .._solve import solve
 from ..cost import violation_report
@@ -148,7 +148,7 @@ class RunResult:
             "config_source": cfg.source,
             "system": {"name": cfg.system.label, "class": type(self.built.system).__name__,
                        "state_dim": int(problem.state_dim), "control_dim": int(problem.control_dim),
-                       "output_dim": int(np.asarray(problem.goal).shape[0]),
+                       "output_dim": len(cfg.task.goal),  # the goal is on the output (a density target too)
                        **(_plot_info(self.built.system, np.asarray(init.goal_state) - np.asarray(cfg.task.x_init), problem.state_dim)
                           if report.plot_info else {})},
             "solver": sol.solver.options(),
@@ -182,23 +182,34 @@ class RunResult:
         })
         initial = {"ilqr_iterations": int(init.ilqr.iterations), "ilqr_converged": bool(init.ilqr.converged),
                    "ilqr_status": str(init.ilqr.status)}
-        initial.update({part.reference_key: float(getattr(init, part.reference_attribute)) for part in report.parts})
+        if problem.has_target_density:  # the initial law headed for ψ's mean, a state
+            initial["reference_error_to_target_mean"] = float(init.position_error)
+        else:  # a part the initial law did not measure is null
+            initial.update({part.reference_key: None if getattr(init, part.reference_attribute) is None
+                            else float(getattr(init, part.reference_attribute)) for part in report.parts})
         if report.joint_checks:  # a specialisation that knows joints checked its reference
-            initial.update({"joint_excursion_rad": np.asarray(init.joint_excursion), "extra_turn": bool(init.extra_turn)})
+            initial.update({"joint_excursion_rad": None if init.joint_excursion is None else np.asarray(init.joint_excursion),
+                            "extra_turn": bool(init.extra_turn)})
         initial["P_f"] = np.asarray(init.P_f)
         if not report.joint_checks:
             initial["P_f_scale"] = float(init.P_f_scale)
         result["initial_law"] = initial
         result[report.goal_key] = xg
+        if problem.has_target_density:
+            psi, cloud = problem.target_density, self.final.cloud_states[:, -1]
+            result["density_target"] = {
+                **sol.density_check,
+                "target": {"class": type(psi).__name__, "mean": np.asarray(psi.mean), "covariance": np.asarray(psi.covariance)},
+                "final_cloud": {"mean": cloud.mean(axis=0), "covariance": np.atleast_2d(np.cov(cloud.T))},
+            }
         if problem.has_bounds:
-
-            report = violation_report(problem, sol.law, self.final.cloud_states)  # the kept rollouts
-            report0 = violation_report(problem, init.law, self.start.cloud_states)
+            violations = violation_report(problem, sol.law, self.final.cloud_states)  # the kept rollouts
+            violations0 = violation_report(problem, init.law, self.start.cloud_states)
             result["bounds"] = {
                 "method": problem.control_bound_method, "weight": float(problem.bound_weight),
                 "control_lower": np.asarray(problem.control_lower), "control_upper": np.asarray(problem.control_upper),
                 "state_lower": np.asarray(problem.state_limit_lower), "state_upper": np.asarray(problem.state_limit_upper),
-                "violations": report, "initial_law_violations": report0,
+                "violations": violations, "initial_law_violations": violations0,
                 "presolve": None if self.presolve is None else {
                     "iterations": int(self.presolve.iterations), "result": self.presolve.result.name.lower(),
                     "eta": float(self.presolve.eta_history[-1])},
@@ -218,6 +229,15 @@ class RunResult:
         result = _jsonable(result)
         result["claims"] = measure_claims(result, self.report)
         return result
+
+
+def density_check_text(check: dict) -> str:
+    """One line of a density-target solve's honest value (``Solution.density_check``)."""
+    i, o = check["in_sample"], check["held_out"]
+    verdict = ("DISAGREE: the law is fitted to its particles" if check["disagree"] else "agree")
+    return (f"integral (rho_T - psi)^2: held-out {o['value']:.4g} +- {o['standard_error']:.2g} ({o['particles']} fresh "
+            f"particles), in-sample {i['value']:.4g} +- {i['standard_error']:.2g}: {check['disagreement_sigmas']:.1f} "
+            f"standard errors apart, {verdict}")
 
 
 def figure_inputs(law: dict, config, report=None, system=None) -> dict[str, Any]:
@@ -260,7 +280,8 @@ def terminal_output_errors(problem, config, nominal_final, cloud_final, *, outpu
     ``report``'s (default :func:`~minattention.experiments.report_of` the configuration)."""
 
     report = report_of(config) if report is None else report
-    output = problem.output if output is None else output
+    if output is None:  # a density target's problem has no output map: the system's (resolve_output's rule)
+        output = problem.output if problem.output is not None else resolve_output(problem.system)[0]
     goal = problem.goal
     goal = np.asarray(config.task.goal if goal is None else goal)  # a density target: [task] goal
     if _hashable(output):  # one compiled program for both (eager, the map is a dozen programs)
@@ -397,7 +418,8 @@ def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every
     t0 = time.perf_counter()
     init = initial_law(**built.initial_law_kwargs)
     runtime = {"initial_law": time.perf_counter() - t0}
-    error = built.report.reference_error_text(init.position_error)
+    error = (f"error to psi's mean {init.position_error:.3g}" if built.problem.has_target_density
+             else built.report.reference_error_text(init.position_error))
     say(f"[{name}] initial law ready in {runtime['initial_law']:.1f} s: iLQR {int(init.ilqr.iterations)} "
         f"iterations ({init.ilqr.status}), reference {error}; TV-LQR law "
         f"(the 'initial law' of every figure and summary)")
@@ -405,8 +427,10 @@ def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every
         say(f"[{name}] warning: iLQR stopped short of its convergence test at {int(init.ilqr.iterations)} "
             "iterations; the reference may miss the goal: raise [initial_law] max_iterations (or use \"auto\")")
     if init.P_f_scale != 1.0:
-        say(f"[{name}] P_f = 'output' lowered to {init.P_f_scale:g} x J^T W J: with the full weight "
-            "particles of the cloud left the state box under the TV-LQR law")
+        why = ("of 1, 0.1, ..., 1e-10 x, the TV-LQR law that starts the density target with the least eta"
+               if built.problem.has_target_density else
+               "with the full weight particles of the cloud left the state box under the TV-LQR law")
+        say(f"[{name}] P_f = 'output' lowered to {init.P_f_scale:g} x J^T W J: {why}")
 
     ckpt_arg = ckpt if (ckpt is not None and checkpoint_every > 0) else None
     solver = built.solve_kwargs["solver"]
@@ -442,6 +466,8 @@ def _run_experiment(config, out, *, built, say, progress, ckpt, checkpoint_every
                      checkpoint_every=max(checkpoint_every, 1), resume=ckpt if resume else None,
                      **solve_kwargs)
     runtime["solve"] = time.perf_counter() - t1
+    if solution.density_check is not None:
+        say(f"[{name}] {density_check_text(solution.density_check)}")
     t2 = time.perf_counter()
     x_init = np.asarray(config.task.x_init)
     final = Trajectories.of(built.problem, solution.law, x_init)

@@ -5,6 +5,7 @@ Shapes: N particles, T intervals (T+1 grid times), n states. See the private mod
 * :mod:`._grid` — :class:`StateGrid` (cell indices, centres, spacing; the paper's arm grid is :func:`minattention.paper.paper_arm_grid`);
 * :mod:`._kernels` — Peskin's 4-point and the cosine smoothed-delta kernels;
 * :mod:`._initial` — :class:`InitialDensity` and its implementations, the rejection sampler;
+* :mod:`._mixture` — :class:`GaussianMixture` (a multi-modal density, e.g. a target);
 * :mod:`._monte_carlo` — sparse particle counts ``N_pass`` and ``ρ = N_pass / (N |cell|)``;
 * :mod:`._characteristic` — ``ρ(x_k, t_k) = ρ0(x_0) exp(log_density_change[k])``.
 """
@@ -19,6 +20,7 @@ from ._initial import (
     inverse_cdf,
     rejection_sample,
 )
+from ._mixture import GaussianMixture
 from ._kernels import (
     cosine_cdf,
     cosine_grid_first_moment,
@@ -37,6 +39,7 @@ __all__ = [
     "SmoothedDelta",
     "GaussianDensity",
     "EmpiricalDensity",
+    "GaussianMixture",
     "rejection_sample",
     "inverse_cdf",
     "Kernel",

@@ -14,7 +14,8 @@ Every density is an :class:`InitialDensity`:
 
 Implementations: :class:`SmoothedDelta` (the paper's smoothed Dirac delta, tensor product of
 Peskin kernels on the grid spacing), :class:`GaussianDensity`, :class:`EmpiricalDensity`
-(resampling; ``log_pdf`` is a Gaussian kernel density estimate). The paper's arm ρ0 is
+(resampling; ``log_pdf`` is a Gaussian kernel density estimate) and, in :mod:`._mixture`,
+:class:`~minattention.density.GaussianMixture`. The paper's arm ρ0 is
 :func:`minattention.paper.paper_arm_initial_density`.
 
 The paper's rejection sampler (Algorithm 2) is :func:`rejection_sample`; see its docstring for
@@ -112,12 +113,13 @@ class InitialDensity(abc.ABC):
         """ρ0 widened about its mean by ``scale`` > 0: the law of ``μ + scale (x − μ)``, x ~ ρ0,
         of the same class (covariance × scale², a compact support × scale about μ).
 
-        :class:`SmoothedDelta` (spacing × scale), :class:`GaussianDensity` (covariance × scale²)
-        and :class:`EmpiricalDensity` (samples moved about their mean) implement it; any other
-        density raises :class:`~minattention.InputValueError`."""
+        :class:`SmoothedDelta` (spacing × scale), :class:`GaussianDensity` (covariance × scale²),
+        :class:`EmpiricalDensity` (samples moved about their mean) and
+        :class:`~minattention.density.GaussianMixture` (means moved about the mean, covariances ×
+        scale²) implement it; any other density raises :class:`~minattention.InputValueError`."""
         raise InputValueError(
             f"{type(self).__name__} cannot be widened: widened(scale) is implemented by SmoothedDelta, "
-            "GaussianDensity and EmpiricalDensity"
+            "GaussianDensity, EmpiricalDensity and GaussianMixture"
         )
 
 
@@ -524,44 +526,80 @@ def _resample(key, samples, num):
     return samples[jax.random.randint(key, (num,), 0, samples.shape[0])]
 
 
+@partial(jax.jit, static_argnums=(3,))
+def _kde_sample(key, samples, chol, num):
+    kr, kz = jax.random.split(key)
+    z = jax.random.normal(kz, (num, samples.shape[1]), dtype=jnp.float64)
+    return _resample(kr, samples, num) + z @ chol.T
+
+
 # ---------------------------------------------------------------------------------------------
 @jax.tree_util.register_pytree_node_class
 class EmpiricalDensity(InitialDensity):
-    """Empirical distribution of ``samples [M, n]``.
+    """Empirical distribution of ``samples [M, n]``, with a Gaussian kernel density estimate.
 
     ``sample`` *resamples* with replacement (so ``mean`` and ``covariance`` are those of the
-    empirical measure: the sample mean and the ``1/M`` sample covariance). ``log_pdf`` is a
-    Gaussian kernel density estimate ``(1/M) Σ_j N(x; x_j, H)`` with ``H = f² Σ̂`` (``Σ̂`` the
-    ``1/(M−1)`` sample covariance) and Scott's factor ``f = M^{−1/(n+4)}`` unless ``bandwidth``
-    gives ``f`` (as :class:`scipy.stats.gaussian_kde`). The KDE's own covariance is ``Σ̂(1 + f²)``
-    approximately, not :attr:`covariance`; its support is unbounded, so :attr:`support` is
-    ``None`` (``bounding_box`` holds the samples' box).
+    empirical measure: the sample mean and the ``1/M`` sample covariance); ``sample(...,
+    kde=True)`` draws from the KDE instead. ``log_pdf`` is the Gaussian kernel density estimate
+    ``ψ(x) = (1/M) Σ_j N(x; x_j, H)`` with the kernel covariance H (:attr:`kernel_covariance`):
+
+    * ``kernel_std = h`` (a number or [n], state units): ``H = diag(h²)``, any M >= 1 — the
+      choice for a target (a fixed kernel, in the units of the state);
+    * otherwise ``H = f² Σ̂`` (``Σ̂`` the ``1/(M−1)`` sample covariance) with Scott's factor
+      ``f = M^{−1/(n+4)}`` unless ``bandwidth`` gives ``f`` (as :class:`scipy.stats.gaussian_kde`;
+      needs M > n and a nonsingular ``Σ̂``; with several modes ``Σ̂`` spans them all, so the
+      kernel is stretched between them).
+
+    The KDE is the empirical measure convolved with ``N(0, H)``: its mean is :attr:`mean` and its
+    covariance exactly ``covariance + kernel_covariance``. Its support is unbounded, so
+    :attr:`support` is ``None`` (``bounding_box`` holds the samples' box).
+    ``sq_integral`` is exact for the KDE: ``(1/M²) Σ_ij N(x_i; x_j, 2H)``.
 
     Args:
-        samples: [M, n], M >= 1 (the KDE needs M > n and a nonsingular ``Σ̂``).
-        bandwidth: KDE factor f > 0, or ``None`` for Scott's rule.
+        samples: [M, n], M >= 1.
+        bandwidth: KDE factor f > 0, or ``None`` for Scott's rule (not with ``kernel_std``).
+        kernel_std: the kernel's standard deviation h > 0 per state ([n] or one number).
     """
 
-    def __init__(self, samples: Any, bandwidth: float | None = None):
+    def __init__(self, samples: Any, bandwidth: float | None = None, *, kernel_std: Any = None):
         samples = as_float_array(samples, "samples")
         if samples.ndim != 2 or samples.shape[0] < 1 or samples.shape[1] < 1:
             raise ShapeError(f"samples must have shape [M, n] with M, n >= 1, got shape {tuple(samples.shape)}")
         self._samples = samples
         m, n = samples.shape
-        self._factor = float(m ** (-1.0 / (n + 4))) if bandwidth is None else check_positive(bandwidth, "bandwidth")
+        self._kernel_std = None
+        if kernel_std is not None:
+            if bandwidth is not None:
+                raise InputValueError(
+                    "give bandwidth (a factor of the sample covariance) or kernel_std (the kernel's standard "
+                    "deviation in state units), not both"
+                )
+            h = np.asarray(as_float_array(kernel_std, "kernel_std", host=True), dtype=float)
+            if h.ndim == 0:
+                h = np.full(n, float(h))
+            if h.shape != (n,):
+                raise ShapeError(f"kernel_std must be a number or have shape ({n},) (one per state), got shape {h.shape}")
+            if np.any(h <= 0):
+                raise InputValueError(f"kernel_std must be > 0 in every state, got {h.tolist()}")
+            self._kernel_std = jnp.asarray(h)
+            self._factor = None
+        else:
+            self._factor = float(m ** (-1.0 / (n + 4))) if bandwidth is None else check_positive(bandwidth, "bandwidth")
 
     def tree_flatten(self):
-        return (self._samples,), self._factor
+        return (self._samples, self._kernel_std), self._factor
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         obj = object.__new__(cls)
-        (obj._samples,) = children
+        obj._samples, obj._kernel_std = children
         obj._factor = aux
         return obj
 
     def __repr__(self) -> str:
-        return f"EmpiricalDensity(M={self._samples.shape[0]}, n={self._samples.shape[1]}, bandwidth={self._factor:.4g})"
+        kernel = (f"bandwidth={self._factor:.4g}" if self._kernel_std is None
+                  else f"kernel_std={np.asarray(self._kernel_std).tolist()}")
+        return f"EmpiricalDensity(M={self._samples.shape[0]}, n={self._samples.shape[1]}, {kernel})"
 
     @property
     def state_dim(self) -> int:
@@ -572,29 +610,51 @@ class EmpiricalDensity(InitialDensity):
         return self._samples
 
     @property
-    def bandwidth(self) -> float:
+    def bandwidth(self) -> float | None:
+        """The factor f of ``H = f² Σ̂`` (``None`` with ``kernel_std``)."""
         return self._factor
+
+    @property
+    def kernel_std(self) -> jax.Array | None:
+        """h [n] of ``H = diag(h²)``, or ``None`` (H from the bandwidth factor)."""
+        return self._kernel_std
+
+    @property
+    def kernel_covariance(self) -> jax.Array:
+        """The kernel covariance H [n, n] of ``log_pdf``."""
+        chol = self._kde_chol()
+        return chol @ chol.T
 
     @property
     def bounding_box(self) -> tuple[jax.Array, jax.Array]:
         return jnp.min(self._samples, axis=0), jnp.max(self._samples, axis=0)
 
     def _kde_chol(self) -> jax.Array:
+        if self._kernel_std is not None:
+            return jnp.diag(self._kernel_std)
         m, n = self._samples.shape
         if m <= n:
-            raise InputValueError(f"the KDE log_pdf needs more samples than states (M > n), got M = {m}, n = {n}")
+            raise InputValueError(
+                f"the KDE log_pdf needs more samples than states (M > n), got M = {m}, n = {n}; "
+                "or give kernel_std (a fixed kernel)"
+            )
         chol = _kde_chol(self._samples, self._factor)
         if not _is_tracer(chol) and not bool(jnp.all(jnp.isfinite(chol))):
-            raise InputValueError("the samples' covariance is singular; the KDE log_pdf is undefined")
+            raise InputValueError("the samples' covariance is singular; the KDE log_pdf is undefined (give kernel_std)")
         return chol
 
     def log_pdf(self, x: Any) -> jax.Array:
         x = _check_x(x, self.state_dim)
         return _kde_log_pdf(self._samples, self._kde_chol(), x)
 
-    def sample(self, key: jax.Array, num: int) -> jax.Array:
+    def sample(self, key: jax.Array, num: int, *, kde: bool = False) -> jax.Array:
+        """``num`` draws ``[num, n]``: resampled samples, or with ``kde`` draws from the KDE
+        ``log_pdf`` (a resampled sample plus ``N(0, H)`` noise)."""
         _check_key(key)
-        return _resample(key, self._samples, _check_num(num))
+        num = _check_num(num)
+        if kde:
+            return _kde_sample(key, self._samples, self._kde_chol(), num)
+        return _resample(key, self._samples, num)
 
     @property
     def mean(self) -> jax.Array:
@@ -606,12 +666,16 @@ class EmpiricalDensity(InitialDensity):
         return jnp.cov(self._samples, rowvar=False, ddof=0).reshape(n, n)
 
     def widened(self, scale: float) -> "EmpiricalDensity":
-        """The samples moved to ``x̄ + scale (x_j − x̄)`` (the same bandwidth factor): the empirical
-        covariance × scale² exactly, the mean unchanged."""
+        """The samples moved to ``x̄ + scale (x_j − x̄)`` (the same bandwidth factor, or
+        ``scale · kernel_std``): the empirical covariance × scale² exactly, the mean unchanged, and
+        the KDE exactly the law of ``x̄ + scale (x − x̄)`` for x from the KDE."""
         scale = check_positive(scale, "scale")
         mean = jnp.mean(self._samples, axis=0)
-        return EmpiricalDensity(mean + scale * (self._samples - mean), bandwidth=self._factor)
+        moved = mean + scale * (self._samples - mean)
+        if self._kernel_std is not None:
+            return EmpiricalDensity(moved, kernel_std=self._kernel_std * scale)
+        return EmpiricalDensity(moved, bandwidth=self._factor)
 
     def sq_integral(self) -> float:
-        """``∫ KDE² = (1/M²) Σ_ij N(x_i − x_j; 0, 2H)`` (O(M²) work, O(M) memory)."""
+        """``∫ ψ² = (1/M²) Σ_ij N(x_i; x_j, 2H)`` for the KDE ψ (exact; O(M²) work, O(M) memory)."""
         return _kde_sq_integral(self._samples, self._kde_chol())

@@ -32,10 +32,13 @@ files ``experiment1.toml`` and ``experiment2.toml`` spell every key out.
                    (5e-5), max_iterations (500), max_halvings, rescale, spline_basis ("auto" |
                    "none" = K, v at the grid points | integer), history_size,
                    paper_update, line_search_exit, density_solver
-    [target]       density ("none" = the goal | "gaussian" | "smoothed_delta"), mean [n],
-                   covariance ([[n x n]] | [n] diagonal; gaussian), spacing ([n]; smoothed_delta,
-                   default the grid's), kernel (smoothed_delta): match rho(x, T) to this density
-                   psi, gamma * integral (rho_T - psi)^2 dx (needs optimizer "lbfgs" or "descent")
+    [target]       density ("none" = the goal | "gaussian" | "smoothed_delta" | "mixture" |
+                   "empirical"), mean [n], covariance ([[n x n]] | [n] diagonal; gaussian),
+                   spacing ([n]; smoothed_delta, default the grid's), kernel (smoothed_delta),
+                   weights [K], means [[K x n]], covariances (mixture), samples [[M x n]],
+                   bandwidth (empirical): match rho(x, T) to this density psi, gamma * integral
+                   (rho_T - psi)^2 dx (needs optimizer "lbfgs" or "descent"); the initial law
+                   heads for psi's mean
     [limits]       control_lower [m], control_upper [m] (N·m for the arm), state_lower [n],
                    state_upper [n] (inf / -inf: no bound on a component), method ("penalty" |
                    "saturation": the plant applies sat(K x + v)), weight (1e6), tolerance
@@ -351,23 +354,9 @@ def _check_limits(cfg: ExperimentConfig) -> None:
 def _check_target(cfg: ExperimentConfig, n: int) -> None:
     """[target]: the keys its density kind needs, of the state dimension n; a solver that applies."""
     src, t = cfg.source, cfg.target
-    needs = {"none": (), "gaussian": ("mean", "covariance"), "smoothed_delta": ("mean",)}[t.density]
-    allowed = {"none": (), "gaussian": ("mean", "covariance"), "smoothed_delta": ("mean", "spacing")}[t.density]
-    for key in ("mean", "covariance", "spacing"):
-        value = getattr(t, key)
-        if key in needs and value is None:
-            raise ConfigError(f"{src}: [target] density = {t.density!r} needs [target] {key}")
-        if key not in allowed and value is not None:
-            raise ConfigError(
-                f"{src}: [target] {key} = {_fmt(list(value))}: not used by density = {t.density!r}; "
-                f"accepted with it: {', '.join(allowed) or 'no other key'}"
-            )
-        if value is not None and len(value) != n:
-            raise ConfigError(
-                f"{src}: [target] {key} = {_fmt(list(value))}: expected {n} entries (one per state), got {len(value)}"
-            )
-    if t.spacing is not None and min(t.spacing) <= 0:
-        raise ConfigError(f"{src}: [target] spacing = {list(t.spacing)}: expected numbers > 0")
+    problem = t.problem(n)  # the keys of its density kind and their sizes (TargetConfig.problem)
+    if problem is not None:
+        raise ConfigError(f"{src}: {problem}")
     if t.density != "none" and (cfg.solver.method == "paper" or cfg.solver.optimizer == "gauss_newton"):
         what = "method = 'paper'" if cfg.solver.method == "paper" else "optimizer = 'gauss_newton'"
         raise ConfigError(
@@ -431,8 +420,14 @@ def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
             continue  # no goal region: the dict (and config_hash) as before [study]
         section = getattr(cfg, table)
         out[table] = {f.name: _plain(getattr(section, f.name)) for f in dataclasses.fields(section)
-                      if not (general and table == "task" and f.name == "elbow")}
+                      if not (general and table == "task" and f.name == "elbow")
+                      and not (table == "target" and f.name in _LATER_TARGET_KEYS and getattr(section, f.name) is None)}
     return out
+
+
+#: [target] keys added after the first release: left out of the dict (and config_hash) while
+#: unset, so a configuration without them saves and hashes as before (a run folder resumes).
+_LATER_TARGET_KEYS = ("weights", "means", "covariances", "samples", "bandwidth")
 
 
 def _toml_value(value: Any) -> str:

@@ -88,11 +88,20 @@ KEY_DOCS: dict[str, dict[str, str]] = {
     },
     "target": {
         "density": "the density ψ that ρ(x, T) is matched to: \"none\" (the goal φ_f instead), "
-                   "\"gaussian\" or \"smoothed_delta\"; the terminal term becomes γ ∫(ρ_T − ψ)² dx",
+                   "\"gaussian\", \"smoothed_delta\", \"mixture\" (Gaussian mixture) or \"empirical\" (kernel "
+                   "density estimate of samples); the terminal term becomes γ ∫(ρ_T − ψ)² dx",
         "mean": "ψ's mean (gaussian) or centre (smoothed_delta) [n], in state units",
         "covariance": "ψ's covariance [n × n] (or its diagonal [n]), in state units squared (gaussian)",
         "spacing": "ψ's kernel spacing h [n] per state (smoothed_delta); default the grid's spacing",
         "kernel": "ψ's kernel (smoothed_delta): \"cosine\" or \"peskin4\"",
+        "weights": "mixture: the components' weights w [K] (> 0; normalised to sum 1)",
+        "means": "mixture: the components' means μ_k [[K × n]], in state units",
+        "covariances": "mixture: the components' covariances Σ_k [[K × n × n]] (or their diagonals "
+                       "[[K × n]]), in state units squared; ∫ψ² = Σ_ij w_i w_j N(μ_i; μ_j, Σ_i + Σ_j)",
+        "samples": "empirical: the samples x_j [[M × n]] of ψ = (1/M) Σ_j N(x; x_j, H), in state units",
+        "bandwidth": "empirical: the kernel's standard deviation h per state ([n] or one number, state "
+                     "units; H = diag(h²)); left out: Scott's rule H = M^(−2/(n+4)) × the samples' "
+                     "covariance (needs M > n); ∫ψ² = (1/M²) Σ_ij N(x_i; x_j, 2H)",
     },
     "limits": {
         "control_lower": "lower bound [m] on each control component over the whole cloud (N·m for the arm; -inf: none)",

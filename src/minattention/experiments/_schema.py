@@ -353,19 +353,153 @@ class SolverConfig:
     density_solver: str = "characteristic"
 
 
+def _positive_vector() -> Callable:
+    desc = "a list of numbers > 0"
+
+    def check(x):
+        if not isinstance(x, list) or not x or not all(_is_number(e) and math.isfinite(e) and e > 0 for e in x):
+            raise _Bad(desc)
+        return tuple(float(e) for e in x)
+
+    check.desc = desc
+    return check
+
+
+def _rows(what: str) -> Callable:
+    """A list of rows, each a list of the same number of finite numbers (``[[K×n]]``)."""
+    desc = f"a list of {what}, each a list of n numbers (one per state)"
+
+    def check(x):
+        if not isinstance(x, list) or not x or not all(isinstance(r, list) and r for r in x):
+            raise _Bad(desc)
+        if any(len(r) != len(x[0]) for r in x):
+            i = next(i for i, r in enumerate(x) if len(r) != len(x[0]))
+            raise _Bad(desc + f" (row 0 has {len(x[0])} entries, row {i} has {len(x[i])})")
+        if not all(_is_number(e) and math.isfinite(e) for r in x for e in r):
+            raise _Bad(desc)
+        return tuple(tuple(float(e) for e in r) for r in x)
+
+    check.desc = desc
+    return check
+
+
+def _matrices() -> Callable:
+    """One symmetric positive-definite matrix (or its diagonal) per mixture component."""
+    desc = ("a list of K symmetric positive-definite n x n matrices (lists of n lists of n numbers) "
+            "or of their diagonals (lists of n numbers > 0), one per component")
+
+    def check(x):
+        if not isinstance(x, list) or not x:
+            raise _Bad(desc)
+        out = []
+        for k, c in enumerate(x):
+            if not isinstance(c, list) or not c:
+                raise _Bad(desc + f" (entry {k} is not a list)")
+            try:
+                out.append(_matrix(len(c), semi=False)(c))
+            except _Bad as exc:
+                raise _Bad(desc + f" (entry {k} is not {exc})") from None
+        return tuple(out)
+
+    check.desc = desc
+    return check
+
+
+def _number_or_positive_vector() -> Callable:
+    desc = "a number > 0 (every state) or a list of numbers > 0 (one per state)"
+
+    def check(x):
+        if _is_number(x):
+            if not math.isfinite(x) or x <= 0:
+                raise _Bad(desc)
+            return float(x)
+        try:
+            return _positive_vector()(x)
+        except _Bad:
+            raise _Bad(desc) from None
+
+    check.desc = desc
+    return check
+
+
+#: [target] density -> (keys it needs, keys it accepts besides density).
+TARGET_KEYS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "none": ((), ()),
+    "gaussian": (("mean", "covariance"), ("mean", "covariance")),
+    "smoothed_delta": (("mean",), ("mean", "spacing", "kernel")),
+    "mixture": (("weights", "means", "covariances"), ("weights", "means", "covariances")),
+    "empirical": (("samples",), ("samples", "bandwidth")),
+}
+
+
 @dataclass(frozen=True)
 class TargetConfig:
     """``[target]``: a density ψ to match ρ(x, T) to instead of the goal φ_f (η's terminal term
     becomes γ ∫(ρ_T − ψ)² dx; ``[task] goal`` still drives the initial law). ``density``:
     ``"none"`` (default: the goal), ``"gaussian"`` (``mean`` [n], ``covariance`` [[n×n]] or its
-    diagonal) or ``"smoothed_delta"`` (centre ``mean`` [n], ``spacing`` [n], default the grid's,
-    ``kernel`` as in ``[density]``)."""
+    diagonal), ``"smoothed_delta"`` (centre ``mean`` [n], ``spacing`` [n], default the grid's,
+    ``kernel`` as in ``[density]``), ``"mixture"`` (a Gaussian mixture: ``weights`` [K] > 0,
+    normalised; ``means`` [[K×n]]; ``covariances`` [[K×n×n]] or per-component diagonals
+    [[K×n]]) or ``"empirical"`` (the Gaussian kernel density estimate of ``samples`` [[M×n]]
+    with kernel standard deviation ``bandwidth`` [n] or one number, in state units; left out:
+    Scott's rule, H = M^(−2/(n+4)) × the samples' covariance)."""
 
     density: str = "none"
     mean: tuple | None = None
     covariance: tuple | None = None
     spacing: tuple | None = None
     kernel: str = "cosine"
+    weights: tuple | None = None
+    means: tuple | None = None
+    covariances: tuple | None = None
+    samples: tuple | None = None
+    bandwidth: Any = None
+
+    def problem(self, n: int) -> str | None:
+        """What is wrong with this table for a system of n states (one line starting with
+        ``[target]``), or None: the keys its density needs and accepts, their sizes (n per
+        state, K per component), values that only make sense together."""
+        needs, allowed = TARGET_KEYS[self.density]
+        for key in ("mean", "covariance", "spacing", "weights", "means", "covariances", "samples", "bandwidth"):
+            value = getattr(self, key)
+            if key in needs and value is None:
+                return f"[target] density = {self.density!r} needs [target] {key}"
+            if key not in allowed and value is not None:
+                return (f"[target] {key} = {_fmt(_listed(value))}: not used by density = {self.density!r}; "
+                        f"accepted with it: {', '.join(k for k in allowed if k != 'kernel') or 'no other key'}")
+        for key in ("mean", "covariance", "spacing"):
+            value = getattr(self, key)
+            if value is not None and len(value) != n:
+                return f"[target] {key} = {_fmt(_listed(value))}: expected {n} entries (one per state), got {len(value)}"
+        if self.spacing is not None and min(self.spacing) <= 0:
+            return f"[target] spacing = {list(self.spacing)}: expected numbers > 0"
+        if self.density == "mixture":
+            k = len(self.weights)
+            for key in ("means", "covariances"):
+                value = getattr(self, key)
+                if len(value) != k:
+                    return (f"[target] {key} = {_fmt(_listed(value))}: expected K = {k} entries (one per weight), "
+                            f"got {len(value)}")
+            for key in ("means", "covariances"):
+                value = getattr(self, key)
+                if len(value[0]) != n or any(len(c) != n for c in value):
+                    bad = next(i for i, c in enumerate(value) if len(c) != n)
+                    return (f"[target] {key} = {_fmt(_listed(value))}: expected {n} entries per component (one per "
+                            f"state), entry {bad} has {len(value[bad])}")
+        if self.density == "empirical":
+            m = len(self.samples)
+            if len(self.samples[0]) != n:
+                return (f"[target] samples = {_fmt(_listed(self.samples))}: expected rows of {n} numbers (one per "
+                        f"state), got {len(self.samples[0])}")
+            if isinstance(self.bandwidth, tuple) and len(self.bandwidth) != n:
+                return (f"[target] bandwidth = {_fmt(list(self.bandwidth))}: expected {n} entries (one per state) or "
+                        f"one number, got {len(self.bandwidth)}")
+            if self.bandwidth is None:
+                cov = np.cov(np.array(self.samples), rowvar=False, ddof=1).reshape(n, n) if m > 1 else np.zeros((n, n))
+                if m <= n or float(np.min(np.linalg.eigvalsh(cov))) <= 1e-12 * max(1.0, float(np.abs(cov).max())):
+                    return (f"[target] samples: {m} samples of {n} states have a singular covariance, so Scott's rule "
+                            "gives no kernel; give [target] bandwidth (the kernel's standard deviation per state)")
+        return None
 
 
 @dataclass(frozen=True)
@@ -474,9 +608,13 @@ _SCHEMA: dict[str, tuple[type, dict[str, Callable]]] = {
         "density_solver": _choice("characteristic", "monte_carlo"),
     }),
     "target": (TargetConfig, {
-        "density": _choice("none", "gaussian", "smoothed_delta"), "mean": _optional(_any_vector()),
+        "density": _choice("none", "gaussian", "smoothed_delta", "mixture", "empirical"),
+        "mean": _optional(_any_vector()),
         "covariance": _optional(_any_matrix()), "spacing": _optional(_any_vector()),
         "kernel": _choice("cosine", "peskin4"),
+        "weights": _optional(_positive_vector()), "means": _optional(_rows("K means (one per component)")),
+        "covariances": _optional(_matrices()), "samples": _optional(_rows("M samples")),
+        "bandwidth": _optional(_number_or_positive_vector()),
     }),
     "limits": (LimitsConfig, {
         "control_lower": _optional(_bound_vector(2, -math.inf)), "control_upper": _optional(_bound_vector(2, math.inf)),
@@ -498,6 +636,7 @@ ALIASES: dict[str, dict[str, str]] = {
                "update": "paper_update", "density": "density_solver"},
     "limits": {"state_limit_lower": "state_lower", "state_limit_upper": "state_upper",
                "control_bound_method": "method", "bound_weight": "weight", "bound_tolerance": "tolerance"},
+    "target": {"kernel_std": "bandwidth"},
 }
 #: Tables and keys that only the arm has.
 ARM_ONLY = {"arm": None, "task": ("elbow",)}
@@ -526,6 +665,11 @@ def schema_for(n: int, m: int, p: int, arm: bool) -> dict[str, tuple[type, dict[
                             state_lower=_optional(_bound_vector(n, -math.inf)), state_upper=_optional(_bound_vector(n, math.inf)))
     out["study"][1].update(goal_lower=_optional(_vector(p)), goal_upper=_optional(_vector(p)))
     return out
+
+
+def _listed(value: Any) -> Any:
+    """A tuple (of tuples) as the lists the file wrote, for a message; anything else as it is."""
+    return [_listed(v) for v in value] if isinstance(value, tuple) else value
 
 
 def _fmt(value: Any) -> str:

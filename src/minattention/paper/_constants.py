@@ -84,9 +84,9 @@ EPSILON_TOL = 5e-5
 #: Experiment 1: from rest at q = 0 to the hand state φ_f = (X, Y, Ẋ, Ẏ) (m, m/s).
 EXPERIMENT1_X_INIT = np.array([0.0, 0.0, 0.0, 0.0])
 EXPERIMENT1_GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
-#: Experiment 2: another start, same goal.
+#: Experiment 2: another start and another goal, φ_f = (−0.32, 0.27, 0, 0) (Section IV, Figure 4).
 EXPERIMENT2_X_INIT = np.array([0.1, -0.1, 0.0, 0.0])
-EXPERIMENT2_GOAL = np.array([-0.26, 0.40, 0.0, 0.0])
+EXPERIMENT2_GOAL = np.array([-0.32, 0.27, 0.0, 0.0])
 
 
 def time_grid(horizon: float = HORIZON, intervals: int = INTERVALS) -> np.ndarray:

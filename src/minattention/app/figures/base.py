@@ -155,8 +155,9 @@ def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ..
     """
     eta = np.asarray(result["cost_history"], float)
     it = np.arange(eta.size)
-    fig = _new_figure(10.0, 4.2)
-    ax, bx = fig.subplots(1, 2)
+    check = result.get("density_target")
+    fig = _new_figure(15.0 if check else 10.0, 4.2)
+    ax, bx, *cx = fig.subplots(1, 3 if check else 2)
     ax.plot(it, eta, "-o", color=BLUE, ms=3, lw=2, label="η; iteration 0: TV-LQR projected on the solver's basis")
     terms = result.get("cost_terms", {})
     given = (terms.get("initial_law") or {}).get("total")
@@ -181,10 +182,35 @@ def fig3(result: dict, out_dir: Path, stem: str = "fig3", formats: tuple[str, ..
     bx.set_title("(b) the terms of η")
     bx.grid(alpha=0.3, which="both")
     bx.legend(fontsize=8, loc="upper right")
+    if check:
+        _draw_density_check(cx[0], result, check, it)
     solver = (result.get("solver") or {}).get("solver", result.get("method", ""))
     fig.suptitle(f"{_title(result)}: attention cost against iteration (solver {solver}, "
                  f"{result.get('particles', '?')} particles)")
     return _save(fig, out_dir, stem, formats)
+
+
+def _draw_density_check(ax, result: dict, check: dict, it: np.ndarray) -> None:
+    """(c) of fig3 for a density target: ∫(ρ_T − ψ)² on the solve's particles (the terminal
+    term / γ: what the solver fits) and on held-out ones (honest), each held-out value ±1 SE."""
+    gamma = float(result["config"]["cost"]["gamma"])
+    inside = np.asarray(result.get("cost_terms_history", {}).get("terminal", []), float) / gamma
+    held = check.get("held_out_history") or []
+    if inside.size == it.size:
+        ax.plot(it, inside, "--", color=TERM_COLOURS[0], lw=1.8, label="on the solve's particles (fitted)")
+    if held:
+        hi = np.array([h["iteration"] for h in held])
+        hv = np.array([h["value"] for h in held], float)
+        hs = np.array([h["standard_error"] for h in held], float)
+        ax.fill_between(hi, hv - hs, hv + hs, color=BLUE, alpha=0.2, lw=0)
+        ax.plot(hi, hv, "-o", color=BLUE, ms=3, lw=1.8, label=f"on {check['held_out']['particles']} held-out particles (±1 SE)")
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    verdict = "they disagree (> 3 SE)" if check.get("disagree") else "they agree (≤ 3 SE)"
+    ax.set_title(f"(c) ∫(ρ_T − ψ)² in and out of sample: {verdict}", fontsize=10)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("∫(ρ_T − ψ)² dx")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
 
 
 def feedforward_feedback_terms(K, v, x, x_goal, *, about_goal: bool = False):
