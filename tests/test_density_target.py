@@ -301,6 +301,7 @@ def test_the_held_out_value_agrees_with_the_closed_form_and_the_in_sample_one_is
     check = sol.density_check
     exact = _closed_form_mismatch(*_closed_form_final_gaussian(sol.law), psi=PSI_NEAR)
     held = check["held_out"]
+    assert check["closed_form"] == pytest.approx(exact, rel=1e-9)  # the solution carries the closed form
     assert held["particles"] == 256 and len(check["held_out_history"]) == sol.iterations + 1
     assert abs(held["value"] - exact) <= 3 * held["standard_error"], (held, exact)
     # the estimator itself on fresh particles: the same number as density_check's
@@ -326,6 +327,8 @@ def test_a_solve_that_misses_psi_is_target_missed_not_converged():
     problem = _problem(num_particles=64, target_density=far, state_lower=[-4, -4], state_upper=[4, 4])
     sol = ma.solve(problem, _law(), LBFGS(), max_iterations=200)
     assert sol.result is ma.Status.TARGET_MISSED and not sol.converged
+    assert sol.density_check["closed_form"] == pytest.approx(
+        _closed_form_mismatch(*_closed_form_final_gaussian(sol.law), psi=far), rel=1e-9)
     assert sol.density_check["held_out"]["overlap"] < 1e-100
     assert "overlap ∫ρ_T ψ / ∫ψ² is" in sol.detail and "< 0.1" in sol.detail
     # the near target of the test above is reached: its overlap is of order one

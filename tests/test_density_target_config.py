@@ -34,14 +34,19 @@ def test_the_initial_law_keeps_the_p_f_factor_of_least_eta():
 
 
 @pytest.mark.slow
-def test_a_density_target_configuration_runs_and_reaches_psi(tmp_path):
+@pytest.mark.parametrize("config", [CONFIG, ROOT / "examples" / "systems" / "double_integrator_2d_target.toml"],
+                         ids=["2 states", "4 states"])
+def test_a_density_target_configuration_runs_and_reaches_psi(tmp_path, config):
     out = tmp_path / "run"
-    assert main(["solve", str(CONFIG), "--out", str(out), "--no-gif", "--quiet"]) == 0
+    assert main(["solve", str(config), "--out", str(out), "--no-gif", "--quiet"]) == 0
     result = json.loads((out / "result.json").read_text())
     law = np.load(out / "law.npz")
-    assert result["result"] == "converged" and result["system"]["output_dim"] == 2
+    target = load_config(config).target
+    mean, sigma = np.asarray(target.mean), np.sqrt(np.diag(np.asarray(target.covariance, dtype=float)))  # ψ's σ: 0.1
+    assert result["result"] == "converged" and result["system"]["output_dim"] == mean.shape[0]
     assert result["cost_terms"]["final"]["total"] < result["cost_terms"]["start"]["total"]
+    check = result["density_target"]
+    assert check["held_out"]["value"] < 0.25 * check["held_out_history"][0]["value"]  # a quarter of the start's at most
     final = law["particles"][:, -1]
-    sigma = np.sqrt(np.diag(np.asarray(load_config(CONFIG).target.covariance, dtype=float)))  # ψ's σ: 0.1 m, 0.1 m/s
-    assert np.all(np.abs(final.mean(axis=0) - np.array([1.0, 0.0])) < sigma)
+    assert np.all(np.abs(final.mean(axis=0) - mean) < sigma)
     assert np.all(final.std(axis=0) < 2 * sigma) and np.all(final.std(axis=0) > 0.5 * sigma)

@@ -45,10 +45,12 @@ import numpy as np
 
 from jaxtyping import Array, Float
 
+from .density import GaussianDensity
 from .law import AffineLaw, time_derivative
 from .problem import AttentionProblem
 from ._program_store import stored_jit
 from .simulate import _rollout, saturate
+from .systems import LinearSystem
 from .errors import InputValueError
 from .terminal_cost import density_matching_terminal, terminal_residuals
 
@@ -62,6 +64,7 @@ __all__ = [
     "effort_residuals",
     "bound_violations",
     "density_target_estimate",
+    "gaussian_closed_form",
     "violation_report",
     "rollout_problem",
     "violation",
@@ -316,6 +319,30 @@ def density_target_estimate(problem: AttentionProblem, law: AffineLaw, x0s: Any 
     se = float(np.std(a, ddof=1) / np.sqrt(num)) if num > 1 else float("inf")
     sq = float(problem.target_sq_integral)
     return {"value": sq + float(np.mean(a)), "standard_error": se, "particles": num, "overlap": float(np.mean(psi)) / sq}
+
+
+def gaussian_closed_form(problem: AttentionProblem, law: AffineLaw) -> float | None:
+    """The exact ∫(ρ_T − ψ)² dx where it has a closed form, else None: a
+    :class:`~minattention.LinearSystem` on an unsaturated plant with Gaussian ρ0 and ψ. The
+    sampled-data RK4 flow under u = K x + v is then affine, x_T = M x_0 + c (M and c from the
+    rollout itself: x_T of μ0 and of μ0 + e_j), so ρ_T = N(M μ0 + c, M Σ0 Mᵀ) and
+    ∫(ρ_T − ψ)² = ∫ρ_T² + ∫ψ² − 2 N(μ_T; μ_ψ, Σ_T + Σ_ψ), with ∫N(μ, Σ)² = det(4πΣ)^(−1/2)."""
+    rho0, psi = problem.initial_density, problem.target_density
+    if not (isinstance(problem.system, LinearSystem) and isinstance(rho0, GaussianDensity)
+            and isinstance(psi, GaussianDensity) and problem.control_limits is None):
+        return None
+    mu0 = np.asarray(rho0.mean, float)
+    n = mu0.shape[0]
+    starts = np.concatenate([mu0[None], mu0[None] + np.eye(n)])
+    ends = np.asarray(_rollout(problem.system, law, jnp.asarray(starts), problem.substeps, False).states)[:, -1]
+    mu_T, M = ends[0], (ends[1:] - ends[0]).T
+    S_T = M @ np.asarray(rho0.covariance, float) @ M.T
+    S_psi, mu_psi = np.asarray(psi.covariance, float), np.asarray(psi.mean, float)
+    sq = lambda S: 1.0 / np.sqrt(np.linalg.det(4.0 * np.pi * S))
+    C = S_T + S_psi
+    d = mu_T - mu_psi
+    cross = np.exp(-0.5 * d @ np.linalg.solve(C, d)) / np.sqrt(np.linalg.det(2.0 * np.pi * C))
+    return float(sq(S_T) + sq(S_psi) - 2.0 * cross)
 
 
 def bound_violations(problem: AttentionProblem, law: AffineLaw, x0s: Any | None = None) -> dict[str, Any]:

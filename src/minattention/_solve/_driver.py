@@ -25,7 +25,7 @@ import numpy as np
 from .. import _signals
 from .._checks import check_positive
 from .._threads import single_threaded_blas
-from ..cost import bound_violations, density_target_estimate
+from ..cost import bound_violations, density_target_estimate, gaussian_closed_form
 from ..errors import InputValueError, SolveError
 from ..law import AffineLaw
 from ..problem import AttentionProblem
@@ -302,7 +302,8 @@ class _HeldOut:
         sigmas = abs(inside["value"] - outside["value"]) / spread if spread > 0 else float("inf")
         disagree = bool(sigmas > DISAGREEMENT_SIGMAS)
         check = {"in_sample": inside, "held_out": {k: outside[k] for k in ("value", "standard_error", "particles", "overlap")},
-                 "disagreement_sigmas": sigmas, "disagree": disagree, "held_out_history": list(self.history)}
+                 "disagreement_sigmas": sigmas, "disagree": disagree, "held_out_history": list(self.history),
+                 "closed_form": gaussian_closed_form(self.problem, solution.law)}
         detail = solution.detail
         if disagree:
             detail += (f"; but ∫(ρ_T − ψ)² is {inside['value']:.4g} ± {inside['standard_error']:.2g} on the solve's "

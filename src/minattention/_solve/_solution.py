@@ -129,7 +129,8 @@ class Solution:
             ``particles``; held out: N fresh draws of ρ0 with the seed after the problem's),
             ``held_out_history`` (each accepted iterate's held-out value), ``disagreement_sigmas``
             and ``disagree`` (more than 3 standard errors apart: the law is fitted to its own
-            particles, and ``detail`` says so).
+            particles, and ``detail`` says so), ``closed_form`` (the exact value where it has one,
+            :func:`~minattention.cost.gaussian_closed_form`; else None).
     """
 
     law: AffineLaw
