@@ -50,3 +50,16 @@ def test_a_density_target_configuration_runs_and_reaches_psi(tmp_path, config):
     final = law["particles"][:, -1]
     assert np.all(np.abs(final.mean(axis=0) - mean) < sigma)
     assert np.all(final.std(axis=0) < 2 * sigma) and np.all(final.std(axis=0) > 0.5 * sigma)
+
+
+@pytest.mark.slow
+def test_the_mixture_configuration_splits_the_cloud_into_both_modes(tmp_path):
+    """examples/density_mixture.toml: the cubic spring's cloud at rest at the origin, ψ a
+    two-mode mixture at x = ∓1: both modes are reached from the shipped configuration."""
+    out = tmp_path / "run"
+    assert main(["solve", str(ROOT / "examples" / "density_mixture.toml"), "--out", str(out), "--no-gif", "--quiet"]) == 0
+    check = json.loads((out / "result.json").read_text())["density_target"]
+    assert check["held_out"]["value"] < 0.25 * check["held_out_history"][0]["value"]
+    x = np.load(out / "law.npz")["particles"][:, -1, 0]
+    for mode in (-1.0, 1.0):  # ψ puts 50 % at each; a third of the cloud within ±0.5 m of each mode at least
+        assert np.mean(np.abs(x - mode) < 0.5) > 1 / 3, mode
