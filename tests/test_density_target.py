@@ -40,12 +40,13 @@ def _problem(num_particles=64, **kw):
     return AttentionProblem(ma.LinearSystem(A, B), TS, RHO0, **base)
 
 
-def _closed_form_final_gaussian(law):
+def _closed_form_final_gaussian(law, A=A, B=B, rho0=RHO0):
     """Mean and covariance of ρ_T: the RK4 step of ẋ = Ax + Bu with u = K_k x + v_k held is the
-    affine map x ↦ (Φ + Γ K_k) x + Γ v_k (Φ, Γ the RK4 polynomials in hA), so ρ_T is Gaussian."""
-    mu, S = np.asarray(RHO0.mean), np.asarray(RHO0.covariance)
+    affine map x ↦ (Φ + Γ K_k) x + Γ v_k (Φ, Γ the RK4 polynomials in hA), so ρ_T is Gaussian
+    (default this file's system and ρ0)."""
+    mu, S = np.asarray(rho0.mean), np.asarray(rho0.covariance)
     K, v, ts = np.asarray(law.K), np.asarray(law.v), np.asarray(law.ts)
-    eye = np.eye(2)
+    eye = np.eye(A.shape[0])
     for k in range(ts.shape[0] - 1):
         hA = (ts[k + 1] - ts[k]) * A
         Phi = eye + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24

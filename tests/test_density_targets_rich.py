@@ -20,6 +20,7 @@ from minattention.errors import ConfigError, InputValueError, ShapeError
 from minattention.terminal_cost import density_matching_cost_particles
 
 from conftest import count_compilations
+from test_density_target import _closed_form_final_gaussian
 
 WEIGHTS = np.array([0.2, 0.5, 0.3])
 MEANS = np.array([[-0.6, 0.1], [0.4, -0.3], [0.5, 0.6]])
@@ -230,18 +231,8 @@ def _law4(seed=0):
 
 
 def _final_gaussian4(law):
-    """ρ_T's mean and covariance: the RK4 step of ẋ = Ax + Bu (u = K_k x + v_k held) is the
-    affine map x ↦ (Φ + Γ K_k) x + Γ v_k with Φ, Γ the RK4 polynomials in hA."""
-    mu, S = np.asarray(RHO0_4.mean), np.asarray(RHO0_4.covariance)
-    K, v, ts = np.asarray(law.K), np.asarray(law.v), np.asarray(law.ts)
-    eye = np.eye(4)
-    for k in range(ts.shape[0] - 1):
-        hA = (ts[k + 1] - ts[k]) * A4
-        Phi = eye + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24
-        Gam = (ts[k + 1] - ts[k]) * (eye + hA / 2 + hA @ hA / 6 + hA @ hA @ hA / 24) @ B4
-        M = Phi + Gam @ K[k]
-        mu, S = M @ mu + Gam @ v[k], M @ S @ M.T
-    return mu, S
+    """ρ_T's mean and covariance (ρ_T is Gaussian: the sampled-data RK4 flow is affine)."""
+    return _closed_form_final_gaussian(law, A4, B4, RHO0_4)
 
 
 def _mismatch(mu, S, psi):

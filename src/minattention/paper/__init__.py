@@ -15,6 +15,7 @@ Values the paper does not print, or prints wrongly, are the library's readings
 (``docs/paper-errata-and-choices.md``).
 """
 
+from . import _arm_initial_law, _constants
 from ._constants import (
     ARM_PARAMETERS,
     ARM_VISCOSITY,
@@ -49,34 +50,4 @@ from ._arm_initial_law import (
     minimum_jerk,
 )
 
-__all__ = [
-    "ARM_PARAMETERS",
-    "ARM_VISCOSITY",
-    "STATE_LOWER",
-    "STATE_UPPER",
-    "GRID_CELLS",
-    "KERNEL",
-    "KERNEL_HALF_WIDTH",
-    "HORIZON",
-    "INTERVALS",
-    "TERMINAL_WEIGHT",
-    "R",
-    "P_F_PRINTED",
-    "P_F_POSITION",
-    "END_EFFECTOR_WEIGHT",
-    "EPSILON0",
-    "EPSILON_TOL",
-    "EXPERIMENT1_X_INIT",
-    "EXPERIMENT1_GOAL",
-    "EXPERIMENT2_X_INIT",
-    "EXPERIMENT2_GOAL",
-    "time_grid",
-    "paper_arm_grid",
-    "paper_arm_initial_density",
-    "arm_initial_law",
-    "minimum_jerk",
-    "inverse_dynamics_controls",
-    "joint_excursion",
-    "hand_error_cost",
-    "P_F_READINGS",
-]
+__all__ = [*_constants.__all__, *_arm_initial_law.__all__]  # each module's list, once

@@ -132,28 +132,42 @@ def with_scaled_parameters(system: Any, scales: Mapping[str, float]) -> Any:
         InputValueError: an unknown name (the message lists the accepted ones), a factor that
             is not a finite number > 0, or a system without named parameters.
     """
-    owners = _parameter_owners(system)
-    kind = type(system).__name__
-    if not owners:
-        raise InputValueError(
-            f"{kind} has no named parameters to scale: with_scaled_parameters needs a dataclass system "
-            "(the library's systems) or one holding a parameter dataclass in a field (e.g. params)"
-        )
+    owners = _owners_or_raise(system, "scale", "with_scaled_parameters")
     checked: dict[str, float] = {}
     for name, scale in dict(scales).items():
-        if name not in owners:
-            raise InputValueError(f"{kind} has no parameter {name!r}; accepted: {', '.join(sorted(owners))}")
+        _check_name(system, owners, name)
         ok = isinstance(scale, (int, float, np.integer, np.floating)) and not isinstance(scale, bool)
         if not ok or not math.isfinite(float(scale)) or float(scale) <= 0:
             raise InputValueError(f"the scale of parameter {name!r} must be a finite number > 0, got {scale!r}")
-        checked[name] = float(scale)
-    if not checked:
+        checked[name] = _scaled(getattr(owners[name][1], name), float(scale))
+    return _replaced(system, owners, checked)
+
+
+def _owners_or_raise(system: Any, verb: str, function: str) -> dict[str, tuple[str | None, Any]]:
+    """:func:`_parameter_owners`, or one line saying ``system`` has no named parameters."""
+    owners = _parameter_owners(system)
+    if not owners:
+        raise InputValueError(
+            f"{type(system).__name__} has no named parameters to {verb}: {function} needs a dataclass system "
+            "(the library's systems) or one holding a parameter dataclass in a field (e.g. params)"
+        )
+    return owners
+
+
+def _check_name(system: Any, owners: dict, name: str) -> None:
+    if name not in owners:
+        raise InputValueError(f"{type(system).__name__} has no parameter {name!r}; accepted: {', '.join(sorted(owners))}")
+
+
+def _replaced(system: Any, owners: dict, values: dict[str, Any]) -> Any:
+    """A copy of ``system`` (through the constructors) with the parameters ``values`` set, in
+    the system itself or in its parameter dataclass (:func:`_parameter_owners`)."""
+    if not values:
         return system
     outer: dict[str, Any] = {}
     inner: dict[str, dict[str, Any]] = {}
-    for name, scale in checked.items():
-        field_name, owner = owners[name]
-        value = _scaled(getattr(owner, name), scale)
+    for name, value in values.items():
+        field_name = owners[name][0]
         if field_name is None:
             outer[name] = value
         else:
@@ -204,34 +218,15 @@ def with_parameters(system: Any, values: Mapping[str, Any]) -> Any:
             not finite or not of the parameter's shape, a value the constructor refuses, or a
             system without named parameters.
     """
-    owners = _parameter_owners(system)
-    kind = type(system).__name__
-    if not owners:
-        raise InputValueError(
-            f"{kind} has no named parameters to set: with_parameters needs a dataclass system "
-            "(the library's systems) or one holding a parameter dataclass in a field (e.g. params)"
-        )
+    owners = _owners_or_raise(system, "set", "with_parameters")
     checked: dict[str, Any] = {}
     for name, value in dict(values).items():
-        if name not in owners:
-            raise InputValueError(f"{kind} has no parameter {name!r}; accepted: {', '.join(sorted(owners))}")
+        _check_name(system, owners, name)
         checked[name] = _value_like(name, getattr(owners[name][1], name), value)
-    if not checked:
-        return system
-    outer: dict[str, Any] = {}
-    inner: dict[str, dict[str, Any]] = {}
-    for name, value in checked.items():
-        field_name = owners[name][0]
-        if field_name is None:
-            outer[name] = value
-        else:
-            inner.setdefault(field_name, {})[name] = value
     try:
-        for field_name, changes in inner.items():
-            outer[field_name] = dataclasses.replace(getattr(system, field_name), **changes)
-        return dataclasses.replace(system, **outer)
+        return _replaced(system, owners, checked)
     except InputValueError:
         raise
     except (TypeError, ValueError) as exc:  # a constructor's own check
         shown = ", ".join(f"{k} = {v!r}" for k, v in checked.items())
-        raise InputValueError(f"{kind} with {shown}: {exc}") from None
+        raise InputValueError(f"{type(system).__name__} with {shown}: {exc}") from None

@@ -46,7 +46,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .base import (BLUE, RED, TERM_COLOURS, _FORMATS, _held, _new_figure, _save, _title, _write_gif, check_formats, control_bounds,
+from .base import (BLUE, RED, TERM_COLOURS, _FORMATS, _new_figure, _save, _title, _write_gif, check_formats, control_bounds,
                    control_kind, fig2, fig2_figure, fig3, fig_feedforward_feedback, variable_labels)
 from .general import general_steps
 
